@@ -1,0 +1,239 @@
+"""Control laws: pure functions from a per-corner state estimate to actuator forces.
+
+Every law maps a :class:`CornerEstimate` (one value per corner) to the force
+demand per corner, N, positive pushing the body up and the wheel down (the
+actuator sits between body and wheel).  The linear laws are
+
+* passive:            ``F = 0`` (the physical spring and damper only);
+* sky-hook (Karnopp 1974, paper eq. 26): ``F = -c_sky * zs'`` with ``zs'`` the
+  absolute body velocity at the corner;
+* ground-hook, absolute (Valasek et al. 1997): ``F = +c_grd * zu'``, the wheel's
+  reaction ``-F`` damps the wheel against the ground;
+* ground-hook, road-relative (paper eq. 18): ``F = +c_grd * (zu' - zr')``; on a
+  car ``zu' - zr'`` is only known as the estimated tyre deflection rate;
+* hybrid: ``F = alpha * F_sky + (1 - alpha) * F_grd`` (absolute ground-hook).
+
+Options on every law: ``semi_active=True`` keeps only forces a damper could
+produce (dissipative: ``F * (zs' - zu') <= 0``, else 0), and ``f_max`` saturates
+the demand at ``+-f_max`` N.
+
+A law is a callable; a user's own law is any class with the same call signature,
+loaded by import path ``package.module:Name`` (see :func:`make_law`).
+
+Examples
+--------
+>>> import numpy as np
+>>> law = make_law("skyhook", c_sky=2000.0)
+>>> law(CornerEstimate(np.array([0.1]), np.array([0.0]), np.array([0.0])))
+array([-200.])
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar
+
+import numpy as np
+
+from dbc.errors import HilError
+
+
+class LawError(HilError, ValueError):
+    """An unknown control law, an unknown gain or a bad gain value."""
+
+
+@dataclass(frozen=True, slots=True)
+class CornerEstimate:
+    """What a control law sees, one entry per corner (m/s).
+
+    ``body_vel`` is the absolute vertical velocity of the body point above the
+    wheel, ``wheel_vel`` the wheel's, ``tire_defl_rate`` the rate of ``zu - zr``.
+    """
+
+    body_vel: np.ndarray
+    wheel_vel: np.ndarray
+    tire_defl_rate: np.ndarray
+
+    @property
+    def susp_defl_rate(self) -> np.ndarray:
+        return self.body_vel - self.wheel_vel
+
+
+class ControlLaw:
+    """Base of the built-in laws: a linear part plus the semi-active and limit options.
+
+    Subclasses set ``name`` and return their gains ``(g_body, g_wheel, g_tire)`` from
+    :meth:`gains`, so ``F = g_body zs' + g_wheel zu' + g_tire (zu' - zr')``.
+    """
+
+    name: ClassVar[str] = "law"
+    parameters: ClassVar[tuple[str, ...]] = ()
+
+    def __init__(self, *, semi_active: bool = False, f_max: float | None = None) -> None:
+        if f_max is not None and not f_max > 0:
+            raise LawError(f"f_max must be > 0 N, got {f_max!r}")
+        self.semi_active = bool(semi_active)
+        self.f_max = f_max
+
+    def gains(self) -> tuple[float, float, float]:
+        raise NotImplementedError
+
+    @property
+    def is_linear(self) -> bool:
+        """True when the law is exactly ``F = gains . features`` (no clipping)."""
+        return not self.semi_active and self.f_max is None
+
+    def __call__(self, est: CornerEstimate) -> np.ndarray:
+        g_body, g_wheel, g_tire = self.gains()
+        force = g_body * est.body_vel + g_wheel * est.wheel_vel + g_tire * est.tire_defl_rate
+        if self.semi_active:
+            force = np.where(force * est.susp_defl_rate <= 0.0, force, 0.0)
+        if self.f_max is not None:
+            force = np.clip(force, -self.f_max, self.f_max)
+        return force
+
+    def describe(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"law": self.name}
+        d.update({p: getattr(self, p) for p in self.parameters})
+        d.update(semi_active=self.semi_active, f_max=self.f_max)
+        return d
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.describe().items() if k != "law")
+        return f"{type(self).__name__}({args})"
+
+
+def _gain(name: str, value: float) -> float:
+    value = float(value)
+    if not np.isfinite(value) or value < 0:
+        raise LawError(f"gain {name} must be a finite number >= 0 N s/m, got {value!r}")
+    return value
+
+
+class Passive(ControlLaw):
+    """No actuator force: the passive spring and damper only."""
+
+    name = "passive"
+
+    def gains(self) -> tuple[float, float, float]:
+        return (0.0, 0.0, 0.0)
+
+
+class Skyhook(ControlLaw):
+    """``F = -c_sky * zs'`` (paper eq. 26)."""
+
+    name = "skyhook"
+    parameters = ("c_sky",)
+
+    def __init__(self, c_sky: float = 2500.0, **options: Any) -> None:
+        super().__init__(**options)
+        self.c_sky = _gain("c_sky", c_sky)
+
+    def gains(self) -> tuple[float, float, float]:
+        return (-self.c_sky, 0.0, 0.0)
+
+
+class Groundhook(ControlLaw):
+    """``F = +c_grd * zu'``: ground-hook on the absolute wheel velocity."""
+
+    name = "groundhook"
+    parameters = ("c_grd",)
+
+    def __init__(self, c_grd: float = 5000.0, **options: Any) -> None:
+        super().__init__(**options)
+        self.c_grd = _gain("c_grd", c_grd)
+
+    def gains(self) -> tuple[float, float, float]:
+        return (0.0, self.c_grd, 0.0)
+
+
+class GroundhookRoad(Groundhook):
+    """``F = +c_grd * (zu' - zr')``: the paper's eq. 18, relative to the road."""
+
+    name = "groundhook_road"
+
+    def gains(self) -> tuple[float, float, float]:
+        return (0.0, 0.0, self.c_grd)
+
+
+class Hybrid(ControlLaw):
+    """``F = alpha * (-c_sky zs') + (1 - alpha) * (c_grd zu')``."""
+
+    name = "hybrid"
+    parameters = ("c_sky", "c_grd", "alpha")
+
+    def __init__(self, c_sky: float = 2500.0, c_grd: float = 5000.0, alpha: float = 0.5,
+                 **options: Any) -> None:
+        super().__init__(**options)
+        self.c_sky = _gain("c_sky", c_sky)
+        self.c_grd = _gain("c_grd", c_grd)
+        alpha = float(alpha)
+        if not 0.0 <= alpha <= 1.0:
+            raise LawError(f"alpha must be in [0, 1], got {alpha!r}")
+        self.alpha = alpha
+
+    def gains(self) -> tuple[float, float, float]:
+        return (-self.alpha * self.c_sky, (1.0 - self.alpha) * self.c_grd, 0.0)
+
+
+#: Built-in laws by name.
+LAWS: dict[str, type[ControlLaw]] = {
+    cls.name: cls for cls in (Passive, Skyhook, Groundhook, GroundhookRoad, Hybrid)
+}
+
+Law = Callable[[CornerEstimate], np.ndarray]
+
+
+def _import_law(path: str) -> type:
+    module_name, _, attr = path.partition(":")
+    if not module_name or not attr:
+        raise LawError(f"control law import path must be 'package.module:Name', got {path!r}")
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError as exc:
+        raise LawError(f"cannot import control law module {module_name!r}: {exc}") from None
+    try:
+        return getattr(module, attr)
+    except AttributeError:
+        raise LawError(f"module {module_name!r} has no control law {attr!r}") from None
+
+
+def make_law(name: str, **gains: Any) -> Law:
+    """Build a control law by registry name or import path ``package.module:Name``.
+
+    Raises
+    ------
+    LawError
+        For an unknown name, an unknown gain or a bad value, in one line.
+    """
+    if ":" in name:
+        cls: Any = _import_law(name)
+    else:
+        try:
+            cls = LAWS[name]
+        except KeyError:
+            raise LawError(f"unknown control law {name!r}; choose from {sorted(LAWS)}") from None
+    try:
+        law = cls(**gains)
+    except TypeError as exc:
+        raise LawError(f"control law {name!r}: {exc}") from None
+    if not callable(law):
+        raise LawError(f"control law {name!r} is not callable with a CornerEstimate")
+    return law
+
+
+def describe_law(law: Law) -> dict[str, Any]:
+    """A JSON-ready description of any law (built-in or user)."""
+    describe = getattr(law, "describe", None)
+    if callable(describe):
+        return dict(describe())
+    cls = type(law)
+    return {"law": f"{cls.__module__}:{cls.__qualname__}"}
+
+
+def linear_gains(law: Law) -> tuple[float, float, float] | None:
+    """The law's ``(g_body, g_wheel, g_tire)`` if it is exactly linear, else ``None``."""
+    if isinstance(law, ControlLaw) and law.is_linear:
+        return law.gains()
+    return None
