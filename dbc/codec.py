@@ -1,0 +1,553 @@
+"""The typed codec around ``suspension.dbc``: :class:`Contract` (what the DBC says) and :class:`Codec` (frames <-> CAN).
+
+The DBC is the only source of IDs, DLCs, layout, scaling, ranges, senders,
+receivers, cycle times and E2E DataIDs; this module only binds the typed
+frames of :mod:`dbc.frames` to DBC message and signal *names* and refuses a DBC
+that lacks any of them.
+
+>>> from dbc import Codec, SensorFrame, Axle
+>>> codec = Codec()
+>>> msg = codec.encode(SensorFrame(Axle.FRONT, counter=3, body_accel=1.0, wheel_accel=-2.0))
+>>> hex(msg.arbitration_id), msg.dlc
+('0x100', 6)
+>>> d = codec.decode(msg)
+>>> d.frame.body_accel, d.crc_ok
+(1.0, True)
+"""
+
+from __future__ import annotations
+
+import operator
+from collections import Counter
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+from cantools.autosar import compute_profile2_crc
+
+from .e2e import COUNTER_MODULO
+from .errors import DbcError, FrameError, FrameValueError, LengthError, UnknownFrameError
+from .frames import (
+    Axle,
+    CommandFrame,
+    EcuMode,
+    FaultFlag,
+    Frame,
+    HeightFrame,
+    SensorFrame,
+    StatusFrame,
+    TruthFrame,
+)
+
+__all__ = ["Contract", "Codec", "Decoded", "PACKAGED_DBC"]
+
+PACKAGED_DBC = "suspension.dbc"
+"""File name of the packaged contract inside the ``dbc`` package."""
+
+_P02 = "P02"
+_STD_MASK = 0x7FF
+
+# The binding of the typed frames to the DBC: message name -> signals the codec reads and writes.
+# Everything else about them (ID, DLC, bits, scaling, range, E2E) comes from the DBC.
+_REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
+    "SENS_FRONT": ("SENS_FRONT_CRC", "SENS_FRONT_CNT", "BODY_ACC_F", "WHEEL_ACC_F"),
+    "SENS_REAR": ("SENS_REAR_CRC", "SENS_REAR_CNT", "BODY_ACC_R", "WHEEL_ACC_R"),
+    "SENS_HEIGHT": ("SENS_HEIGHT_CRC", "SENS_HEIGHT_CNT", "SUSP_DEFL_F", "SUSP_DEFL_R"),
+    "ACT_CMD": ("ACT_CMD_CRC", "ACT_CMD_CNT", "ACT_CMD_SENS_CNT", "FORCE_F", "FORCE_R"),
+    "ECU_STATUS": (
+        "ECU_STATUS_CRC",
+        "ECU_STATUS_CNT",
+        "ECU_MODE",
+        "ECU_FAULT_FLAGS",
+        "ECU_OVERRUNS",
+        "ECU_REJECTED",
+    ),
+    "PLANT_TRUTH_F": ("TRUTH_BODY_VEL_F", "TRUTH_WHEEL_VEL_F", "TRUTH_SUSP_DEFL_F", "TRUTH_TIRE_DEFL_F"),
+    "PLANT_TRUTH_R": ("TRUTH_BODY_VEL_R", "TRUTH_WHEEL_VEL_R", "TRUTH_SUSP_DEFL_R", "TRUTH_TIRE_DEFL_R"),
+}
+_PROTECTED = ("SENS_FRONT", "SENS_REAR", "SENS_HEIGHT", "ACT_CMD", "ECU_STATUS")
+_REQUIRED_ATTRIBUTES = ("GenMsgCycleTime", "GenMsgSendType", "E2EProfile", "E2EDataIDList", "HilTestFrame")
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+class Contract:
+    """What ``suspension.dbc`` says: IDs, DLCs, cycle times, receivers, E2E DataIDs.
+
+    Use :meth:`load`. Every lookup by message name raises :class:`DbcError`
+    naming the valid choices when the name is unknown.
+
+    Parameters
+    ----------
+    database
+        A strictly loaded cantools database.
+    source
+        Where it came from (for error messages).
+    """
+
+    def __init__(self, database: cantools.database.can.Database, source: str) -> None:
+        self.database = database
+        self.source = source
+        self._messages = {m.name: m for m in database.messages}
+        self._attrs: dict[str, dict[str, Any]] = {
+            name: {a: self._attribute(m, a) for a in _REQUIRED_ATTRIBUTES if a in self._definitions}
+            for name, m in self._messages.items()
+        }
+        self._validate()
+        self._data_ids: dict[str, tuple[int, ...] | None] = {
+            name: self._parse_data_ids(name) for name in self._messages
+        }
+        self._check_distinct_data_ids()
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> Contract:
+        """Load the packaged DBC (``path=None``) or the DBC at ``path``, strictly.
+
+        Raises
+        ------
+        DbcError
+            One line naming the file and what is wrong with it.
+        """
+        if path is None:
+            ref = resources.files(__package__).joinpath(PACKAGED_DBC)
+            with resources.as_file(ref) as p:
+                return cls._load_path(Path(p), f"packaged {PACKAGED_DBC}")
+        return cls._load_path(Path(path), str(path))
+
+    @classmethod
+    def _load_path(cls, path: Path, source: str) -> Contract:
+        if not path.is_file():
+            raise DbcError(f"cannot read DBC {source}: no such file")
+        try:
+            db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+        except Exception as exc:  # cantools raises many types for bad syntax or layout
+            raise DbcError(f"malformed DBC {source}: {_one_line(exc)}") from exc
+        if not isinstance(db, cantools.database.can.Database):
+            raise DbcError(f"malformed DBC {source}: not a CAN database")
+        return cls(db, source)
+
+    # --------------------------------------------------------------- validation
+    @property
+    def _definitions(self) -> Mapping[str, Any]:
+        dbc = self.database.dbc
+        return {} if dbc is None else dbc.attribute_definitions
+
+    def _attribute(self, msg: Any, name: str) -> Any:
+        definition = self._definitions[name]
+        attrs = msg.dbc.attributes if msg.dbc is not None else {}
+        value = attrs[name].value if name in attrs else definition.default_value
+        if definition.type_name == "ENUM" and isinstance(value, int):
+            try:
+                value = definition.choices[value]
+            except IndexError:
+                raise DbcError(
+                    f"DBC {self.source}: {msg.name} attribute {name} = {value} is not an index of {definition.choices}"
+                ) from None
+        return value
+
+    def _validate(self) -> None:
+        src = self.source
+        for a in _REQUIRED_ATTRIBUTES:
+            if a not in self._definitions:
+                raise DbcError(f"DBC {src} lacks attribute definition BA_DEF_ BO_ \"{a}\"")
+        for name, signals in _REQUIRED_SIGNALS.items():
+            msg = self._messages.get(name)
+            if msg is None:
+                raise DbcError(f"DBC {src} lacks message {name}")
+            if msg.is_extended_frame:
+                raise DbcError(f"DBC {src}: {name} must use an 11-bit ID; got 0x{msg.frame_id:08X}")
+            have = {s.name for s in msg.signals}
+            missing = [s for s in signals if s not in have]
+            if missing:
+                raise DbcError(f"DBC {src}: message {name} lacks signal(s) {', '.join(missing)}")
+            cycle = self._attrs[name]["GenMsgCycleTime"]
+            if not isinstance(cycle, int) or cycle <= 0:
+                raise DbcError(f"DBC {src}: {name} needs GenMsgCycleTime > 0 ms; got {cycle!r}")
+        for name in self._messages:
+            profile = self._attrs[name]["E2EProfile"]
+            if profile not in ("", _P02):
+                raise DbcError(f"DBC {src}: {name} E2EProfile must be '' or '{_P02}'; got {profile!r}")
+        for name in _PROTECTED:
+            if self._attrs[name]["E2EProfile"] != _P02:
+                raise DbcError(f"DBC {src}: {name} must have E2EProfile \"{_P02}\"")
+            msg = self._messages[name]
+            for sig, start, length in ((f"{name}_CRC", 0, 8), (f"{name}_CNT", 8, 4)):
+                s = msg.get_signal_by_name(sig)
+                if (s.start, s.length, s.byte_order, s.is_signed) != (start, length, "little_endian", False):
+                    raise DbcError(
+                        f"DBC {src}: E2E Profile 2 needs {sig} at {start}|{length}@1+; "
+                        f"got {s.start}|{s.length} {s.byte_order} signed={s.is_signed}"
+                    )
+        mode = self._messages["ECU_STATUS"].get_signal_by_name("ECU_MODE")
+        choices = {int(k): str(v) for k, v in (mode.choices or {}).items()}
+        expected = {m.value: m.name for m in EcuMode}
+        if choices != expected:
+            raise DbcError(f"DBC {src}: VAL_ table of ECU_MODE must be {expected}; got {choices}")
+
+    def _parse_data_ids(self, name: str) -> tuple[int, ...] | None:
+        if self._attrs[name]["E2EProfile"] != _P02:
+            return None
+        text = self._attrs[name]["E2EDataIDList"]
+        try:
+            ids = tuple(int(x.strip(), 0) for x in str(text).split(","))
+        except ValueError:
+            ids = ()
+        if len(ids) != COUNTER_MODULO or not all(0 <= x <= 0xFF for x in ids):
+            raise DbcError(f"DBC {self.source}: {name} E2EDataIDList must be 16 comma-separated bytes; got {text!r}")
+        return ids
+
+    def _check_distinct_data_ids(self) -> None:
+        seen: dict[tuple[int, ...], str] = {}
+        for name, ids in self._data_ids.items():
+            if ids is None:
+                continue
+            if ids in seen:
+                raise DbcError(f"DBC {self.source}: {name} and {seen[ids]} share the same E2EDataIDList")
+            seen[ids] = name
+
+    # ------------------------------------------------------------------ lookups
+    def message(self, name: str) -> Any:
+        """The cantools :class:`~cantools.database.can.Message` called ``name``."""
+        try:
+            return self._messages[name]
+        except KeyError:
+            raise DbcError(f"unknown message {name!r}; choose from {sorted(self._messages)}") from None
+
+    @property
+    def message_names(self) -> tuple[str, ...]:
+        """All message names, in DBC order."""
+        return tuple(self._messages)
+
+    @property
+    def nodes(self) -> tuple[str, ...]:
+        """All node names (``BU_``)."""
+        return tuple(n.name for n in self.database.nodes)
+
+    def frame_id(self, name: str) -> int:
+        """11-bit CAN ID of message ``name``."""
+        return int(self.message(name).frame_id)
+
+    def dlc(self, name: str) -> int:
+        """Data length of message ``name``, bytes."""
+        return int(self.message(name).length)
+
+    def cycle_time_s(self, name: str) -> float:
+        """Nominal period of message ``name`` from ``GenMsgCycleTime``, s."""
+        self.message(name)
+        return self._attrs[name]["GenMsgCycleTime"] / 1000.0
+
+    def send_type(self, name: str) -> str:
+        """``GenMsgSendType``: ``'Cyclic'`` or ``'OnEvent'``."""
+        self.message(name)
+        return str(self._attrs[name]["GenMsgSendType"])
+
+    def sender(self, name: str) -> str:
+        """The node that sends message ``name``."""
+        senders = self.message(name).senders
+        return senders[0] if senders else ""
+
+    def receivers(self, name: str) -> frozenset[str]:
+        """The nodes that receive message ``name``."""
+        return frozenset(self.message(name).receivers)
+
+    def is_protected(self, name: str) -> bool:
+        """True when message ``name`` carries E2E Profile 2 (``E2EProfile "P02"``)."""
+        self.message(name)
+        return self._data_ids[name] is not None
+
+    def data_id_list(self, name: str) -> tuple[int, ...] | None:
+        """The 16 Profile 2 DataIDs of message ``name`` (index = counter), None when unprotected."""
+        self.message(name)
+        return self._data_ids[name]
+
+    def is_test_frame(self, name: str) -> bool:
+        """True for bench-only truth frames (``HilTestFrame "Yes"``); the ECU never reads them."""
+        self.message(name)
+        return self._attrs[name]["HilTestFrame"] == "Yes"
+
+    def signal_range(self, signal: str) -> tuple[float, float]:
+        """DBC ``[min|max]`` of ``signal`` in physical units."""
+        for msg in self._messages.values():
+            for s in msg.signals:
+                if s.name == signal:
+                    lo, hi = _limits(s)
+                    return lo, hi
+        names = sorted(s.name for m in self._messages.values() for s in m.signals)
+        raise DbcError(f"unknown signal {signal!r}; choose from {names}")
+
+    def receive_ids(self, node: str) -> list[dict[str, Any]]:
+        """python-can filters for the IDs ``node`` receives (``can.BusABC(can_filters=...)``)."""
+        if node not in self.nodes:
+            raise DbcError(f"unknown node {node!r}; choose from {sorted(self.nodes)}")
+        ids = sorted(m.frame_id for m in self._messages.values() if node in m.receivers)
+        return [{"can_id": i, "can_mask": _STD_MASK, "extended": False} for i in ids]
+
+
+def _limits(signal: Any) -> tuple[float, float]:
+    """DBC min/max of a signal, falling back to the raw range when the DBC leaves them unset."""
+    lo, hi = signal.minimum, signal.maximum
+    if lo is None or hi is None:
+        raw_lo = -(1 << (signal.length - 1)) if signal.is_signed else 0
+        raw_hi = (1 << (signal.length - 1)) - 1 if signal.is_signed else (1 << signal.length) - 1
+        scale, offset = signal.scale, signal.offset
+        lo = raw_lo * scale + offset if lo is None else lo
+        hi = raw_hi * scale + offset if hi is None else hi
+    return lo, hi
+
+
+@dataclass(frozen=True, slots=True)
+class Decoded:
+    """Result of :meth:`Codec.decode`.
+
+    Attributes
+    ----------
+    frame
+        The typed frame, values in SI units as on the wire (after quantisation).
+    crc_ok
+        True when the E2E Profile 2 CRC matches; always True for unprotected frames.
+        A frame with ``crc_ok False`` must not be used (feed ``E2EReceiver.check``).
+    protected
+        True when the message is E2E protected (its frame has a ``counter``).
+    in_range
+        True when every signal lies inside its DBC ``[min|max]``.
+    """
+
+    frame: Frame
+    crc_ok: bool
+    protected: bool
+    in_range: bool
+
+
+class _Binding:
+    """Everything the hot path needs about one message, resolved once in ``Codec.__init__``."""
+
+    __slots__ = ("name", "frame_id", "dlc", "msg", "ids", "counters", "limits", "to_values", "from_values")
+
+    def __init__(
+        self,
+        contract: Contract,
+        name: str,
+        counters: tuple[str, ...],
+        to_values: Callable[[Any], dict[str, Any]],
+        from_values: Callable[[dict[str, Any]], Frame],
+    ) -> None:
+        msg = contract.message(name)
+        self.name = name
+        self.frame_id = contract.frame_id(name)
+        self.dlc = contract.dlc(name)
+        self.msg = msg
+        self.ids = contract.data_id_list(name)
+        self.counters = counters
+        skip = {f"{name}_CRC", *counters}
+        self.limits = tuple((s.name, *_limits(s)) for s in msg.signals if s.name not in skip)
+        self.to_values = to_values
+        self.from_values = from_values
+
+
+def _sensor_binding(contract: Contract, axle: Axle) -> _Binding:
+    name = "SENS_FRONT" if axle is Axle.FRONT else "SENS_REAR"
+    crc, cnt, body, wheel = _REQUIRED_SIGNALS[name]
+
+    def to_values(f: SensorFrame) -> dict[str, Any]:
+        return {crc: 0, cnt: f.counter, body: f.body_accel, wheel: f.wheel_accel}
+
+    def from_values(v: dict[str, Any]) -> SensorFrame:
+        return SensorFrame(axle, v[cnt], v[body], v[wheel])
+
+    return _Binding(contract, name, (cnt,), to_values, from_values)
+
+
+def _height_binding(contract: Contract) -> _Binding:
+    name = "SENS_HEIGHT"
+    crc, cnt, front, rear = _REQUIRED_SIGNALS[name]
+
+    def to_values(f: HeightFrame) -> dict[str, Any]:
+        return {crc: 0, cnt: f.counter, front: f.susp_defl_front, rear: f.susp_defl_rear}
+
+    def from_values(v: dict[str, Any]) -> HeightFrame:
+        return HeightFrame(v[cnt], v[front], v[rear])
+
+    return _Binding(contract, name, (cnt,), to_values, from_values)
+
+
+def _command_binding(contract: Contract) -> _Binding:
+    name = "ACT_CMD"
+    crc, cnt, sens, front, rear = _REQUIRED_SIGNALS[name]
+
+    def to_values(f: CommandFrame) -> dict[str, Any]:
+        return {crc: 0, cnt: f.counter, sens: f.sensor_counter, front: f.force_front, rear: f.force_rear}
+
+    def from_values(v: dict[str, Any]) -> CommandFrame:
+        return CommandFrame(v[cnt], v[sens], v[front], v[rear])
+
+    return _Binding(contract, name, (cnt, sens), to_values, from_values)
+
+
+def _status_binding(contract: Contract) -> _Binding:
+    name = "ECU_STATUS"
+    crc, cnt, mode, flags, overruns, rejected = _REQUIRED_SIGNALS[name]
+
+    def to_values(f: StatusFrame) -> dict[str, Any]:
+        return {
+            crc: 0,
+            cnt: f.counter,
+            mode: int(f.mode),
+            flags: int(f.fault_flags),
+            overruns: f.overruns,
+            rejected: f.rejected,
+        }
+
+    def from_values(v: dict[str, Any]) -> StatusFrame:
+        return StatusFrame(v[cnt], EcuMode(v[mode]), FaultFlag(v[flags]), v[overruns], v[rejected])
+
+    return _Binding(contract, name, (cnt,), to_values, from_values)
+
+
+def _truth_binding(contract: Contract, axle: Axle) -> _Binding:
+    name = "PLANT_TRUTH_F" if axle is Axle.FRONT else "PLANT_TRUTH_R"
+    body, wheel, susp, tire = _REQUIRED_SIGNALS[name]
+
+    def to_values(f: TruthFrame) -> dict[str, Any]:
+        return {body: f.body_vel, wheel: f.wheel_vel, susp: f.susp_defl, tire: f.tire_defl}
+
+    def from_values(v: dict[str, Any]) -> TruthFrame:
+        return TruthFrame(axle, v[body], v[wheel], v[susp], v[tire])
+
+    return _Binding(contract, name, (), to_values, from_values)
+
+
+class Codec:
+    """Typed frames <-> :class:`can.Message`, saturating, quantising and E2E-protecting as the DBC says.
+
+    Parameters
+    ----------
+    contract
+        The contract to encode against; the packaged DBC when None.
+
+    Attributes
+    ----------
+    saturated : collections.Counter
+        Per DBC signal name, how many encoded values were clipped to the
+        signal's ``[min|max]`` (the way a sensor or a DAC saturates).
+    """
+
+    def __init__(self, contract: Contract | None = None) -> None:
+        self.contract = contract if contract is not None else Contract.load()
+        self.saturated: Counter[str] = Counter()
+        sens = {a: _sensor_binding(self.contract, a) for a in Axle}
+        truth = {a: _truth_binding(self.contract, a) for a in Axle}
+        height = _height_binding(self.contract)
+        command = _command_binding(self.contract)
+        status = _status_binding(self.contract)
+        self._route: dict[type, Callable[[Any], _Binding]] = {
+            SensorFrame: lambda f: sens[f.axle],
+            TruthFrame: lambda f: truth[f.axle],
+            HeightFrame: lambda f: height,
+            CommandFrame: lambda f: command,
+            StatusFrame: lambda f: status,
+        }
+        bindings = [*sens.values(), *truth.values(), height, command, status]
+        self._by_id: dict[int, _Binding] = {b.frame_id: b for b in bindings}
+        self._known_ids = ", ".join(f"0x{i:03X}" for i in sorted(self._by_id))
+
+    def message_name(self, frame: Frame) -> str:
+        """DBC message name a typed frame is sent as, e.g. ``'SENS_FRONT'``."""
+        return self._binding(frame).name
+
+    def _binding(self, frame: Frame) -> _Binding:
+        route = self._route.get(type(frame))
+        if route is None:
+            raise FrameValueError(f"cannot encode {type(frame).__name__}; expected one of {[t.__name__ for t in self._route]}")
+        return route(frame)
+
+    def encode(self, frame: Frame) -> can.Message:
+        """Encode a typed frame into a classical CAN data frame with an 11-bit ID.
+
+        Physical values outside the DBC range are saturated to the limit and
+        counted in :attr:`saturated`; values are then quantised (rounded) by the
+        DBC scaling. For E2E protected messages the frame's ``counter`` goes into
+        the alive counter and the Profile 2 CRC into byte 0.
+
+        Raises
+        ------
+        FrameValueError
+            A value is NaN, or a counter is not an integer in 0..15.
+        """
+        b = self._binding(frame)
+        values = b.to_values(frame)
+        for sig in b.counters:
+            c = values[sig]
+            try:
+                c = operator.index(c)
+            except TypeError:
+                raise FrameValueError(f"{b.name}.{sig} must be an integer 0..15; got {c!r}") from None
+            if not 0 <= c < COUNTER_MODULO:
+                raise FrameValueError(f"{b.name}.{sig} must be an integer 0..15; got {c!r}")
+            values[sig] = c
+        saturated = self.saturated
+        for sig, lo, hi in b.limits:
+            v = values[sig]
+            if v < lo:
+                values[sig] = lo
+                saturated[sig] += 1
+            elif v > hi:
+                values[sig] = hi
+                saturated[sig] += 1
+            elif v != v:
+                raise FrameValueError(f"{b.name}.{sig} must be a number; got {v!r}")
+        data = b.msg.encode(values, scaling=True, padding=False, strict=False)
+        if b.ids is not None:
+            data = bytearray(data)
+            data[0] = compute_profile2_crc(data, b.ids[data[1] & 0x0F])
+        return can.Message(arbitration_id=b.frame_id, is_extended_id=False, dlc=b.dlc, data=data, check=False)
+
+    def decode(self, msg: can.Message) -> Decoded:
+        """Decode a received CAN frame into a :class:`Decoded` (frame, crc_ok, protected, in_range).
+
+        Never raises anything but :class:`FrameError`, whatever the ID and payload.
+
+        Raises
+        ------
+        UnknownFrameError
+            ``reason='unknown_id'``: extended, remote or error frame, or an ID not in the DBC.
+        LengthError
+            ``reason='bad_length'``: DLC differs from the DBC.
+        FrameValueError
+            ``reason='bad_value'``: a field has no typed value (an ``ECU_MODE`` outside the ``VAL_`` table).
+        FrameError
+            ``reason='malformed'``: cantools could not decode the payload.
+        """
+        frame_id = msg.arbitration_id
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            kind = "error" if msg.is_error_frame else "remote" if msg.is_remote_frame else "extended-ID"
+            raise UnknownFrameError(f"unexpected {kind} frame 0x{frame_id:X}; expected 11-bit data frames {self._known_ids}")
+        b = self._by_id.get(frame_id)
+        if b is None:
+            raise UnknownFrameError(f"unknown frame ID 0x{frame_id:03X}; expected one of {self._known_ids}")
+        data = bytes(msg.data) if msg.data is not None else b""
+        if len(data) != b.dlc or msg.dlc != b.dlc:
+            raise LengthError(f"{b.name} (0x{frame_id:03X}) expects DLC {b.dlc}; got DLC {msg.dlc} with {len(data)} bytes")
+        try:
+            values = b.msg.decode(data, decode_choices=False, scaling=True)
+        except Exception as exc:  # cantools raises DecodeError, ValueError, ...
+            raise FrameError(f"cannot decode {b.name}: {_one_line(exc)}", "malformed") from exc
+        ids = b.ids
+        crc_ok = ids is None or data[0] == compute_profile2_crc(data, ids[data[1] & 0x0F])
+        in_range = True
+        for sig, lo, hi in b.limits:
+            v = values[sig]
+            if v < lo or v > hi:
+                in_range = False
+                break
+        try:
+            frame = b.from_values(values)
+        except ValueError as exc:
+            raise FrameValueError(f"cannot decode {b.name}: {_one_line(exc)}") from exc
+        return Decoded(frame, crc_ok, ids is not None, in_range)

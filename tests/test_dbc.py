@@ -1,0 +1,605 @@
+"""Tests of the wire contract: the DBC, E2E Profile 2, the typed codec.
+
+Expected bytes are computed here independently of ``dbc`` (struct packing and a
+bitwise CRC8H2F), so a change in the DBC or the codec shows as a golden-table diff.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from pathlib import Path
+
+import can
+import cantools
+import pytest
+from cantools.autosar import compute_profile2_crc
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dbc import (
+    Axle,
+    Codec,
+    CommandFrame,
+    Contract,
+    DbcError,
+    Decoded,
+    E2EReceiver,
+    E2ESender,
+    E2EStatus,
+    EcuMode,
+    FaultFlag,
+    FrameError,
+    FrameValueError,
+    HeightFrame,
+    HilError,
+    LengthError,
+    SensorFrame,
+    StatusFrame,
+    TruthFrame,
+    UnknownFrameError,
+    crc_ok,
+    profile2_crc,
+    protect,
+)
+
+DBC_PATH = Path(__file__).resolve().parent.parent / "dbc" / "suspension.dbc"
+
+# What the contract is expected to say (stated here on purpose, the code reads it from the DBC).
+EXPECTED_IDS = {
+    "SENS_FRONT": 0x100,
+    "SENS_REAR": 0x101,
+    "SENS_HEIGHT": 0x110,
+    "ACT_CMD": 0x200,
+    "ECU_STATUS": 0x300,
+    "PLANT_TRUTH_F": 0x7F0,
+    "PLANT_TRUTH_R": 0x7F1,
+}
+EXPECTED_CYCLE_S = {
+    "SENS_FRONT": 0.001,
+    "SENS_REAR": 0.001,
+    "SENS_HEIGHT": 0.010,
+    "ACT_CMD": 0.001,
+    "ECU_STATUS": 0.010,
+    "PLANT_TRUTH_F": 0.010,
+    "PLANT_TRUTH_R": 0.010,
+}
+EXPECTED_DATA_IDS = {
+    "SENS_FRONT": tuple(range(16, 32)),
+    "SENS_REAR": tuple(range(32, 48)),
+    "SENS_HEIGHT": tuple(range(48, 64)),
+    "ACT_CMD": tuple(range(64, 80)),
+    "ECU_STATUS": tuple(range(80, 96)),
+}
+
+
+def crc8h2f(data: bytes) -> int:
+    """Independent bitwise CRC8H2F: poly 0x2F, init 0xFF, xorout 0xFF, not reflected."""
+    crc = 0xFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+def with_p02_crc(payload: bytes, data_id: int) -> bytes:
+    """Independent Profile 2 protection: byte 0 = CRC8H2F(payload[1:] + data_id)."""
+    return bytes([crc8h2f(payload[1:] + bytes([data_id]))]) + payload[1:]
+
+
+@pytest.fixture(scope="module")
+def contract() -> Contract:
+    return Contract.load()
+
+
+@pytest.fixture()
+def codec(contract: Contract) -> Codec:
+    return Codec(contract)
+
+
+@pytest.fixture(scope="module")
+def shared_codec(contract: Contract) -> Codec:
+    """A codec kept across hypothesis examples (decode is stateless)."""
+    return Codec(contract)
+
+
+# --------------------------------------------------------------------------- CRC8H2F
+
+# AUTOSAR SWS CRC Library, CRC8H2F check values.
+CRC8H2F_VECTORS = [
+    ("00 00 00 00", 0x12),
+    ("F2 01 83", 0xC2),
+    ("0F AA 00 55", 0xC6),
+    ("00 FF 55 11", 0x77),
+    ("33 22 55 AA BB CC DD EE FF", 0x11),
+    ("92 6B 55", 0x33),
+    ("FF FF FF FF", 0x6C),
+]
+
+
+@pytest.mark.parametrize(("hexdata", "expected"), CRC8H2F_VECTORS)
+def test_crc8h2f_autosar_check_values(hexdata: str, expected: int) -> None:
+    data = bytes.fromhex(hexdata)
+    assert crc8h2f(data) == expected
+    # cantools computes CRC8H2F(payload[1:] + data_id): put a dummy byte 0 in front, the last byte as data id.
+    assert compute_profile2_crc(b"\x00" + data[:-1], data[-1]) == expected
+    # and the same through our helper, using a DataIDList that maps the counter nibble to the last byte
+    payload = b"\x00" + data[:-1]
+    if len(payload) >= 2:
+        ids = [data[-1]] * 16
+        assert profile2_crc(payload, ids) == expected
+
+
+def test_crc8h2f_standard_check_value() -> None:
+    assert crc8h2f(b"123456789") == 0xDF
+
+
+def test_crc_matches_cantools_internal_helper() -> None:
+    crccheck = pytest.importorskip("crccheck")
+    for hexdata, expected in CRC8H2F_VECTORS:
+        assert crccheck.crc.Crc8Autosar().calc(bytes.fromhex(hexdata)) == expected
+
+
+@settings(max_examples=200, deadline=None)
+@given(payload=st.binary(min_size=2, max_size=8), ids=st.lists(st.integers(0, 255), min_size=16, max_size=16))
+def test_profile2_crc_equals_independent(payload: bytes, ids: list[int]) -> None:
+    data_id = ids[payload[1] & 0x0F]
+    assert profile2_crc(payload, ids) == crc8h2f(payload[1:] + bytes([data_id]))
+    protected = protect(payload, ids)
+    assert protected == with_p02_crc(payload, data_id)
+    assert crc_ok(protected, ids)
+
+
+# --------------------------------------------------------------------------- the DBC
+
+
+def test_dbc_loads_strict_and_matches_expected_layout() -> None:
+    db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    assert {m.name: m.frame_id for m in db.messages} == EXPECTED_IDS
+    assert {n.name for n in db.nodes} == {"PLANT", "ECU", "TESTER"}
+    for m in db.messages:
+        assert not m.is_extended_frame
+        assert m.comment, m.name
+        for s in m.signals:
+            assert s.byte_order == "little_endian", s.name
+            assert s.comment, s.name
+
+
+def test_every_message_round_trips_through_cantools() -> None:
+    db = cantools.database.load_file(str(DBC_PATH), strict=True)
+    for m in db.messages:
+        values = {}
+        for s in m.signals:
+            mid = (s.minimum + s.maximum) / 2 if s.minimum is not None else 0
+            values[s.name] = s.conversion.raw_to_scaled(s.conversion.numeric_scaled_to_raw(mid), False)
+        decoded = m.decode(m.encode(values, strict=True), decode_choices=False)
+        for name, v in values.items():
+            assert decoded[name] == pytest.approx(v, abs=1e-12), (m.name, name)
+
+
+def test_contract_reads_ids_cycle_times_and_attributes(contract: Contract) -> None:
+    for name, frame_id in EXPECTED_IDS.items():
+        assert contract.frame_id(name) == frame_id
+        assert contract.cycle_time_s(name) == pytest.approx(EXPECTED_CYCLE_S[name])
+        assert contract.data_id_list(name) == EXPECTED_DATA_IDS.get(name)
+        assert contract.is_protected(name) == (name in EXPECTED_DATA_IDS)
+        assert contract.is_test_frame(name) == name.startswith("PLANT_TRUTH")
+    assert contract.send_type("ACT_CMD") == "OnEvent"
+    assert contract.send_type("SENS_FRONT") == "Cyclic"
+    assert contract.sender("ACT_CMD") == "ECU"
+    assert contract.receivers("ECU_STATUS") == {"PLANT", "TESTER"}
+    assert contract.dlc("ECU_STATUS") == 8
+    assert contract.signal_range("BODY_ACC_F") == (-39.24, 39.24)
+
+
+def test_receive_ids_are_python_can_filters(contract: Contract) -> None:
+    def ids(node: str) -> list[int]:
+        filters = contract.receive_ids(node)
+        assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in filters)
+        return [f["can_id"] for f in filters]
+
+    assert ids("ECU") == [0x100, 0x101, 0x110]
+    assert ids("PLANT") == [0x200, 0x300]
+    assert ids("TESTER") == [0x300, 0x7F0, 0x7F1]
+    with pytest.raises(DbcError, match="unknown node 'GATEWAY'; choose from"):
+        contract.receive_ids("GATEWAY")
+
+
+def test_unknown_message_name_lists_choices(contract: Contract) -> None:
+    with pytest.raises(DbcError, match=r"unknown message 'FOO'; choose from \['ACT_CMD'"):
+        contract.frame_id("FOO")
+
+
+def test_data_id_lists_are_distinct(contract: Contract) -> None:
+    lists = [contract.data_id_list(n) for n in EXPECTED_DATA_IDS]
+    assert len(set(lists)) == len(lists)
+
+
+# --------------------------------------------------------------------------- malformed DBCs
+
+
+def _assert_one_line(exc: pytest.ExceptionInfo[DbcError]) -> None:
+    text = str(exc.value)
+    assert text and "\n" not in text
+    assert isinstance(exc.value, HilError) and isinstance(exc.value, ValueError)
+
+
+def test_malformed_dbc_gives_one_line_error(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.dbc"
+    bad.write_text('VERSION ""\nBU_: PLANT ECU\nBO_ 256 SENS_FRONT: six PLANT\n SG_ garbage here\n')
+    with pytest.raises(DbcError, match="malformed DBC") as exc:
+        Contract.load(bad)
+    _assert_one_line(exc)
+
+
+def test_missing_dbc_file_gives_one_line_error(tmp_path: Path) -> None:
+    with pytest.raises(DbcError, match="no such file") as exc:
+        Contract.load(tmp_path / "nope.dbc")
+    _assert_one_line(exc)
+
+
+def _edited_dbc(tmp_path: Path, drop: str = "", replace: tuple[str, str] | None = None) -> Path:
+    lines = DBC_PATH.read_text().splitlines()
+    if drop:
+        lines = [ln for ln in lines if drop not in ln]
+    text = "\n".join(lines) + "\n"
+    if replace:
+        text = text.replace(*replace)
+    path = tmp_path / "edited.dbc"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("drop", "replace", "match"),
+    [
+        ("", ("BO_ 512 ACT_CMD:", "BO_ 512 ACT_COMMAND:"), "lacks message ACT_CMD"),
+        ("FORCE_R", None, "lacks signal\\(s\\) FORCE_R"),
+        ('"E2EDataIDList"', None, "lacks attribute definition"),
+        ('BA_ "E2EDataIDList" BO_ 257', None, "SENS_REAR E2EDataIDList must be 16"),
+        ('BA_ "E2EProfile" BO_ 512', None, 'ACT_CMD must have E2EProfile "P02"'),
+        ('BA_ "GenMsgCycleTime" BO_ 768', None, "ECU_STATUS needs GenMsgCycleTime > 0"),
+        ("", ("32,33,34,35,36,37,38,39,40,41,42,43,44,45,46,47", "16,17,18,19,20,21,22,23,24,25,26,27,28,29,30,31"),
+         "share the same E2EDataIDList"),
+        ("", ('2 "PASSIVE_FALLBACK"', '2 "PASSIVE"'), "VAL_ table of ECU_MODE"),
+    ],
+)
+def test_dbc_lacking_requirements_is_rejected(tmp_path: Path, drop: str, replace, match: str) -> None:
+    with pytest.raises(DbcError, match=match) as exc:
+        Contract.load(_edited_dbc(tmp_path, drop, replace))
+    _assert_one_line(exc)
+
+
+def test_edited_but_complete_dbc_loads(tmp_path: Path) -> None:
+    path = _edited_dbc(tmp_path, replace=('BA_ "GenMsgCycleTime" BO_ 272 10;', 'BA_ "GenMsgCycleTime" BO_ 272 20;'))
+    assert Contract.load(path).cycle_time_s("SENS_HEIGHT") == pytest.approx(0.020)
+
+
+# --------------------------------------------------------------------------- golden byte tables
+
+
+def _raw(value: float, scale: float) -> int:
+    return round(value / scale)
+
+
+GOLDEN = [
+    (
+        SensorFrame(Axle.FRONT, counter=5, body_accel=1.2345, wheel_accel=-98.76),
+        0x100,
+        with_p02_crc(struct.pack("<BBhh", 0, 5, _raw(1.2345, 0.00125), _raw(-98.76, 0.01)), 16 + 5),
+    ),
+    (
+        SensorFrame(Axle.REAR, counter=15, body_accel=-39.24, wheel_accel=313.8),
+        0x101,
+        with_p02_crc(struct.pack("<BBhh", 0, 15, -31392, 31380), 32 + 15),
+    ),
+    (
+        HeightFrame(counter=0, susp_defl_front=0.0421, susp_defl_rear=-0.10001),
+        0x110,
+        with_p02_crc(struct.pack("<BBhh", 0, 0, 4210, -10001), 48 + 0),
+    ),
+    (
+        CommandFrame(counter=9, sensor_counter=7, force_front=-1234.5, force_rear=2500.0),
+        0x200,
+        with_p02_crc(struct.pack("<BBhh", 0, 9 | (7 << 4), -2469, 5000), 64 + 9),
+    ),
+    (
+        StatusFrame(
+            counter=12,
+            mode=EcuMode.PASSIVE_FALLBACK,
+            fault_flags=FaultFlag.SENSOR_TIMEOUT | FaultFlag.OVERRUN,
+            overruns=300,
+            rejected=65535,
+        ),
+        0x300,
+        with_p02_crc(struct.pack("<BBHHH", 0, 12 | (2 << 4), 0x0081, 300, 65535), 80 + 12),
+    ),
+    (
+        TruthFrame(Axle.FRONT, body_vel=0.25, wheel_vel=-1.5, susp_defl=0.012345, tire_defl=-0.003),
+        0x7F0,
+        struct.pack("<hhhh", 2500, -15000, 1234, -300),
+    ),
+    (
+        TruthFrame(Axle.REAR, body_vel=-3.2768, wheel_vel=3.2767, susp_defl=-0.32768, tire_defl=0.32767),
+        0x7F1,
+        struct.pack("<hhhh", -32768, 32767, -32768, 32767),
+    ),
+]
+
+
+@pytest.mark.parametrize(("frame", "frame_id", "expected"), GOLDEN, ids=lambda x: type(x).__name__)
+def test_golden_bytes(codec: Codec, frame, frame_id: int, expected: bytes) -> None:
+    msg = codec.encode(frame)
+    assert msg.arbitration_id == frame_id
+    assert msg.is_extended_id is False
+    assert msg.dlc == len(expected)
+    assert bytes(msg.data).hex(" ") == expected.hex(" ")
+    assert not codec.saturated
+
+
+@pytest.mark.parametrize(("frame", "frame_id", "expected"), GOLDEN, ids=lambda x: type(x).__name__)
+def test_golden_bytes_decode(codec: Codec, frame, frame_id: int, expected: bytes) -> None:
+    decoded = codec.decode(can.Message(arbitration_id=frame_id, is_extended_id=False, data=expected))
+    assert isinstance(decoded, Decoded)
+    assert decoded.crc_ok and decoded.in_range
+    assert decoded.protected == hasattr(frame, "counter")
+    assert type(decoded.frame) is type(frame)
+    # equal to the sent frame up to one quantisation step of each signal
+    for field in frame.__dataclass_fields__:
+        sent, got = getattr(frame, field), getattr(decoded.frame, field)
+        if isinstance(sent, float):
+            assert got == pytest.approx(sent, abs=0.01), field
+        else:
+            assert got == sent, field
+
+
+def test_status_frame_types_on_decode(codec: Codec) -> None:
+    frame = StatusFrame(3, EcuMode.FAULT, FaultFlag.WRONG_CRC | FaultFlag.ESTIMATOR_DIVERGENCE, 0, 1)
+    got = codec.decode(codec.encode(frame)).frame
+    assert got == frame
+    assert isinstance(got.mode, EcuMode) and isinstance(got.fault_flags, FaultFlag)
+
+
+def test_message_name(codec: Codec) -> None:
+    assert codec.message_name(SensorFrame(Axle.REAR, 0, 0.0, 0.0)) == "SENS_REAR"
+    assert codec.message_name(TruthFrame(Axle.FRONT, 0.0, 0.0, 0.0, 0.0)) == "PLANT_TRUTH_F"
+
+
+# --------------------------------------------------------------------------- saturation and bad values
+
+
+def test_body_acceleration_saturates_and_is_counted(codec: Codec) -> None:
+    msg = codec.encode(SensorFrame(Axle.FRONT, 0, body_accel=100.0, wheel_accel=0.0))
+    assert struct.unpack_from("<h", msg.data, 2)[0] == 31392  # 39.24 m/s^2 / 0.00125
+    assert codec.saturated["BODY_ACC_F"] == 1
+    codec.encode(SensorFrame(Axle.FRONT, 1, body_accel=-math.inf, wheel_accel=-1e6))
+    assert codec.saturated == {"BODY_ACC_F": 2, "WHEEL_ACC_F": 1}
+    assert codec.decode(msg).frame.body_accel == pytest.approx(39.24)
+
+
+def test_counters_saturate_at_max(codec: Codec) -> None:
+    msg = codec.encode(StatusFrame(0, EcuMode.ACTIVE, FaultFlag.NONE, overruns=70000, rejected=123456))
+    assert codec.decode(msg).frame.rejected == 65535
+    assert codec.saturated == {"ECU_OVERRUNS": 1, "ECU_REJECTED": 1}
+
+
+@pytest.mark.parametrize(
+    "frame",
+    [
+        SensorFrame(Axle.FRONT, 0, math.nan, 0.0),
+        SensorFrame(Axle.FRONT, 16, 0.0, 0.0),
+        SensorFrame(Axle.FRONT, -1, 0.0, 0.0),
+        CommandFrame(0, 2.5, 0.0, 0.0),  # type: ignore[arg-type]
+    ],
+)
+def test_bad_values_refuse_to_encode(codec: Codec, frame) -> None:
+    with pytest.raises(FrameValueError) as exc:
+        codec.encode(frame)
+    assert exc.value.reason == "bad_value"
+
+
+def test_encode_unknown_type(codec: Codec) -> None:
+    with pytest.raises(FrameValueError, match="cannot encode str"):
+        codec.encode("SENS_FRONT")  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------------- decode errors
+
+
+def test_foreign_id_is_unknown(codec: Codec) -> None:
+    with pytest.raises(UnknownFrameError, match="unknown frame ID 0x123") as exc:
+        codec.decode(can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(6)))
+    assert exc.value.reason == "unknown_id"
+    with pytest.raises(UnknownFrameError):  # right number, wrong ID type
+        codec.decode(can.Message(arbitration_id=0x100, is_extended_id=True, data=bytes(6)))
+    with pytest.raises(UnknownFrameError):
+        codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=6))
+
+
+def test_wrong_dlc_is_length_error(codec: Codec) -> None:
+    good = codec.encode(SensorFrame(Axle.FRONT, 1, 0.0, 0.0))
+    for data in (bytes(good.data)[:5], bytes(good.data) + b"\x00"):
+        with pytest.raises(LengthError, match="SENS_FRONT \\(0x100\\) expects DLC 6") as exc:
+            codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, data=data))
+        assert exc.value.reason == "bad_length"
+        assert isinstance(exc.value, FrameError) and isinstance(exc.value, ValueError)
+
+
+def test_flipped_bit_fails_crc(codec: Codec) -> None:
+    good = codec.encode(CommandFrame(4, 4, 100.0, -100.0))
+    for bit in range(8 * 6):
+        data = bytearray(good.data)
+        data[bit // 8] ^= 1 << (bit % 8)
+        decoded = codec.decode(can.Message(arbitration_id=0x200, is_extended_id=False, data=data))
+        assert decoded.crc_ok is False, bit
+
+
+def test_masquerade_is_detected_by_data_id(codec: Codec) -> None:
+    """A SENS_FRONT payload replayed as SENS_REAR fails the CRC: the DataIDs differ."""
+    front = codec.encode(SensorFrame(Axle.FRONT, 6, 1.0, 1.0))
+    decoded = codec.decode(can.Message(arbitration_id=0x101, is_extended_id=False, data=front.data))
+    assert not decoded.crc_ok
+
+
+def test_unprotected_frame_reports_crc_ok(codec: Codec) -> None:
+    decoded = codec.decode(can.Message(arbitration_id=0x7F0, is_extended_id=False, data=bytes(8)))
+    assert decoded.crc_ok and not decoded.protected
+
+
+def test_raw_value_outside_dbc_range_is_flagged(codec: Codec) -> None:
+    payload = with_p02_crc(struct.pack("<BBhh", 0, 1, 32767, 0), 16 + 1)  # 40.96 m/s^2 > 39.24
+    decoded = codec.decode(can.Message(arbitration_id=0x100, is_extended_id=False, data=payload))
+    assert decoded.crc_ok and not decoded.in_range
+    assert decoded.frame.body_accel == pytest.approx(40.95875)
+
+
+def test_unknown_mode_is_frame_value_error(codec: Codec) -> None:
+    payload = with_p02_crc(struct.pack("<BBHHH", 0, 1 | (9 << 4), 0, 0, 0), 80 + 1)
+    with pytest.raises(FrameValueError) as exc:
+        codec.decode(can.Message(arbitration_id=0x300, is_extended_id=False, data=payload))
+    assert exc.value.reason == "bad_value"
+
+
+KNOWN_IDS = sorted(EXPECTED_IDS.values())
+
+
+@settings(max_examples=500, deadline=None)
+@given(
+    frame_id=st.one_of(st.sampled_from(KNOWN_IDS), st.integers(0, 0x7FF), st.integers(0, 0x1FFFFFFF)),
+    extended=st.booleans(),
+    remote=st.booleans(),
+    data=st.binary(min_size=0, max_size=8),
+)
+def test_decode_never_raises_anything_but_frame_error(
+    shared_codec: Codec, frame_id: int, extended: bool, remote: bool, data: bytes
+) -> None:
+    msg = can.Message(
+        arbitration_id=frame_id,
+        is_extended_id=extended,
+        is_remote_frame=remote and not data,
+        data=data,
+    )
+    try:
+        decoded = shared_codec.decode(msg)
+    except FrameError as exc:
+        assert exc.reason in {"unknown_id", "bad_length", "bad_value", "malformed"}
+        return
+    assert isinstance(decoded, Decoded)
+    assert isinstance(decoded.crc_ok, bool)
+
+
+# --------------------------------------------------------------------------- E2E sender and receiver
+
+
+def test_sender_counts_and_wraps() -> None:
+    tx = E2ESender(EXPECTED_DATA_IDS["SENS_FRONT"])
+    assert [tx.next_counter() for _ in range(18)] == [*range(16), 0, 1]
+
+
+def test_sender_protect_writes_counter_and_crc() -> None:
+    ids = EXPECTED_DATA_IDS["ACT_CMD"]
+    tx = E2ESender(ids, start=15)
+    first = tx.protect(bytes([0, 0x70, 1, 2, 3, 4]))
+    second = tx.protect(bytes([0, 0x70, 1, 2, 3, 4]))
+    assert first == with_p02_crc(bytes([0, 0x7F, 1, 2, 3, 4]), ids[15])
+    assert second == with_p02_crc(bytes([0, 0x70, 1, 2, 3, 4]), ids[0])
+
+
+def test_sender_rejects_bad_data_id_list() -> None:
+    with pytest.raises(ValueError, match="16 byte values"):
+        E2ESender(range(15))
+
+
+def _run(rx: E2EReceiver, events) -> list[E2EStatus]:
+    return [rx.check(c, ok) for c, ok in events]
+
+
+def test_receiver_reaches_every_status() -> None:
+    S = E2EStatus
+    rx = E2EReceiver(max_delta_counter=1)
+    got = _run(
+        rx,
+        [
+            (None, True),  # nothing yet
+            (3, False),  # CRC wrong before the first good frame
+            (3, True),  # first frame
+            (4, True),
+            (4, True),  # same counter again
+            (6, True),  # one lost (5)
+            (9, True),  # two lost: beyond the tolerance right after a valid frame
+        ],
+    )
+    assert got == [S.NO_NEW_DATA, S.WRONG_CRC, S.INITIAL, S.OK, S.REPEATED, S.OK_SOME_LOST, S.WRONG_SEQUENCE]
+    assert rx.last_counter == 6
+
+
+def test_receiver_lost_data_and_growing_tolerance() -> None:
+    S = E2EStatus
+    rx = E2EReceiver(max_delta_counter=1)
+    assert _run(rx, [(0, True), (2, True)]) == [S.INITIAL, S.OK_SOME_LOST]
+    assert rx.lost_data == 1
+    # two polls without data widen the allowed gap from 2 to 4
+    assert _run(rx, [(None, True), (None, True), (6, True)]) == [S.NO_NEW_DATA, S.NO_NEW_DATA, S.OK_SOME_LOST]
+    assert rx.lost_data == 3
+
+
+def test_receiver_counter_wrap_is_ok() -> None:
+    rx = E2EReceiver()
+    statuses = _run(rx, [(c % 16, True) for c in range(10, 40)])
+    assert statuses[0] is E2EStatus.INITIAL
+    assert all(s is E2EStatus.OK for s in statuses[1:])
+    rx2 = E2EReceiver()
+    assert _run(rx2, [(15, True), (0, True)]) == [E2EStatus.INITIAL, E2EStatus.OK]
+    rx3 = E2EReceiver()
+    assert _run(rx3, [(14, True), (0, True)]) == [E2EStatus.INITIAL, E2EStatus.OK_SOME_LOST]
+
+
+def test_receiver_sync_after_wrong_sequence() -> None:
+    S = E2EStatus
+    rx = E2EReceiver(max_delta_counter=1, sync_counter_init=2)
+    got = _run(rx, [(0, True), (8, True), (9, True), (10, True), (11, True)])
+    assert got == [S.INITIAL, S.WRONG_SEQUENCE, S.SYNC, S.SYNC, S.OK]
+
+
+def test_receiver_sync_after_long_silence() -> None:
+    S = E2EStatus
+    rx = E2EReceiver(max_delta_counter=15, max_no_new_or_repeated_data=2, sync_counter_init=1)
+    got = _run(rx, [(0, True), (None, True), (None, True), (None, True), (1, True), (2, True)])
+    assert got == [S.INITIAL, S.NO_NEW_DATA, S.NO_NEW_DATA, S.NO_NEW_DATA, S.SYNC, S.OK]
+
+
+def test_receiver_without_sync_relocks_eventually() -> None:
+    rx = E2EReceiver()
+    rx.check(0, True)
+    statuses = _run(rx, [(c % 16, True) for c in range(8, 8 + 20)])
+    assert statuses[0] is E2EStatus.WRONG_SEQUENCE
+    assert statuses[-1] is E2EStatus.OK
+
+
+def test_receiver_reset() -> None:
+    rx = E2EReceiver()
+    rx.check(5, True)
+    rx.reset()
+    assert rx.last_counter is None
+    assert rx.check(9, True) is E2EStatus.INITIAL
+
+
+def test_status_usable() -> None:
+    assert {s for s in E2EStatus if s.usable} == {E2EStatus.OK, E2EStatus.OK_SOME_LOST, E2EStatus.INITIAL}
+
+
+@pytest.mark.parametrize("kwargs", [{"max_delta_counter": 0}, {"max_delta_counter": 16}, {"sync_counter_init": -1}])
+def test_receiver_rejects_bad_config(kwargs) -> None:
+    with pytest.raises(ValueError):
+        E2EReceiver(**kwargs)
+
+
+def test_codec_and_e2e_end_to_end(codec: Codec, contract: Contract) -> None:
+    tx = E2ESender(contract.data_id_list("SENS_REAR"), start=13)
+    rx = E2EReceiver()
+    statuses = []
+    for i in range(6):
+        decoded = codec.decode(codec.encode(SensorFrame(Axle.REAR, tx.next_counter(), 0.01 * i, -0.02 * i)))
+        statuses.append(rx.check(decoded.frame.counter, decoded.crc_ok))
+    assert statuses == [E2EStatus.INITIAL] + [E2EStatus.OK] * 5
