@@ -104,8 +104,15 @@ class ControlLaw:
         return f"{type(self).__name__}({args})"
 
 
+def _number(name: str, value: Any) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise LawError(f"{name} must be a number, got {value!r}") from None
+
+
 def _gain(name: str, value: float) -> float:
-    value = float(value)
+    value = _number(name, value)
     if not np.isfinite(value) or value < 0:
         raise LawError(f"gain {name} must be a finite number >= 0 N s/m, got {value!r}")
     return value
@@ -168,7 +175,7 @@ class Hybrid(ControlLaw):
         super().__init__(**options)
         self.c_sky = _gain("c_sky", c_sky)
         self.c_grd = _gain("c_grd", c_grd)
-        alpha = float(alpha)
+        alpha = _number("alpha", alpha)
         if not 0.0 <= alpha <= 1.0:
             raise LawError(f"alpha must be in [0, 1], got {alpha!r}")
         self.alpha = alpha

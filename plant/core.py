@@ -1,0 +1,119 @@
+"""The plant's numerical core: the half car stepped at the control rate (no I/O, no clock).
+
+One step ``k`` of the HIL loop, as the plant node drives it::
+
+    accel = core.sense()           # accelerometers at t_k, force of step k-1 acting
+    ...                            # frames out, command for step k in
+    core.advance(u_cmd)            # actuator (limit, lag), then x_{k+1} = Phi x_k + ...
+
+:meth:`advance` records every output needed for the metrics at ``t_k`` with the
+force of step ``k``, exactly as :func:`tools.offline.simulate` samples them, so
+the HIL run and its offline ideal-state twin are compared on equal terms.
+Records live in preallocated arrays (no allocation on the hot path).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dbc.errors import HilError
+
+from .actuator import Actuator, augment
+from .discrete import zoh
+from .metrics import vehicle_metrics
+from .model import LinearModel, build_model
+from .params import HalfCarParams
+from .sensors import Accelerometers, SensorConfig
+
+#: outputs recorded for the metrics and the estimator evaluation
+RECORDED = (
+    "body_accel", "pitch_accel",
+    "body_accel_front", "body_accel_rear", "wheel_accel_front", "wheel_accel_rear",
+    "tire_deflection_front", "tire_deflection_rear", "tire_load_front", "tire_load_rear",
+    "susp_deflection_front", "susp_deflection_rear",
+    "body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear",
+)
+SENSED = ("body_accel_front", "body_accel_rear", "wheel_accel_front", "wheel_accel_rear")
+TRUTH = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear",
+         "susp_deflection_front", "susp_deflection_rear", "tire_deflection_front", "tire_deflection_rear")
+
+
+class PlantDivergedError(HilError, RuntimeError):
+    """The simulated vehicle's state grew without bound (an unstable loop)."""
+
+
+class PlantCore:
+    """The half car, its actuators, its road and its accelerometers, one step at a time.
+
+    Parameters
+    ----------
+    params : the vehicle
+    zr : road displacement under each wheel, ``(2, n_steps + 1)`` (m)
+    dt : step (s), the control period from the DBC
+    actuator : force limit and lag
+    sensors : accelerometer noise and bias (seeded)
+    """
+
+    def __init__(self, params: HalfCarParams, zr: np.ndarray, dt: float,
+                 actuator: Actuator | None = None, sensors: SensorConfig | None = None) -> None:
+        self.params = params
+        self.model: LinearModel = build_model(params)
+        self.actuator = actuator or Actuator()
+        plant = augment(self.model, self.actuator)
+        self.plant = plant
+        self.dt = dt
+        Phi, Gamma = zoh(plant.A, np.hstack([plant.Bc, plant.Br]), dt)
+        self._Phi, self._Gu, self._Gr = Phi, Gamma[:, :2], Gamma[:, 2:]
+        self._W = np.diff(np.asarray(zr, dtype=float), axis=1) / dt
+        self.n_steps = self._W.shape[1]
+        self._C = np.vstack([plant.outputs[n].C for n in RECORDED])
+        self._Du = np.vstack([plant.outputs[n].Du for n in RECORDED])
+        self._Dr = np.vstack([plant.outputs[n].Dr for n in RECORDED])
+        idx = {n: i for i, n in enumerate(RECORDED)}
+        self._sense_rows = [idx[n] for n in SENSED]
+        self._truth_rows = [idx[n] for n in TRUTH]
+        self._Cs = self._C[self._sense_rows]
+        self._Dus = self._Du[self._sense_rows]
+        self._force_C, self._force_D = plant.force_C, plant.force_D
+        self.sensors = Accelerometers(sensors or SensorConfig(), dt)
+        self.x = np.zeros(plant.n_states)
+        self.k = 0
+        self._u_prev = np.zeros(2)
+        self.records = np.zeros((len(RECORDED), self.n_steps))
+        self.forces = np.zeros((2, self.n_steps))
+
+    @property
+    def done(self) -> bool:
+        return self.k >= self.n_steps
+
+    def true_accel(self) -> np.ndarray:
+        """True ``[body_f, body_r, wheel_f, wheel_r]`` at ``t_k`` with the previous step's command."""
+        return self._Cs @ self.x + self._Dus @ self._u_prev
+
+    def sense(self) -> np.ndarray:
+        """Accelerometer readings at ``t_k`` (m/s^2, before the wire's range and resolution)."""
+        return self.sensors.read(self.true_accel())
+
+    def truth(self) -> np.ndarray:
+        """True corner velocities, suspension and tyre deflections at ``t_k`` (layout ``TRUTH``)."""
+        return self._C[self._truth_rows] @ self.x
+
+    def advance(self, u_cmd: np.ndarray) -> None:
+        """Apply the command for step ``k`` (through the actuator) and step to ``k + 1``."""
+        k = self.k
+        u = self.actuator.clip(np.asarray(u_cmd, dtype=float))
+        w = self._W[:, k]
+        self.records[:, k] = self._C @ self.x + self._Du @ u + self._Dr @ w
+        self.forces[:, k] = self._force_C @ self.x + self._force_D @ u
+        self.x = self._Phi @ self.x + self._Gu @ u + self._Gr @ w
+        self._u_prev = u
+        self.k = k + 1
+        if not np.all(np.isfinite(self.x)):
+            raise PlantDivergedError(f"plant state became non-finite at step {k} (t = {k * self.dt:.3f} s)")
+
+    def outputs(self) -> dict[str, np.ndarray]:
+        """Recorded outputs of the steps done so far."""
+        return {n: self.records[i, :self.k] for i, n in enumerate(RECORDED)}
+
+    def metrics(self, settle: float = 0.0) -> dict[str, float]:
+        return vehicle_metrics(self.outputs(), self.model.corners, self.model.static_loads, self.dt, settle)

@@ -1,0 +1,64 @@
+"""Accelerometer models: white noise from the noise density, constant bias, seeded.
+
+A MEMS accelerometer sampled at ``fs`` with noise density ``nd`` (g/sqrt(Hz)) and
+an anti-alias bandwidth of ``fs/2`` has per-sample noise ``sigma = nd g sqrt(fs/2)``.
+Range (saturation) and quantisation are the wire's: the reading is encoded with
+the DBC scaling, which rounds to the signal's resolution and saturates at its
+limits (counted by the codec), as the sensor's own ADC would.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .params import GRAVITY, ParameterError
+
+#: order of the four accelerometers in every array of this module
+ACCEL_NAMES = ("body_front", "body_rear", "wheel_front", "wheel_rear")
+
+
+@dataclass(frozen=True, slots=True)
+class AccelSpec:
+    """One accelerometer: noise density (g/sqrt(Hz)) and bias (m/s^2)."""
+
+    noise_density: float
+    bias: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not self.noise_density >= 0:
+            raise ParameterError(f"noise density must be >= 0 g/sqrt(Hz), got {self.noise_density!r}")
+
+
+@dataclass(frozen=True, slots=True)
+class SensorConfig:
+    """The plant's four accelerometers (defaults: typical automotive MEMS parts)."""
+
+    body_density: float = 100e-6
+    wheel_density: float = 300e-6
+    body_bias: float = 0.0  # m/s^2, applied to both body sensors with opposite signs front/rear
+    wheel_bias: float = 0.0
+    seed: int = 1
+
+    def specs(self) -> tuple[AccelSpec, ...]:
+        return (
+            AccelSpec(self.body_density, self.body_bias),
+            AccelSpec(self.body_density, -self.body_bias),
+            AccelSpec(self.wheel_density, self.wheel_bias),
+            AccelSpec(self.wheel_density, -self.wheel_bias),
+        )
+
+
+class Accelerometers:
+    """Noisy readings of the four accelerations, one call per sample (pure, seeded)."""
+
+    def __init__(self, config: SensorConfig, dt: float) -> None:
+        specs = config.specs()
+        self.sigma = np.array([s.noise_density * GRAVITY * np.sqrt(0.5 / dt) for s in specs])
+        self.bias = np.array([s.bias for s in specs])
+        self._rng = np.random.default_rng(config.seed)
+
+    def read(self, true_accel: np.ndarray) -> np.ndarray:
+        """``true + bias + N(0, sigma^2)`` for ``[body_f, body_r, wheel_f, wheel_r]``."""
+        return true_accel + self.bias + self.sigma * self._rng.standard_normal(4)
