@@ -128,6 +128,7 @@ class Estimator:
             np.hstack([m.C_tire, np.zeros((2, N_BIAS))]),
         ])
         self._last_tire: np.ndarray | None = None
+        self.last_corner = CornerEstimate(np.zeros(2), np.zeros(2), np.zeros(2))
         self._u = np.zeros((2, 1))
         self._z = np.zeros((4, 1))
         self.nis: list[float] = []
@@ -168,7 +169,8 @@ class Estimator:
         tire = v[4:6]
         rate = np.zeros(2) if self._last_tire is None else (tire - self._last_tire) / self.dt
         self._last_tire = tire.copy()
-        return CornerEstimate(v[0:2], v[2:4], rate)
+        self.last_corner = CornerEstimate(v[0:2], v[2:4], rate)
+        return self.last_corner
 
     def consistency(self, alpha: float = 0.05) -> dict[str, float]:
         """Mean NIS against its two-sided chi-square bounds (``m`` = 4 per update)."""

@@ -1,0 +1,197 @@
+"""The ECU node: :class:`~ecu.core.EcuCore` on a CAN bus (``python -m ecu``, ``hil ecu``).
+
+Two modes:
+
+* ``lockstep``: event-driven; every complete front+rear sensor set is answered
+  with one command at once (the plant waits for it), so results do not depend on
+  machine speed;
+* ``realtime``: a periodic loop at the DBC cycle time of the sensor frames, on the
+  ECU's own monotonic clock, using whatever arrived since the previous cycle.
+
+The bus carries kernel filters for the ECU's frames only (``Contract.receive_ids``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc import Codec, Contract
+from runtime import BusConfig, MonotonicClock, Node, PeriodicLoop, StopFlag, TimingRecorder, open_bus
+from runtime.bus import add_bus_arguments
+
+from .core import EcuCore
+from .estimator import Estimator, SensorNoise
+from .laws import describe_law, make_law
+
+MODES = ("lockstep", "realtime")
+
+
+def parse_gains(items: list[str] | None) -> dict[str, float]:
+    """``['c_grd=5000', 'semi_active=1']`` -> ``{'c_grd': 5000.0, 'semi_active': 1.0}``."""
+    gains: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"gain must be NAME=VALUE, got {item!r}")
+        try:
+            gains[key] = float(value)
+        except ValueError:
+            raise ValueError(f"gain {key!r} must be a number, got {value!r}") from None
+    return gains
+
+
+@dataclass
+class EcuConfig:
+    law: str = "skyhook"
+    gains: dict[str, float] = field(default_factory=dict)
+    mode: str = "lockstep"
+    timeout_cycles: int = 3
+    recover_cycles: int = 3
+    body_density: float = 100e-6
+    wheel_density: float = 300e-6
+    road_psd: float = 4e-3
+    capacity: int = 1_200_000
+    dbc: str | None = None
+    result: str | None = None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_bus_arguments(p)
+    p.add_argument("--law", default="skyhook",
+                   help="control law name or import path package.module:Name (default skyhook)")
+    p.add_argument("--gain", action="append", metavar="NAME=VALUE", help="law parameter, repeatable (e.g. c_sky=2500)")
+    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
+    p.add_argument("--timeout-cycles", type=int, default=3, help="missing sensor cycles before passive fallback")
+    p.add_argument("--recover-cycles", type=int, default=3, help="good cycles before leaving the fallback")
+    p.add_argument("--body-noise", type=float, default=100e-6, help="assumed body accelerometer noise, g/sqrt(Hz)")
+    p.add_argument("--wheel-noise", type=float, default=300e-6, help="assumed wheel accelerometer noise, g/sqrt(Hz)")
+    p.add_argument("--road-psd", type=float, default=4e-3, help="assumed road velocity intensity, m^2/s")
+    p.add_argument("--dbc", default=None, help="DBC file (default: the packaged suspension.dbc)")
+    p.add_argument("--result", default=None, help="write the ECU's report and records here (.npz)")
+
+
+def config_from_args(args: argparse.Namespace) -> EcuConfig:
+    return EcuConfig(
+        law=args.law, gains=parse_gains(args.gain), mode=args.mode,
+        timeout_cycles=args.timeout_cycles, recover_cycles=args.recover_cycles,
+        body_density=args.body_noise, wheel_density=args.wheel_noise, road_psd=args.road_psd,
+        dbc=args.dbc, result=args.result,
+    )
+
+
+class EcuNode(Node):
+    """The ECU process: bus in, bus out, records in preallocated arrays."""
+
+    def __init__(self, config: EcuConfig, bus_config: BusConfig, bus: can.BusABC | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.bus_config = bus_config
+        self.contract = Contract.load(config.dbc)
+        self.codec = Codec(self.contract)
+        self.period_s = self.contract.cycle_time_s("SENS_FRONT")
+        self.status_every = max(1, round(self.contract.cycle_time_s("ECU_STATUS") / self.period_s))
+        law = make_law(config.law, **config.gains)
+        noise = SensorNoise(body_density=config.body_density, wheel_density=config.wheel_density)
+        self.core = EcuCore(self.codec, law, Estimator(dt=self.period_s, noise=noise, road_psd=config.road_psd),
+                            config.timeout_cycles, config.recover_cycles)
+        self._bus = bus
+        self._own_bus = bus is None
+        n = config.capacity
+        self.rec_time = np.zeros(n, dtype=np.int64)  # monotonic ns when the command was sent
+        self.rec_counter = np.zeros(n, dtype=np.int8)  # sensor counter used (-1: none)
+        self.rec_est = np.zeros((n, 4))  # body_vel f/r, wheel_vel f/r
+        self.rec_force = np.zeros((n, 2))
+        self.n = 0
+        self.compute = TimingRecorder("ecu_compute", n)
+        self.rx_to_tx = TimingRecorder("ecu_rx_to_tx", n)
+        self.lateness = TimingRecorder("ecu_lateness", n)
+        self.loop: PeriodicLoop | None = None
+
+    def _start(self) -> None:
+        if self._bus is None:
+            self._bus = open_bus(self.bus_config, filters=self.contract.receive_ids("ECU"))
+
+    def _shutdown(self) -> None:
+        if self._own_bus and self._bus is not None:
+            self._bus.shutdown()
+        if self.config.result:
+            self.write_result(self.config.result)
+
+    def _record(self, res: Any, t_tx: int) -> None:
+        i = self.n
+        if i < len(self.rec_time):
+            self.rec_time[i] = t_tx
+            self.rec_counter[i] = -1 if res.sensor_counter is None else res.sensor_counter
+            est = self.core.estimator.last_corner
+            self.rec_est[i, 0:2] = est.body_vel
+            self.rec_est[i, 2:4] = est.wheel_vel
+            self.rec_force[i, 0] = res.command.force_front
+            self.rec_force[i, 1] = res.command.force_rear
+            self.n = i + 1
+
+    def _run_cycle(self, bus: can.BusABC, t_rx: int) -> None:
+        t0 = time.monotonic_ns()
+        res = self.core.cycle()
+        msg = self.codec.encode(res.command)
+        t1 = time.monotonic_ns()
+        bus.send(msg)
+        t_tx = time.monotonic_ns()
+        self.compute.record(t1 - t0)
+        if res.updated:
+            self.rx_to_tx.record(t_tx - t_rx)
+        self._record(res, t_tx)
+        if self.core.cycles % self.status_every == 0:
+            bus.send(self.codec.encode(self.core.status_frame()))
+
+    def run(self, stop: StopFlag, ready: Any = None) -> None:
+        """Serve until ``stop`` is set."""
+        if not self.running:
+            self.start()
+        bus = self._bus
+        if ready is not None:
+            ready()
+        gc.freeze()
+        try:
+            if self.config.mode == "lockstep":
+                while not stop.is_set():
+                    msg = bus.recv(timeout=0.05)
+                    if msg is not None and self.core.on_frame(msg):
+                        self._run_cycle(bus, time.monotonic_ns())
+            else:
+                self.loop = loop = PeriodicLoop(int(round(self.period_s * 1e9)), MonotonicClock(),
+                                                lateness_recorder=self.lateness)
+                while not stop.is_set():
+                    loop.wait()
+                    t_rx = time.monotonic_ns()
+                    while (msg := bus.recv(timeout=0.0)) is not None:
+                        self.core.on_frame(msg)
+                        t_rx = time.monotonic_ns()
+                    self._run_cycle(bus, t_rx)
+                    loop.mark_done()
+                    self.core.overruns = loop.overruns + loop.missed
+        finally:
+            gc.unfreeze()
+
+    def report(self) -> dict[str, Any]:
+        rep = self.core.report()
+        rep.update(
+            law=describe_law(self.core.law), mode=self.config.mode,
+            timing={r.name: r.summary() for r in (self.compute, self.rx_to_tx, self.lateness) if r.count},
+            loop={"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,
+            saturated=dict(self.codec.saturated),
+        )
+        return rep
+
+    def write_result(self, path: str | Path) -> None:
+        n = self.n
+        np.savez(path, report=json.dumps(self.report()), time_ns=self.rec_time[:n],
+                 counter=self.rec_counter[:n], estimate=self.rec_est[:n], force=self.rec_force[:n])

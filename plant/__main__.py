@@ -1,0 +1,17 @@
+"""``python -m plant``: the plant node process."""
+
+import sys
+
+from runtime.bus import BusConfig
+from runtime.cli import node_main
+
+from .node import PlantNode, add_arguments, config_from_args
+
+
+def main(argv: list[str] | None = None) -> int:
+    return node_main("python -m plant", add_arguments,
+                     lambda a: PlantNode(config_from_args(a), BusConfig.from_args(a)), argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

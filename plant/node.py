@@ -1,0 +1,265 @@
+"""The plant node: :class:`~plant.core.PlantCore` on a CAN bus (``python -m plant``, ``hil plant``).
+
+Per step ``k`` it samples the accelerometers, sends ``SENS_FRONT`` and
+``SENS_REAR`` (alive counter ``k mod 16``), the truth and ride-height frames at
+their own DBC cycle times, and advances the vehicle with the actuator command:
+
+* ``lockstep``: it waits for the ``ACT_CMD`` that echoes this step's sensor
+  counter before advancing, so the run is the same on any machine at any speed;
+* ``realtime``: a periodic loop at the DBC cycle time; each step uses the
+  latest valid command received.
+
+No valid command for ``--command-timeout`` cycles: the actuator force goes to
+zero (passive), counted as ``command_timeouts``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc import Axle, Codec, CommandFrame, Contract, E2EReceiver, FrameError, HeightFrame, SensorFrame, TruthFrame
+from dbc.errors import HilError
+from runtime import BusConfig, MonotonicClock, Node, PeriodicLoop, StopFlag, TimingRecorder, open_bus
+from runtime.bus import add_bus_arguments
+
+from .actuator import Actuator
+from .core import TRUTH, PlantCore
+from .params import HALF_CARS
+from .road import make_road, wheel_delays
+from .sensors import SensorConfig
+
+MODES = ("lockstep", "realtime")
+G0 = 9.80665
+
+
+class LockstepTimeout(HilError, TimeoutError):
+    """In lock-step mode no command came back for a step within the time allowed."""
+
+
+@dataclass
+class PlantConfig:
+    variant: str = "iwm"
+    road: str = "paper"
+    speed: float = 20.0
+    seed: int = 0
+    duration: float = 30.0
+    mode: str = "lockstep"
+    force_limit: float | None = None
+    actuator_tau: float = 0.0
+    body_noise: float = 100e-6
+    wheel_noise: float = 300e-6
+    bias_mg: float = 0.0
+    sensor_seed: int = 1
+    height: bool = False
+    command_timeout: int = 3
+    lockstep_timeout: float = 5.0
+    dbc: str | None = None
+    result: str | None = None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_bus_arguments(p)
+    p.add_argument("--variant", choices=sorted(HALF_CARS), default="iwm", help="vehicle (default iwm)")
+    p.add_argument("--road", default="paper", help="road spec: paper, iso:C, bump, ... (default paper)")
+    p.add_argument("--speed", type=float, default=20.0, help="forward speed, m/s")
+    p.add_argument("--seed", type=int, default=0, help="road seed")
+    p.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default 30)")
+    p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
+    p.add_argument("--force-limit", type=float, default=None, help="actuator force limit, N")
+    p.add_argument("--actuator-tau", type=float, default=0.0, help="actuator lag time constant, s")
+    p.add_argument("--body-noise", type=float, default=100e-6, help="body accelerometer noise, g/sqrt(Hz)")
+    p.add_argument("--wheel-noise", type=float, default=300e-6, help="wheel accelerometer noise, g/sqrt(Hz)")
+    p.add_argument("--bias-mg", type=float, default=0.0, help="accelerometer bias, mg (+ front, - rear)")
+    p.add_argument("--sensor-seed", type=int, default=1, help="sensor noise seed")
+    p.add_argument("--height", action="store_true", help="also send the ride-height frame")
+    p.add_argument("--command-timeout", type=int, default=3, help="cycles without command before zero force")
+    p.add_argument("--lockstep-timeout", type=float, default=5.0, help="seconds to wait for a command in lockstep")
+    p.add_argument("--dbc", default=None, help="DBC file (default: the packaged suspension.dbc)")
+    p.add_argument("--result", default=None, help="write the plant's report and records here (.npz)")
+
+
+def config_from_args(args: argparse.Namespace) -> PlantConfig:
+    return PlantConfig(**{k: getattr(args, k) for k in PlantConfig.__dataclass_fields__})
+
+
+class PlantNode(Node):
+    """The plant process: the vehicle, its sensors and the frames."""
+
+    def __init__(self, config: PlantConfig, bus_config: BusConfig, bus: can.BusABC | None = None) -> None:
+        super().__init__()
+        self.config = config
+        self.bus_config = bus_config
+        self.contract = Contract.load(config.dbc)
+        self.codec = Codec(self.contract)
+        dt = self.contract.cycle_time_s("SENS_FRONT")
+        self.dt = dt
+        self.params = HALF_CARS[config.variant]
+        self.road = make_road(config.road, speed=config.speed, seed=config.seed)
+        n = int(round(config.duration / dt))
+        zr = self.road.profiles(dt, n, wheel_delays(self.params.wheelbase, self.road.speed))
+        bias = config.bias_mg * 1e-3 * G0
+        sensors = SensorConfig(config.body_noise, config.wheel_noise, bias, bias, config.sensor_seed)
+        self.core = PlantCore(self.params, zr, dt, Actuator(config.force_limit, config.actuator_tau), sensors)
+        self.truth_every = max(1, round(self.contract.cycle_time_s("PLANT_TRUTH_F") / dt))
+        self.height_every = max(1, round(self.contract.cycle_time_s("SENS_HEIGHT") / dt))
+        self._rx = E2EReceiver(sync_counter_init=1)
+        self._bus = bus
+        self._own_bus = bus is None
+        self.send_time = np.zeros(n, dtype=np.int64)
+        self.latency = TimingRecorder("plant_sensor_to_command", max(n, 1))
+        self.lateness = TimingRecorder("plant_lateness", max(n, 1))
+        self.command_timeouts = 0
+        self.commands = 0
+        self.rejected: dict[str, int] = {}
+        self._u = np.zeros(2)
+        self._since_command = 0
+        self.loop: PeriodicLoop | None = None
+
+    def _start(self) -> None:
+        if self._bus is None:
+            self._bus = open_bus(self.bus_config, filters=self.contract.receive_ids("PLANT"))
+
+    def _shutdown(self) -> None:
+        if self._own_bus and self._bus is not None:
+            self._bus.shutdown()
+        if self.config.result:
+            self.write_result(self.config.result)
+
+    # ------------------------------------------------------------------ frames
+    def _send_step(self, bus: can.BusABC, k: int) -> None:
+        core, enc = self.core, self.codec.encode
+        counter = k & 0xF
+        accel = core.sense()
+        front = enc(SensorFrame(Axle.FRONT, counter, float(accel[0]), float(accel[2])))
+        rear = enc(SensorFrame(Axle.REAR, counter, float(accel[1]), float(accel[3])))
+        bus.send(front)
+        bus.send(rear)
+        self.send_time[k] = time.monotonic_ns()
+        if k % self.truth_every == 0:
+            t = core.truth()
+            idx = {name: i for i, name in enumerate(TRUTH)}
+            for axle, c in ((Axle.FRONT, "front"), (Axle.REAR, "rear")):
+                bus.send(enc(TruthFrame(axle, float(t[idx[f"body_vel_{c}"]]), float(t[idx[f"wheel_vel_{c}"]]),
+                                        float(t[idx[f"susp_deflection_{c}"]]), float(t[idx[f"tire_deflection_{c}"]]))))
+        if self.config.height and k % self.height_every == 0:
+            t = core.truth()
+            bus.send(enc(HeightFrame((k // self.height_every) & 0xF, float(t[4]), float(t[5]))))
+
+    def _command(self, msg: can.Message) -> CommandFrame | None:
+        try:
+            decoded = self.codec.decode(msg)
+        except FrameError as exc:
+            key = exc.reason or "malformed"
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+            return None
+        frame = decoded.frame
+        if not isinstance(frame, CommandFrame):
+            return None  # ECU status: not used by the plant's physics
+        status = self._rx.check(frame.counter, decoded.crc_ok)
+        if not status.usable:
+            key = status.name.lower()
+            self.rejected[key] = self.rejected.get(key, 0) + 1
+            return None
+        return frame
+
+    def _apply(self, cmd: CommandFrame | None, k: int, t_rx: int) -> None:
+        if cmd is not None:
+            self.commands += 1
+            self._since_command = 0
+            self._u = np.array([cmd.force_front, cmd.force_rear])
+            # latency: the step whose counter the command echoes (the latest such step)
+            j = k - ((k - cmd.sensor_counter) & 0xF)
+            if 0 <= j <= k:
+                self.latency.record(t_rx - self.send_time[j])
+        else:
+            self._since_command += 1
+            if self._since_command >= self.config.command_timeout:
+                if self._since_command == self.config.command_timeout:
+                    self.command_timeouts += 1
+                self._u = np.zeros(2)
+
+    # ------------------------------------------------------------------ loops
+    def run(self, stop: StopFlag, ready: Any = None) -> None:
+        if not self.running:
+            self.start()
+        bus = self._bus
+        if ready is not None:
+            ready()
+        gc.freeze()
+        try:
+            if self.config.mode == "lockstep":
+                self._run_lockstep(bus, stop)
+            else:
+                self._run_realtime(bus, stop)
+        finally:
+            gc.unfreeze()
+
+    def _run_lockstep(self, bus: can.BusABC, stop: StopFlag) -> None:
+        core = self.core
+        while not core.done and not stop.is_set():
+            k = core.k
+            self._send_step(bus, k)
+            deadline = time.monotonic() + self.config.lockstep_timeout
+            cmd = None
+            while cmd is None:
+                msg = bus.recv(timeout=0.05)
+                if msg is not None:
+                    cmd = self._command(msg)
+                    if cmd is not None and cmd.sensor_counter != (k & 0xF):
+                        cmd = None  # an answer to an earlier step
+                elif stop.is_set():
+                    return
+                elif time.monotonic() > deadline:
+                    raise LockstepTimeout(f"lockstep: no command for step {k} within "
+                                          f"{self.config.lockstep_timeout:g} s; is the ECU running on the same bus?")
+            self._apply(cmd, k, time.monotonic_ns())
+            core.advance(self._u)
+
+    def _run_realtime(self, bus: can.BusABC, stop: StopFlag) -> None:
+        core = self.core
+        self.loop = loop = PeriodicLoop(int(round(self.dt * 1e9)), MonotonicClock(), lateness_recorder=self.lateness)
+        while not core.done and not stop.is_set():
+            tick = loop.wait()
+            k = core.k
+            self._send_step(bus, k)
+            latest = None
+            t_rx = 0
+            while (msg := bus.recv(timeout=0.0)) is not None:
+                cmd = self._command(msg)
+                if cmd is not None:
+                    latest, t_rx = cmd, time.monotonic_ns()
+            self._apply(latest, k, t_rx)
+            # the missed periods are steps too: the vehicle keeps moving
+            for _ in range(1 + tick.skipped):
+                if core.done:
+                    break
+                core.advance(self._u)
+            loop.mark_done()
+
+    # ------------------------------------------------------------------ results
+    def report(self) -> dict[str, Any]:
+        return {
+            "steps": self.core.k, "dt": self.dt, "mode": self.config.mode,
+            "vehicle": self.config.variant, "road": self.road.label, "road_spec": self.config.road,
+            "seed": self.config.seed, "commands": self.commands, "command_timeouts": self.command_timeouts,
+            "rejected": self.rejected, "saturated": dict(self.codec.saturated),
+            "metrics": self.core.metrics(),
+            "timing": {r.name: r.summary() for r in (self.latency, self.lateness) if r.count},
+            "loop": {"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,
+        }
+
+    def write_result(self, path: str | Path) -> None:
+        k = self.core.k
+        out = self.core.outputs()
+        np.savez(path, report=json.dumps(self.report()), send_time_ns=self.send_time[:k],
+                 truth=np.vstack([out[n] for n in ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear")]),
+                 **{f"out_{name}": v for name, v in out.items()}, force=self.core.forces[:, :k])

@@ -1,0 +1,303 @@
+"""``hil run``: the plant and the ECU over CAN, recorded, stopped, reported.
+
+By default both nodes run as separate processes on socketcan ``vcan0``.  With no
+bus flag and no usable ``vcan0`` on this host, it says so in one line and runs
+both nodes in this process over python-can's ``virtual`` interface instead
+(results real, timings not representative).  A bus named explicitly that is not
+there is an error, never a silent fallback.
+
+The report: vehicle metrics over CAN beside the same scenario simulated offline
+with ideal state feedback; the estimator's error against the plant's truth and
+its consistency (NIS); timing (loop lateness, overruns, sensor-to-actuator
+latency); frames rejected and saturated.  ``--json`` prints it for machines.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc.errors import HilError
+from ecu import node as ecu_node
+from plant import node as plant_node
+from runtime import BusConfig, StopFlag, open_bus, socketcan_available
+from runtime.bus import add_bus_arguments
+from runtime.timing import format_summary
+
+#: seconds of estimator convergence left out of the estimator error
+ESTIMATOR_SETTLE_S = 10.0
+
+
+class RunError(HilError, RuntimeError):
+    """A node process failed or the run could not complete."""
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the plant and the ECU over CAN and report",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(p)
+    p.add_argument("--mode", choices=plant_node.MODES, default="lockstep", help="lockstep (default) or realtime")
+    p.add_argument("--law", default="skyhook", help="control law name or package.module:Name (default skyhook)")
+    p.add_argument("--gain", action="append", metavar="NAME=VALUE", help="law parameter, repeatable")
+    p.add_argument("--variant", default="iwm", help="vehicle: iwm (default) or normal")
+    p.add_argument("--road", default="paper", help="road spec (default paper)")
+    p.add_argument("--speed", type=float, default=20.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--duration", type=float, default=30.0, help="simulated seconds (default 30)")
+    p.add_argument("--bias-mg", type=float, default=0.0, help="accelerometer bias, mg")
+    p.add_argument("--force-limit", type=float, default=None, help="actuator force limit, N")
+    p.add_argument("--actuator-tau", type=float, default=0.0, help="actuator lag, s")
+    p.add_argument("--in-process", action="store_true", help="both nodes in this process (threads)")
+    p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for the log and results")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.set_defaults(func=main)
+
+
+def node_argv(args: argparse.Namespace, bus: BusConfig, out: Path) -> tuple[list[str], list[str]]:
+    """The command lines of the two nodes for this scenario (also parsed in-process)."""
+    common = ["-i", bus.interface, "-c", bus.channel, "--mode", args.mode]
+    if bus.bitrate:
+        common += ["-b", str(bus.bitrate)]
+    plant = common + ["--variant", args.variant, "--road", args.road, "--speed", str(args.speed),
+                      "--seed", str(args.seed), "--duration", str(args.duration), "--bias-mg", str(args.bias_mg),
+                      "--actuator-tau", str(args.actuator_tau), "--result", str(out / "plant.npz")]
+    if args.force_limit is not None:
+        plant += ["--force-limit", str(args.force_limit)]
+    ecu = common + ["--law", args.law, "--result", str(out / "ecu.npz")]
+    for g in args.gain or []:
+        ecu += ["--gain", g]
+    return plant, ecu
+
+
+def _parse(module: Any, argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser()
+    module.add_arguments(p)
+    return p.parse_args(argv)
+
+
+class Recorder:
+    """Records every frame on the bus to a candump ``.log`` through python-can's writer."""
+
+    def __init__(self, bus_config: BusConfig, path: Path) -> None:
+        self.bus = open_bus(bus_config)
+        self.writer = can.Logger(str(path))
+        self.notifier = can.Notifier(self.bus, [self.writer], timeout=0.05)
+
+    def close(self) -> None:
+        self.notifier.stop()
+        self.writer.stop()
+        self.bus.shutdown()
+
+
+def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
+    """The bus to run on, and whether it is the in-process fallback."""
+    cfg = BusConfig.from_args(args)
+    if args.in_process:
+        if cfg.explicit and cfg.interface != "virtual":
+            raise RunError("--in-process runs over the 'virtual' interface; drop -i/-c or use -i virtual")
+        return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}"), True
+    if cfg.interface == "socketcan":
+        ok, why = socketcan_available(cfg.channel)
+        if not ok:
+            if cfg.explicit:
+                raise RunError(why)
+            print(f"note: {why}; running both nodes in this process over python-can's 'virtual' interface "
+                  f"(create vcan0 with: sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0)",
+                  file=sys.stderr)
+            return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}"), True
+    if cfg.interface == "virtual":
+        return cfg, True  # a virtual bus only exists inside one process
+    return cfg, False
+
+
+def run_in_process(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, log: Path) -> None:
+    pcfg = plant_node.config_from_args(_parse(plant_node, plant_argv))
+    ecfg = ecu_node.config_from_args(_parse(ecu_node, ecu_argv))
+    recorder = Recorder(bus, log)
+    stop_ecu = StopFlag()
+    errors: list[BaseException] = []
+    ecu = ecu_node.EcuNode(ecfg, bus)
+    ready = threading.Event()
+
+    def serve() -> None:
+        try:
+            with ecu:
+                ecu.run(stop_ecu, ready=ready.set)
+        except BaseException as exc:  # re-raised on the caller below
+            errors.append(exc)
+            ready.set()
+
+    thread = threading.Thread(target=serve, name="ecu", daemon=True)
+    try:
+        thread.start()
+        ready.wait(10.0)
+        if errors:
+            raise errors[0]
+        with plant_node.PlantNode(pcfg, bus) as plant:
+            plant.run(StopFlag())
+    finally:
+        stop_ecu.set()
+        thread.join(10.0)
+        recorder.close()
+    if errors:
+        raise errors[0]
+
+
+def run_processes(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, log: Path, timeout: float) -> None:
+    recorder = Recorder(bus, log)
+    env = dict(os.environ)
+    ecu = subprocess.Popen([sys.executable, "-m", "ecu", *ecu_argv, "--ready-file", str(log.with_suffix(".ready"))],
+                           env=env)
+    try:
+        ready = log.with_suffix(".ready")
+        t0 = time.monotonic()
+        while not ready.exists():
+            if ecu.poll() is not None:
+                raise RunError(f"ECU process exited with status {ecu.returncode} before it was ready")
+            if time.monotonic() - t0 > 60:
+                raise RunError("ECU process not ready after 60 s")
+            time.sleep(0.05)
+        plant = subprocess.run([sys.executable, "-m", "plant", *plant_argv], env=env, timeout=timeout)
+        if plant.returncode != 0:
+            raise RunError(f"plant process exited with status {plant.returncode}")
+    finally:
+        if ecu.poll() is None:
+            ecu.terminate()
+        try:
+            ecu.wait(30)
+        except subprocess.TimeoutExpired:
+            ecu.kill()
+        recorder.close()
+        log.with_suffix(".ready").unlink(missing_ok=True)
+    if ecu.returncode not in (0, -15):
+        raise RunError(f"ECU process exited with status {ecu.returncode}")
+
+
+def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_SETTLE_S) -> dict[str, Any]:
+    """RMS estimate error relative to the true RMS, matched step by step.
+
+    Each ECU cycle used the sensor set of one plant step: the latest step sent
+    before the command whose counter matches (both nodes stamp with the same
+    monotonic clock).
+    """
+    truth = plant["truth"]  # (4, steps)
+    send = plant["send_time_ns"]
+    t_cmd, counter, est = ecu["time_ns"], ecu["counter"], ecu["estimate"]
+    used = counter >= 0
+    t_cmd, counter, est = t_cmd[used], counter[used].astype(int), est[used]
+    j = np.searchsorted(send, t_cmd, side="right") - 1
+    j = j - ((j - counter) & 0xF)
+    ok = j >= int(round(settle / dt))
+    names = ["body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear"]
+    if not np.any(ok):
+        return {"matched": 0, "settle_s": settle}
+    e = est[ok].T - truth[:, j[ok]]
+    out: dict[str, Any] = {"matched": int(ok.sum()), "settle_s": settle}
+    for i, n in enumerate(names):
+        true_rms = float(np.sqrt(np.mean(truth[i, j[ok]] ** 2)))
+        err_rms = float(np.sqrt(np.mean(e[i] ** 2)))
+        out[n] = {"error_rms": err_rms, "true_rms": true_rms, "relative": err_rms / true_rms if true_rms else None}
+    return out
+
+
+def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process: bool) -> dict[str, Any]:
+    from ecu.laws import make_law
+    from plant.params import HALF_CARS
+    from plant.road import make_road
+
+    from .offline import run_offline
+
+    plant = np.load(out / "plant.npz")
+    ecu = np.load(out / "ecu.npz")
+    prep, erep = json.loads(str(plant["report"])), json.loads(str(ecu["report"]))
+    dt = prep["dt"]
+    law = make_law(args.law, **ecu_node.parse_gains(args.gain))
+    from plant.actuator import Actuator
+
+    road = make_road(args.road, speed=args.speed, seed=args.seed)
+    off = run_offline(HALF_CARS[args.variant], law, road, prep["steps"] * dt, dt,
+                      Actuator(args.force_limit, args.actuator_tau))
+    can_m = prep["metrics"]
+    compare = {}
+    for key, value in can_m.items():
+        ref = off.metrics.get(key) if off.metrics else None
+        compare[key] = {"can": value, "offline": ref,
+                        "relative_difference": (value / ref - 1) if ref else None}
+    timing = {**prep["timing"], **erep["timing"]}
+    return {
+        "scenario": {"mode": args.mode, "law": erep["law"], "vehicle": args.variant, "road": prep["road"],
+                     "road_spec": args.road, "seed": args.seed, "duration_s": prep["steps"] * dt, "dt": dt,
+                     "bias_mg": args.bias_mg},
+        "transport": {"interface": bus.interface, "channel": bus.channel, "in_process": in_process,
+                      "timings_representative": not in_process},
+        "offline_stable": off.stable,
+        "metrics": compare,
+        "estimator": {"error": estimator_error(plant, ecu, dt), "consistency": erep["estimator_consistency"]},
+        "timing": timing,
+        "plant": {k: prep[k] for k in ("steps", "commands", "command_timeouts", "rejected", "saturated", "loop")},
+        "ecu": {k: erep[k] for k in ("cycles", "updates", "mode", "fallbacks", "accepted", "rejected",
+                                     "overruns", "saturated", "loop")},
+        "log": str(out / "run.log"),
+    }
+
+
+def format_report(rep: dict[str, Any]) -> str:
+    s, t = rep["scenario"], rep["transport"]
+    lines = [f"hil run: {s['vehicle']} half car, law {s['law']}, {s['road']}, {s['duration_s']:g} s, mode {s['mode']}",
+             f"  bus {t['interface']}:{t['channel']}" + (" (in-process: results real, timings NOT representative)"
+                                                         if t["in_process"] else " (separate processes)")]
+    lines.append(f"  {'metric':34s} {'over CAN':>12s} {'offline ideal':>14s} {'diff':>8s}")
+    for key, v in rep["metrics"].items():
+        diff = f"{100 * v['relative_difference']:+.2f}%" if v["relative_difference"] is not None else "-"
+        ref = f"{v['offline']:14.6g}" if v["offline"] is not None else f"{'unstable':>14s}"
+        lines.append(f"  {key:34s} {v['can']:12.6g} {ref} {diff:>8s}")
+    err = rep["estimator"]["error"]
+    lines.append(f"  estimator error (after {err['settle_s']:g} s, {err['matched']} cycles):")
+    for n in ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear"):
+        if n in err and err[n]["relative"] is not None:
+            lines.append(f"    {n:18s} rms error {err[n]['error_rms']:.5f} m/s = {100 * err[n]['relative']:.1f}% of true rms")
+    c = rep["estimator"]["consistency"]
+    if c.get("updates"):
+        lines.append(f"  NIS mean {c['nis_mean']:.3f} (95% bounds {c['nis_mean_bounds'][0]:.3f}..{c['nis_mean_bounds'][1]:.3f}, "
+                     f"{'consistent' if c['nis_mean_consistent'] else 'NOT consistent'}); "
+                     f"{100 * c['fraction_inside_single_bounds']:.1f}% of single NIS inside their bounds")
+    lines.append("  timing:")
+    for summary in rep["timing"].values():
+        lines.append("    " + format_summary(summary))
+    e, p = rep["ecu"], rep["plant"]
+    lines.append(f"  ECU: {e['cycles']} cycles, {e['updates']} updates, {e['fallbacks']} fallbacks, mode {e['mode']}, "
+                 f"rejected {e['rejected'] or 0}")
+    lines.append(f"  plant: {p['steps']} steps, {p['commands']} commands, {p['command_timeouts']} command timeouts, "
+                 f"saturated {p['saturated'] or 0}")
+    lines.append(f"  log: {rep['log']}")
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    bus, in_process = choose_bus(args)
+    out: Path = args.out
+    out.mkdir(parents=True, exist_ok=True)
+    for f in ("plant.npz", "ecu.npz"):
+        (out / f).unlink(missing_ok=True)
+    plant_argv, ecu_argv = node_argv(args, bus, out)
+    log = out / "run.log"
+    if in_process:
+        run_in_process(plant_argv, ecu_argv, bus, log)
+    else:
+        run_processes(plant_argv, ecu_argv, bus, log, timeout=max(120.0, 50 * args.duration))
+    rep = build_report(args, out, bus, in_process)
+    (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    print(json.dumps(rep, indent=2) if args.json else format_report(rep))
+    return 0
