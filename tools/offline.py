@@ -190,12 +190,16 @@ def _modal_states(A: np.ndarray, B: np.ndarray, W: np.ndarray) -> np.ndarray | N
     lam, V = np.linalg.eig(A)
     if np.linalg.cond(V) > MODAL_CONDITION_LIMIT:
         return None
-    drive = np.linalg.solve(V, B) @ W  # modal inputs, (n, N)
+    # A is real: complex modes come in conjugate pairs (LAPACK returns conjugate
+    # eigenvectors), so one of each pair is solved and counted twice.
+    keep = lam.imag >= -1e-12 * np.maximum(np.abs(lam), 1.0)
+    weight = np.where(np.abs(lam.imag) > 1e-12 * np.maximum(np.abs(lam), 1.0), 2.0, 1.0)[keep]
+    drive = np.linalg.solve(V, B)[keep] @ W  # modal inputs, (n_kept, N)
     Z = np.zeros(drive.shape, dtype=complex)
-    for i, li in enumerate(lam):
+    for i, li in enumerate(lam[keep]):
         # z_{k+1} = lam z_k + d_k  ->  y[k] = d[k] + lam y[k-1] gives y[k] = z_{k+1}
         Z[i, 1:] = lfilter([1.0], [1.0, -li], drive[i, :-1])
-    return (V @ Z).real
+    return np.ascontiguousarray(((V[:, keep] * weight) @ Z).real)
 
 
 def _stepped(loop: ClosedLoop, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
