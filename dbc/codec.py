@@ -27,9 +27,8 @@ from typing import Any
 
 import can
 import cantools
-from cantools.autosar import compute_profile2_crc
 
-from .e2e import COUNTER_MODULO
+from .e2e import COUNTER_MODULO, crc8h2f_with_id
 from .errors import DbcError, FrameError, FrameValueError, LengthError, UnknownFrameError
 from .frames import (
     Axle,
@@ -505,7 +504,7 @@ class Codec:
         data = b.msg.encode(values, scaling=True, padding=False, strict=False)
         if b.ids is not None:
             data = bytearray(data)
-            data[0] = compute_profile2_crc(data, b.ids[data[1] & 0x0F])
+            data[0] = crc8h2f_with_id(data, b.ids[data[1] & 0x0F])
         return can.Message(arbitration_id=b.frame_id, is_extended_id=False, dlc=b.dlc, data=data, check=False)
 
     def decode(self, msg: can.Message) -> Decoded:
@@ -535,11 +534,11 @@ class Codec:
         if len(data) != b.dlc or msg.dlc != b.dlc:
             raise LengthError(f"{b.name} (0x{frame_id:03X}) expects DLC {b.dlc}; got DLC {msg.dlc} with {len(data)} bytes")
         try:
-            values = b.msg.decode(data, decode_choices=False, scaling=True)
+            values = b.msg.decode_simple(data, decode_choices=False, scaling=True)
         except Exception as exc:  # cantools raises DecodeError, ValueError, ...
             raise FrameError(f"cannot decode {b.name}: {_one_line(exc)}", "malformed") from exc
         ids = b.ids
-        crc_ok = ids is None or data[0] == compute_profile2_crc(data, ids[data[1] & 0x0F])
+        crc_ok = ids is None or data[0] == crc8h2f_with_id(data, ids[data[1] & 0x0F])
         in_range = True
         for sig, lo, hi in b.limits:
             v = values[sig]

@@ -7,7 +7,7 @@ Layout (fixed by the profile and checked against the DBC by the codec)::
 
 CRC8H2F is polynomial 0x2F, initial value 0xFF, final XOR 0xFF, not reflected
 (AUTOSAR CRC library check value: ``CRC8H2F(b"123456789") == 0xDF``). The CRC
-itself is computed with :func:`cantools.autosar.compute_profile2_crc`.
+itself is table-driven (:func:`crc8h2f_with_id`), tested equal to cantools' helper.
 
 The receiver is the ``E2E_P02Check`` state machine of the AUTOSAR E2E library;
 it is pure (no clock, no I/O): call :meth:`E2EReceiver.check` once per receive
@@ -26,7 +26,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Iterable, Sequence
 
-from cantools.autosar import compute_profile2_crc
+
 
 from .errors import FrameValueError
 
@@ -53,6 +53,34 @@ def _data_ids(data_id_list: Iterable[int]) -> tuple[int, ...]:
     return ids
 
 
+def _crc8h2f_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_CRC8H2F = _crc8h2f_table()
+
+
+def crc8h2f_with_id(payload: bytes | bytearray, data_id: int) -> int:
+    """CRC8H2F (poly 0x2F, init/xorout 0xFF) of ``payload[1:] + bytes([data_id])``.
+
+    The same value as cantools' ``compute_profile2_crc(payload, data_id)`` (tested
+    against it and against the AUTOSAR check values), table-driven because it runs
+    on every frame of the 1 kHz loop: about a microsecond instead of tens.
+    """
+    table = _CRC8H2F
+    crc = 0xFF
+    for b in memoryview(payload)[1:]:
+        crc = table[crc ^ b]
+    crc = table[crc ^ data_id]
+    return crc ^ 0xFF
+
+
 def profile2_crc(payload: bytes | bytearray, data_id_list: Sequence[int]) -> int:
     """CRC byte of a Profile 2 frame: CRC8H2F(payload[1:] + DataIDList[payload[1] & 0x0F]).
 
@@ -63,7 +91,7 @@ def profile2_crc(payload: bytes | bytearray, data_id_list: Sequence[int]) -> int
     data_id_list
         The 16 DataIDs of the message (``E2EDataIDList`` in the DBC).
     """
-    return compute_profile2_crc(bytes(payload), data_id_list[payload[1] & 0x0F])
+    return crc8h2f_with_id(payload, data_id_list[payload[1] & 0x0F])
 
 
 def protect(payload: bytes | bytearray, data_id_list: Sequence[int]) -> bytes:

@@ -75,9 +75,10 @@ class EcuCore:
         self.timeout_cycles = timeout_cycles
         self.recover_cycles = recover_cycles
         self.use_height = use_height
-        self._rx = {Axle.FRONT: E2EReceiver(sync_counter_init=1), Axle.REAR: E2EReceiver(sync_counter_init=1)}
+        # per axle, indexed 0 = front, 1 = rear (lists: enum-keyed dicts cost on the hot path)
+        self._rx = [E2EReceiver(sync_counter_init=1), E2EReceiver(sync_counter_init=1)]
         self._rx_height = E2EReceiver(sync_counter_init=1)
-        self._latest: dict[Axle, SensorFrame | None] = {Axle.FRONT: None, Axle.REAR: None}
+        self._latest: list[SensorFrame | None] = [None, None]
         self._height: HeightFrame | None = None
         self.accepted: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
@@ -107,11 +108,12 @@ class EcuCore:
             return False
         frame = decoded.frame
         if isinstance(frame, SensorFrame):
-            status = self._rx[frame.axle].check(frame.counter, decoded.crc_ok)
+            i = 0 if frame.axle is Axle.FRONT else 1
+            status = self._rx[i].check(frame.counter, decoded.crc_ok)
             if not self._accept(status, decoded.in_range, "sensor"):
                 return False
-            self._latest[frame.axle] = frame
-            other = self._latest[Axle.REAR if frame.axle is Axle.FRONT else Axle.FRONT]
+            self._latest[i] = frame
+            other = self._latest[1 - i]
             return other is not None and other.counter == frame.counter
         if isinstance(frame, HeightFrame):
             status = self._rx_height.check(frame.counter, decoded.crc_ok)
@@ -136,10 +138,10 @@ class EcuCore:
 
     # ------------------------------------------------------------------ cycle
     def _take_sensor_set(self) -> tuple[np.ndarray, int] | None:
-        front, rear = self._latest[Axle.FRONT], self._latest[Axle.REAR]
+        front, rear = self._latest
         if front is None or rear is None or front.counter != rear.counter:
             return None
-        self._latest[Axle.FRONT] = self._latest[Axle.REAR] = None
+        self._latest[0] = self._latest[1] = None
         accel = np.array([front.body_accel, rear.body_accel, front.wheel_accel, rear.wheel_accel])
         return accel, front.counter
 

@@ -1,21 +1,33 @@
 """State estimation from the accelerometers: a filterpy Kalman filter on the nominal model.
 
-State ``x = [s_f, s_r, t_f, t_r, z', theta', zu_f', zu_r', b_bf, b_br, b_wf, b_wr]``:
-the half car's relative deflections and absolute velocities (observable through
-the tyre springs, see ``tests/test_estimator.py`` for the rank test) and one
-constant bias per accelerometer (random walk), so a 5-50 mg bias is estimated
-instead of integrating into a velocity offset.
+State ``x = [s_f, s_r, t_f, t_r, z', theta', zu_f', zu_r', b_bf, b_br, b_wf, b_wr, r_f, r_r]``
+(layout :class:`~ecu.nominal.EstState`): the half car's relative deflections and
+absolute velocities (observable through the tyre springs, see
+``tests/test_estimator.py`` for the rank test), one bias per accelerometer
+(random walk), so a 5-50 mg bias is estimated instead of integrating into a
+velocity offset, and the road height under each wheel.
+
+The road is the unknown input.  It is modelled as first-order Gauss-Markov
+displacement ``r' = -r/tau + w`` with stationary std ``road_std`` (so the road
+velocity ``zr' = -r/tau + w`` has no power at DC, like a real, bounded road).
+The defaults (10 mm, 25 ms) match the paper's held random road (10 mm held
+50 ms); an ISO 8608 road is closer to ``tau ~ 0.5 s`` (its velocity is white
+above ``n_min v``).  A white road velocity (random-walk road) was tried first
+and overstates the road at the body modes, which costs a factor 3 in body
+velocity accuracy.
 
 Discrete model at the control step ``dt`` (exact ZOH, Van Loan for ``Q``)::
 
-    x_{k+1} = F x_k + B u_k + w_k,       Q = E[w w']  (road velocity + model error)
+    x_{k+1} = F x_k + B u_k + w_k,       Q = E[w w']  (road + model error + bias walk)
     z_k     = H x_k + D u_{k-1} + v_k,    R = E[v v']  (sensor noise + quantisation)
 
 The accelerometers sampled at ``t_k`` see the force held over the previous step,
-``u_{k-1}``; the filter removes that known feed-through before its update.  The
-road velocity under each wheel is the unknown input: it is white for an ISO 8608
-road (``G_v = 4 pi^2 Gd(n0) n0^2 v``), so it enters ``Q`` as white noise of
-two-sided intensity ``road_psd`` (m^2/s).
+``u_{k-1}``; the filter removes that known feed-through before its update.
+
+Steady state: the filter starts with the full (time-varying) recursion of
+filterpy's ``KalmanFilter``; once its gain is within ``steady_tol`` of the
+Riccati (DARE) limit gain it switches to filterpy's ``update_steadystate`` /
+``predict_steadystate`` with that gain, which is what keeps the ECU cycle short.
 
 Consistency: each update's normalised innovation squared ``y' S^-1 y`` is kept;
 for a consistent filter its mean over ``N`` updates lies inside the chi-square
@@ -28,11 +40,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from filterpy.kalman import KalmanFilter
-from scipy.linalg import expm
+from scipy.linalg import expm, solve_discrete_are
 from scipy.stats import chi2
 
 from .laws import CornerEstimate
-from .nominal import N_BIAS, N_VEHICLE, Calibration, EstState, nominal_model
+from .nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState, nominal_model
 
 G0 = 9.80665
 
@@ -82,22 +94,32 @@ class Estimator:
         cal: Calibration | None = None,
         dt: float = 1e-3,
         noise: SensorNoise | None = None,
-        road_psd: float = 4e-3,
+        road_std: float = 0.01,
+        road_tau: float = 0.025,
         accel_model_psd: float = 1e-6,
+        steady_tol: float | None = 0.1,
+        steady_cycles: int = 100,
     ) -> None:
         self.cal = cal or Calibration()
         self.dt = dt
         self.noise = noise or SensorNoise()
         m = nominal_model(self.cal)
-        n = N_VEHICLE + N_BIAS
+        n = N_STATES
         A = np.zeros((n, n))
         A[:N_VEHICLE, :N_VEHICLE] = m.A
-        Qc = np.zeros((n, n))
-        Qc[:N_VEHICLE, :N_VEHICLE] = road_psd * (m.G @ m.G.T)
+        # road height under each wheel, first-order Gauss-Markov: r' = -r/tau + w,
+        # so zr' = -r/tau + w enters t' = zu' - zr' (G = -1 on t, +1 on r)
+        road = slice(N_VEHICLE + N_BIAS, n)
+        A[road, road] = -np.eye(2) / road_tau
+        A[:N_VEHICLE, road] = -m.G / road_tau
+        Gw = np.zeros((n, 2))
+        Gw[:N_VEHICLE] = m.G
+        Gw[road] = np.eye(2)
+        Qc = 2 * road_std ** 2 / road_tau * (Gw @ Gw.T)  # stationary variance road_std^2
         for i in (EstState.HEAVE_VEL, EstState.WHEEL_VEL_F, EstState.WHEEL_VEL_R):
             Qc[i, i] += accel_model_psd
         Qc[EstState.PITCH_RATE, EstState.PITCH_RATE] += accel_model_psd / (self.cal.lf * self.cal.lr)
-        for i in range(N_VEHICLE, n):
+        for i in range(N_VEHICLE, N_VEHICLE + N_BIAS):
             Qc[i, i] = self.noise.bias_walk ** 2
         F, Q = van_loan(A, Qc, dt)
         # input matrix by ZOH of [A B; 0 0]
@@ -109,29 +131,41 @@ class Estimator:
 
         H = np.zeros((4, n))
         H[:, :N_VEHICLE] = m.C_acc
-        H[:, N_VEHICLE:] = np.eye(N_BIAS)  # measured = true + bias
+        H[:, N_VEHICLE:N_VEHICLE + N_BIAS] = np.eye(N_BIAS)  # measured = true + bias
         kf = KalmanFilter(dim_x=n, dim_z=4, dim_u=2)
         kf.F, kf.B, kf.Q, kf.H = F, Bd, Q, H
         kf.R = np.diag(self.noise.variances(dt))
         P0 = np.zeros(n)
         P0[:N_VEHICLE] = [1e-4, 1e-4, 1e-6, 1e-6, 1e-2, 1e-2, 1e-2, 1e-2]
-        P0[N_VEHICLE:] = self.noise.bias_std ** 2
+        P0[N_VEHICLE:N_VEHICLE + N_BIAS] = self.noise.bias_std ** 2
+        P0[road] = road_std ** 2
         kf.P = np.diag(P0)
         self.kf = kf
         self.model = m
         self._D = m.D_acc
-        self._H_defl = np.hstack([m.C_defl, np.zeros((2, N_BIAS))])
+        self._H_defl = np.hstack([m.C_defl, np.zeros((2, N_STATES - N_VEHICLE))])
         self._R_defl = np.eye(2) * (1e-5 ** 2 / 12 + (50e-6) ** 2)
         self._corner_rows = np.vstack([
-            np.hstack([m.C_body_vel, np.zeros((2, N_BIAS))]),
-            np.hstack([m.C_wheel_vel, np.zeros((2, N_BIAS))]),
-            np.hstack([m.C_tire, np.zeros((2, N_BIAS))]),
+            np.hstack([m.C_body_vel, np.zeros((2, N_STATES - N_VEHICLE))]),
+            np.hstack([m.C_wheel_vel, np.zeros((2, N_STATES - N_VEHICLE))]),
+            np.hstack([m.C_tire, np.zeros((2, N_STATES - N_VEHICLE))]),
         ])
         self._last_tire: np.ndarray | None = None
         self.last_corner = CornerEstimate(np.zeros(2), np.zeros(2), np.zeros(2))
         self._u = np.zeros((2, 1))
         self._z = np.zeros((4, 1))
         self.nis: list[float] = []
+        # steady-state switch: the limit gain from the discrete Riccati equation; once
+        # the time-varying gain is within ``steady_tol`` (relative) of it for
+        # ``steady_cycles`` updates in a row, the filter takes that gain and runs
+        # filterpy's update_steadystate / predict_steadystate (no covariance work)
+        self.steady_tol = steady_tol
+        self.steady_cycles = steady_cycles
+        self.steady = False
+        self.steady_at: int | None = None
+        self._calm = 0
+        self._K_ss, self._P_ss, self._SI_ss = self._riccati(F, H, Q, kf.R)
+        self.updates = 0
 
     @property
     def x(self) -> np.ndarray:
@@ -143,20 +177,60 @@ class Estimator:
         while ``u_prev`` (N) acted; returns the normalised innovation squared."""
         z = self._z
         z[:, 0] = accel - self._D @ u_prev
-        self.kf.update(z)
-        y = self.kf.y
+        kf = self.kf
+        self.updates += 1
+        if self.steady:
+            kf.K = self._K_ss
+            kf.update_steadystate(z)
+        else:
+            kf.update(z)
+            self._check_steady()
+        y = kf.y
         nis = float((y.T @ self.kf.SI @ y)[0, 0])
         self.nis.append(nis)
         return nis
 
+    @staticmethod
+    def _riccati(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray):
+        """Steady-state gain, posterior covariance and ``S^-1`` (``None`` if the DARE fails)."""
+        try:
+            P = solve_discrete_are(F.T, H.T, Q, R)  # prior covariance, P = F (P - K S K') F' + Q
+        except (np.linalg.LinAlgError, ValueError):
+            return None, None, None
+        S = H @ P @ H.T + R
+        SI = np.linalg.inv(S)
+        K = P @ H.T @ SI  # K = P H' S^-1
+        return K, (np.eye(P.shape[0]) - K @ H) @ P, SI
+
+    def _check_steady(self) -> None:
+        if self.steady_tol is None or self._K_ss is None:
+            return
+        K = self.kf.K
+        change = float(np.max(np.abs(K - self._K_ss)) / np.max(np.abs(self._K_ss)))
+        self._calm = self._calm + 1 if change < self.steady_tol else 0
+        if self._calm >= self.steady_cycles:
+            kf = self.kf
+            kf.K, kf.P, kf.SI = self._K_ss.copy(), self._P_ss.copy(), self._SI_ss.copy()
+            self.steady, self.steady_at = True, self.updates
+
     def update_height(self, susp_defl: np.ndarray) -> None:
-        """Correct with the ride-height sensors ``[s_f, s_r]`` (m)."""
+        """Correct with the ride-height sensors ``[s_f, s_r]`` (m).
+
+        A second measurement model changes the gain every time, so a filter fed
+        ride height keeps the full (time-varying) Kalman recursion.
+        """
+        self.steady_tol = None
+        if self.steady:
+            self.steady = False
         self.kf.update(np.asarray(susp_defl, dtype=float).reshape(2, 1), R=self._R_defl, H=self._H_defl)
 
     def predict(self, u: np.ndarray) -> None:
         """Propagate over one step with the commanded forces ``u`` (N)."""
         self._u[:, 0] = u
-        self.kf.predict(u=self._u)
+        if self.steady:
+            self.kf.predict_steadystate(u=self._u)
+        else:
+            self.kf.predict(u=self._u)
 
     def corner_estimate(self) -> CornerEstimate:
         """Per-corner velocities for the control law.
@@ -177,7 +251,7 @@ class Estimator:
         nis = np.asarray(self.nis)
         n, m = len(nis), 4
         if n == 0:
-            return {"updates": 0}
+            return {"updates": 0, "steady_state_from_update": self.steady_at}
         lo, hi = chi2.ppf([alpha / 2, 1 - alpha / 2], n * m) / n
         lo1, hi1 = chi2.ppf([alpha / 2, 1 - alpha / 2], m)
         inside = float(np.mean((nis >= lo1) & (nis <= hi1)))
@@ -186,5 +260,5 @@ class Estimator:
             "updates": n, "dof": m, "nis_mean": mean, "nis_mean_bounds": [float(lo), float(hi)],
             "nis_mean_consistent": bool(lo <= mean <= hi),
             "fraction_inside_single_bounds": inside, "single_bounds": [float(lo1), float(hi1)],
-            "expected_fraction": 1 - alpha,
+            "expected_fraction": 1 - alpha, "steady_state_from_update": self.steady_at,
         }

@@ -58,7 +58,8 @@ class EcuConfig:
     recover_cycles: int = 3
     body_density: float = 100e-6
     wheel_density: float = 300e-6
-    road_psd: float = 4e-3
+    road_std: float = 0.01
+    road_tau: float = 0.025
     capacity: int = 1_200_000
     dbc: str | None = None
     result: str | None = None
@@ -74,7 +75,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--recover-cycles", type=int, default=3, help="good cycles before leaving the fallback")
     p.add_argument("--body-noise", type=float, default=100e-6, help="assumed body accelerometer noise, g/sqrt(Hz)")
     p.add_argument("--wheel-noise", type=float, default=300e-6, help="assumed wheel accelerometer noise, g/sqrt(Hz)")
-    p.add_argument("--road-psd", type=float, default=4e-3, help="assumed road velocity intensity, m^2/s")
+    p.add_argument("--road-std", type=float, default=0.01, help="assumed road height std, m (default 0.01)")
+    p.add_argument("--road-tau", type=float, default=0.025,
+                   help="assumed road correlation time, s (default 0.025 for the paper road; ~0.5 for ISO roads)")
     p.add_argument("--dbc", default=None, help="DBC file (default: the packaged suspension.dbc)")
     p.add_argument("--result", default=None, help="write the ECU's report and records here (.npz)")
 
@@ -83,7 +86,8 @@ def config_from_args(args: argparse.Namespace) -> EcuConfig:
     return EcuConfig(
         law=args.law, gains=parse_gains(args.gain), mode=args.mode,
         timeout_cycles=args.timeout_cycles, recover_cycles=args.recover_cycles,
-        body_density=args.body_noise, wheel_density=args.wheel_noise, road_psd=args.road_psd,
+        body_density=args.body_noise, wheel_density=args.wheel_noise,
+        road_std=args.road_std, road_tau=args.road_tau,
         dbc=args.dbc, result=args.result,
     )
 
@@ -101,7 +105,7 @@ class EcuNode(Node):
         self.status_every = max(1, round(self.contract.cycle_time_s("ECU_STATUS") / self.period_s))
         law = make_law(config.law, **config.gains)
         noise = SensorNoise(body_density=config.body_density, wheel_density=config.wheel_density)
-        self.core = EcuCore(self.codec, law, Estimator(dt=self.period_s, noise=noise, road_psd=config.road_psd),
+        self.core = EcuCore(self.codec, law, Estimator(dt=self.period_s, noise=noise, road_std=config.road_std, road_tau=config.road_tau),
                             config.timeout_cycles, config.recover_cycles)
         self._bus = bus
         self._own_bus = bus is None
@@ -184,7 +188,7 @@ class EcuNode(Node):
     def report(self) -> dict[str, Any]:
         rep = self.core.report()
         rep.update(
-            law=describe_law(self.core.law), mode=self.config.mode,
+            law=describe_law(self.core.law), run_mode=self.config.mode,
             timing={r.name: r.summary() for r in (self.compute, self.rx_to_tx, self.lateness) if r.count},
             loop={"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,
             saturated=dict(self.codec.saturated),

@@ -24,7 +24,7 @@ import numpy as np
 
 
 class EstState(IntEnum):
-    """Estimator state layout: the vehicle states, then one bias per accelerometer."""
+    """Estimator state layout: the vehicle states, one bias per accelerometer, the road heights."""
 
     SUSP_DEFL_F = 0
     SUSP_DEFL_R = 1
@@ -38,10 +38,13 @@ class EstState(IntEnum):
     BIAS_BODY_R = 9
     BIAS_WHEEL_F = 10
     BIAS_WHEEL_R = 11
+    ROAD_F = 12  # road height under the front wheel (Gauss-Markov model of the road)
+    ROAD_R = 13
 
 
 N_VEHICLE = 8
 N_BIAS = 4
+N_STATES = 14
 
 
 @dataclass(frozen=True, slots=True)

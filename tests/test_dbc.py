@@ -603,3 +603,18 @@ def test_codec_and_e2e_end_to_end(codec: Codec, contract: Contract) -> None:
         decoded = codec.decode(codec.encode(SensorFrame(Axle.REAR, tx.next_counter(), 0.01 * i, -0.02 * i)))
         statuses.append(rx.check(decoded.frame.counter, decoded.crc_ok))
     assert statuses == [E2EStatus.INITIAL] + [E2EStatus.OK] * 5
+
+
+def test_table_crc_matches_cantools_helper_on_random_payloads():
+    """Our table-driven CRC8H2F equals cantools' Profile 2 helper for any payload and data id."""
+    import random
+
+    from cantools.autosar import compute_profile2_crc
+
+    from dbc.e2e import crc8h2f_with_id
+
+    rng = random.Random(7)
+    for _ in range(2000):
+        payload = bytes(rng.randrange(256) for _ in range(rng.randrange(2, 9)))
+        data_id = rng.randrange(256)
+        assert crc8h2f_with_id(payload, data_id) == compute_profile2_crc(payload, data_id)

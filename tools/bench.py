@@ -214,11 +214,96 @@ def bench_offline(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     return rep, lines
 
 
+TARGET_ECU_P99_US = 100.0
+
+
+def _ecu_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cycles", type=int, default=20000, help="control cycles timed (default 20000)")
+    p.add_argument("--law", default="skyhook", help="control law (default skyhook)")
+
+
+def bench_ecu(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
+    """Per-cycle ECU compute: decode two sensor frames + Kalman + law + encode the command.
+
+    The frames are made beforehand by the plant core (IWM half car, paper road),
+    so only the ECU's work is timed, one cycle at a time with time.perf_counter_ns.
+    """
+    import gc
+
+    from dbc import Axle, Codec, SensorFrame
+    from ecu.core import EcuCore
+    from ecu.estimator import Estimator
+    from ecu.laws import make_law
+    from plant.core import PlantCore
+    from plant.params import HALF_CARS
+    from plant.road import make_road, wheel_delays
+
+    n = args.cycles
+    codec = Codec()
+    dt = codec.contract.cycle_time_s("SENS_FRONT")
+    p = HALF_CARS["iwm"]
+    road = make_road("paper")
+    core = PlantCore(p, road.profiles(dt, n, wheel_delays(p.wheelbase, road.speed)), dt)
+    frames = []
+    for k in range(n):
+        a = core.sense()
+        frames.append((codec.encode(SensorFrame(Axle.FRONT, k & 0xF, float(a[0]), float(a[2]))),
+                       codec.encode(SensorFrame(Axle.REAR, k & 0xF, float(a[1]), float(a[3])))))
+        core.advance(np.zeros(2))
+    ecu = EcuCore(codec, make_law(args.law), Estimator(dt=dt))
+    times = np.zeros(n, dtype=np.int64)
+    clock = time.perf_counter_ns
+    gc.collect()
+    gc.freeze()
+    try:
+        for k, (front, rear) in enumerate(frames):
+            t0 = clock()
+            ecu.on_frame(front)
+            ecu.on_frame(rear)
+            codec.encode(ecu.cycle().command)
+            times[k] = clock() - t0
+    finally:
+        gc.unfreeze()
+    steady_at = ecu.estimator.steady_at  # update index where the gain became the DARE gain
+
+    def stats(us: np.ndarray) -> dict[str, float]:
+        if us.size == 0:
+            return {"cycles": 0}
+        return {"cycles": int(us.size), **{f"p{q}_us".replace(".", "_"): float(np.percentile(us, q))
+                                           for q in (50, 99, 99.9)}, "max_us": float(us.max())}
+
+    us = times / 1e3
+    warm = min(200, n)
+    overall = stats(us[warm:])
+    steady = stats(us[steady_at:]) if steady_at is not None else {"cycles": 0}
+    converging = stats(us[warm:steady_at] if steady_at is not None else us[warm:])
+    judged = steady if steady.get("cycles") else overall
+    ok = judged["p99_us"] <= TARGET_ECU_P99_US
+    rep = {"law": args.law, "updates": ecu.updates, "steady_state_from_cycle": steady_at,
+           "overall": overall, "converging_gain": converging, "steady_gain": steady,
+           "target_p99_us": {"target": TARGET_ECU_P99_US, "measured": judged["p99_us"], "pass": ok,
+                             "phase": "steady_gain" if judged is steady else "overall"}}
+
+    def line(name: str, st: dict[str, float]) -> str:
+        if not st.get("cycles"):
+            return f"  {name:28s} (none)"
+        return (f"  {name:28s} {st['cycles']:6d} cycles  p50 {st['p50_us']:7.1f} us  p99 {st['p99_us']:7.1f} us  "
+                f"p99.9 {st['p99_9_us']:7.1f} us  max {st['max_us']:7.1f} us")
+
+    lines = [f"ECU cycle (decode 2 frames + Kalman update/predict + law + encode), law {args.law}, "
+             f"Kalman gain steady from cycle {steady_at}:",
+             line("all (after 200 warm-up)", overall), line("converging gain (full KF)", converging),
+             line("steady gain (filterpy ss)", steady),
+             f"  target p99 <= {TARGET_ECU_P99_US:g} us ({rep['target_p99_us']['phase']}): {_verdict(ok)}"]
+    return rep, lines
+
+
 #: benchmarks by name: (help, add_args, run)
 BENCHES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
                          Callable[[argparse.Namespace], tuple[dict[str, Any], list[str]]]]] = {
     "offline": ("offline closed loop vs solve_ivp and lsim, plus a vectorised batch",
                 _offline_args, bench_offline),
+    "ecu": ("per-cycle ECU compute (decode + estimate + law + encode)", _ecu_args, bench_ecu),
 }
 
 

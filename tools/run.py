@@ -125,10 +125,9 @@ def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
 def run_in_process(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, log: Path) -> None:
     pcfg = plant_node.config_from_args(_parse(plant_node, plant_argv))
     ecfg = ecu_node.config_from_args(_parse(ecu_node, ecu_argv))
-    recorder = Recorder(bus, log)
     stop_ecu = StopFlag()
     errors: list[BaseException] = []
-    ecu = ecu_node.EcuNode(ecfg, bus)
+    ecu = ecu_node.EcuNode(ecfg, bus)  # bad law or DBC fails here, before anything is opened
     ready = threading.Event()
 
     def serve() -> None:
@@ -140,6 +139,7 @@ def run_in_process(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, l
             ready.set()
 
     thread = threading.Thread(target=serve, name="ecu", daemon=True)
+    recorder = Recorder(bus, log)
     try:
         thread.start()
         ready.wait(10.0)
@@ -156,10 +156,14 @@ def run_in_process(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, l
 
 
 def run_processes(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, log: Path, timeout: float) -> None:
-    recorder = Recorder(bus, log)
     env = dict(os.environ)
-    ecu = subprocess.Popen([sys.executable, "-m", "ecu", *ecu_argv, "--ready-file", str(log.with_suffix(".ready"))],
-                           env=env)
+    recorder = Recorder(bus, log)
+    try:
+        ecu = subprocess.Popen([sys.executable, "-m", "ecu", *ecu_argv, "--ready-file",
+                                str(log.with_suffix(".ready"))], env=env)
+    except OSError:
+        recorder.close()
+        raise
     try:
         ready = log.with_suffix(".ready")
         t0 = time.monotonic()

@@ -1,0 +1,395 @@
+"""The ECU through its single ingress ``EcuCore.on_frame`` and its ``cycle()``, with no bus.
+
+Frames are built with the Codec (the DBC is the only source of IDs, layout and
+DataIDs); one sensor frame is also checked against a hand-computed byte table
+whose CRC comes from an independent bitwise CRC8H2F.
+"""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from dbc import Axle, Codec, CommandFrame, EcuMode, FaultFlag, SensorFrame, StatusFrame, protect
+from ecu.core import CycleResult, EcuCore
+from ecu.estimator import Estimator
+from ecu.laws import make_law
+
+pytestmark = pytest.mark.timeout(30)
+
+ROOT = Path(__file__).resolve().parent.parent
+TIMEOUT_CYCLES = 3
+RECOVER_CYCLES = 3
+
+
+# -- helpers ---------------------------------------------------------------------------------
+
+
+def crc8h2f(data: bytes) -> int:
+    """AUTOSAR CRC8H2F, bit by bit: poly 0x2F, init 0xFF, not reflected, final XOR 0xFF."""
+    crc = 0xFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+@pytest.fixture(scope="module")
+def codec() -> Codec:
+    return Codec()
+
+
+@pytest.fixture
+def core(codec: Codec) -> EcuCore:
+    # a fresh Codec per core would be cleaner for `saturated`, but the ECU never encodes sensor frames
+    return EcuCore(Codec(codec.contract), make_law("skyhook", c_sky=2500.0), Estimator(dt=1e-3),
+                   timeout_cycles=TIMEOUT_CYCLES, recover_cycles=RECOVER_CYCLES)
+
+
+def sensor_pair(codec: Codec, counter: int, body=(0.5, -0.4), wheel=(3.0, -2.0)) -> tuple[can.Message, can.Message]:
+    front = codec.encode(SensorFrame(Axle.FRONT, counter, body[0], wheel[0]))
+    rear = codec.encode(SensorFrame(Axle.REAR, counter, body[1], wheel[1]))
+    return front, rear
+
+
+def feed_pair(core: EcuCore, codec: Codec, counter: int, **kw) -> bool:
+    front, rear = sensor_pair(codec, counter, **kw)
+    assert core.on_frame(front) is False  # half a set is never complete
+    return core.on_frame(rear)
+
+
+def good_cycle(core: EcuCore, codec: Codec, counter: int, **kw) -> CycleResult:
+    assert feed_pair(core, codec, counter, **kw) is True
+    return core.cycle()
+
+
+def status(core: EcuCore, codec: Codec) -> StatusFrame:
+    """The next status frame, through the wire and back."""
+    decoded = codec.decode(codec.encode(core.status_frame()))
+    assert decoded.crc_ok
+    return decoded.frame
+
+
+def resync(core: EcuCore, codec: Codec, start: int, n: int = 8) -> list[bool]:
+    """Feed ``n`` pairs with counters from ``start`` on whatever the E2E state; which cycles updated."""
+    updated = []
+    for i in range(n):
+        front, rear = sensor_pair(codec, (start + i) & 0xF)
+        core.on_frame(front)
+        core.on_frame(rear)
+        updated.append(core.cycle().updated)
+    return updated
+
+
+def activate(core: EcuCore, codec: Codec, n: int = 5) -> int:
+    """Bring the ECU to ACTIVE with ``n`` good cycles; returns the next counter."""
+    for k in range(n):
+        res = good_cycle(core, codec, k & 0xF)
+        assert res.mode is EcuMode.ACTIVE
+    return n & 0xF
+
+
+# -- golden bytes ----------------------------------------------------------------------------
+
+
+def test_independent_crc8h2f_matches_the_autosar_check_value():
+    assert crc8h2f(b"123456789") == 0xDF
+    assert crc8h2f(b"\x00\x00\x00\x00") == 0x12  # AUTOSAR SWS_CRCLibrary table for CRC8H2F
+
+
+def test_sensor_frame_golden_bytes(codec: Codec):
+    ids = codec.contract.data_id_list("SENS_FRONT")
+    assert ids[3] == 19  # E2EDataIDList "16,17,...": DataID of counter 3
+    msg = codec.encode(SensorFrame(Axle.FRONT, counter=3, body_accel=1.0, wheel_accel=-2.0))
+    # byte 1: counter 3 in the low nibble; BODY_ACC_F = 1.0 / 0.00125 = 800 = 0x0320 LE;
+    # WHEEL_ACC_F = -2.0 / 0.01 = -200 = 0xFF38 LE
+    body = bytes([0x03, 0x20, 0x03, 0x38, 0xFF])
+    crc = crc8h2f(body + bytes([ids[3]]))
+    assert crc == 0x16  # the golden CRC, frozen
+    assert (msg.arbitration_id, msg.is_extended_id, msg.dlc) == (0x100, False, 6)
+    assert bytes(msg.data) == bytes([0x16]) + body
+
+
+def test_status_frame_round_trips_through_the_codec(codec: Codec):
+    frame = StatusFrame(7, EcuMode.PASSIVE_FALLBACK, FaultFlag.SENSOR_TIMEOUT | FaultFlag.WRONG_CRC, 12, 65535)
+    decoded = codec.decode(codec.encode(frame))
+    assert decoded.crc_ok and decoded.protected and decoded.in_range
+    assert decoded.frame == frame
+    assert type(decoded.frame.mode) is EcuMode and type(decoded.frame.fault_flags) is FaultFlag
+
+
+# -- the good path ---------------------------------------------------------------------------
+
+
+def test_initial_state_is_init_with_no_flags(core: EcuCore, codec: Codec):
+    st = status(core, codec)
+    assert (st.mode, st.fault_flags, st.rejected, st.overruns) == (EcuMode.INIT, FaultFlag.NONE, 0, 0)
+
+
+def test_front_rear_pair_updates_the_estimator_and_echoes_the_counter(core: EcuCore, codec: Codec):
+    x0 = core.estimator.x.copy()
+    front, rear = sensor_pair(codec, 9, body=(2.0, 1.5))
+    assert core.on_frame(front) is False
+    assert core.on_frame(rear) is True
+    res = core.cycle()
+    assert res.updated and res.sensor_counter == 9
+    assert res.mode is EcuMode.ACTIVE
+    assert isinstance(res.command, CommandFrame)
+    assert res.command.sensor_counter == 9 and res.command.counter == 0
+    assert len(core.estimator.nis) == 1 and core.updates == 1
+    assert not np.array_equal(core.estimator.x, x0)
+    # the command goes on the wire as a valid ACT_CMD
+    decoded = codec.decode(codec.encode(res.command))
+    assert decoded.crc_ok and decoded.frame.sensor_counter == 9
+    assert dict(core.accepted) == {"sensor": 2} and not core.rejected
+
+
+def test_pair_needs_the_same_counter_and_is_used_once(core: EcuCore, codec: Codec):
+    assert core.on_frame(codec.encode(SensorFrame(Axle.FRONT, 0, 0.0, 0.0))) is False
+    assert core.on_frame(codec.encode(SensorFrame(Axle.REAR, 1, 0.0, 0.0))) is False  # counters differ
+    res = core.cycle()
+    assert not res.updated and res.sensor_counter is None and res.mode is EcuMode.INIT
+    assert res.command.force_front == 0.0 and res.command.force_rear == 0.0
+    assert feed_pair(core, codec, 2) is True
+    assert core.cycle().updated
+    assert not core.cycle().updated  # the set was consumed
+
+
+def test_command_counters_run_and_echo_the_sensor_counter(core: EcuCore, codec: Codec):
+    for k in range(20):
+        res = good_cycle(core, codec, k & 0xF)
+        assert res.command.counter == k & 0xF
+        assert res.command.sensor_counter == k & 0xF
+    assert core.cycles == core.updates == 20
+
+
+# -- rejection by reason ---------------------------------------------------------------------
+
+
+def _foreign_id(codec: Codec, k: int) -> list[can.Message]:
+    return [can.Message(arbitration_id=0x123, is_extended_id=False, data=bytes(6))]
+
+
+def _bad_length(codec: Codec, k: int) -> list[can.Message]:
+    good = codec.encode(SensorFrame(Axle.FRONT, k, 0.1, 0.2))
+    return [can.Message(arbitration_id=good.arbitration_id, is_extended_id=False, data=bytes(good.data)[:5])]
+
+
+def _bad_crc(codec: Codec, k: int) -> list[can.Message]:
+    msg = codec.encode(SensorFrame(Axle.FRONT, k, 0.1, 0.2))
+    data = bytearray(msg.data)
+    data[0] ^= 0x01
+    return [can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=bytes(data))]
+
+
+def _repeated(codec: Codec, k: int) -> list[can.Message]:
+    return [codec.encode(SensorFrame(Axle.FRONT, k, 0.1, 0.2))] * 2
+
+
+def _wrong_sequence(codec: Codec, k: int) -> list[can.Message]:
+    # one lost frame is tolerated (OK_SOME_LOST); a jump of 4 right after a valid frame is not
+    return [codec.encode(SensorFrame(Axle.FRONT, k, 0.1, 0.2)),
+            codec.encode(SensorFrame(Axle.FRONT, (k + 4) & 0xF, 0.1, 0.2))]
+
+
+def _out_of_range(codec: Codec, k: int) -> list[can.Message]:
+    # a raw value beyond the DBC range (+-39.24 m/s^2) cannot come from the Codec, which saturates:
+    # encode it with cantools unchecked and protect it with the DBC's DataIDs
+    msg = codec.contract.message("SENS_FRONT")
+    data = msg.encode({"SENS_FRONT_CRC": 0, "SENS_FRONT_CNT": k, "BODY_ACC_F": 40.0, "WHEEL_ACC_F": 0.0},
+                      scaling=True, strict=False)
+    data = protect(data, codec.contract.data_id_list("SENS_FRONT"))
+    return [can.Message(arbitration_id=msg.frame_id, is_extended_id=False, data=data)]
+
+
+REJECTIONS = [
+    pytest.param(_foreign_id, "unknown_id", FaultFlag.NONE, id="foreign-id"),
+    pytest.param(_bad_length, "bad_length", FaultFlag.BAD_LENGTH, id="wrong-dlc"),
+    pytest.param(_bad_crc, "wrong_crc", FaultFlag.WRONG_CRC, id="bad-crc"),
+    pytest.param(_repeated, "repeated", FaultFlag.REPEATED, id="repeated-counter"),
+    pytest.param(_wrong_sequence, "wrong_sequence", FaultFlag.WRONG_SEQUENCE, id="wrong-sequence"),
+    pytest.param(_out_of_range, "out_of_range", FaultFlag.OUT_OF_RANGE, id="out-of-range"),
+]
+
+
+@pytest.mark.parametrize(("make", "reason", "flag"), REJECTIONS)
+def test_bad_frame_is_rejected_counted_by_reason_and_flagged(core: EcuCore, codec: Codec, make, reason, flag):
+    nxt = activate(core, codec)
+    assert status(core, codec).fault_flags == FaultFlag.NONE
+    msgs = make(codec, nxt)
+    results = [core.on_frame(m) for m in msgs]
+    assert not any(results)
+    assert dict(core.rejected) == {reason: 1}, core.rejected
+    # the accepted frames are only the good ones (5 pairs, plus the first of repeated/sequence)
+    assert core.accepted["sensor"] == 10 + len(msgs) - 1
+    res = core.cycle()
+    assert not res.updated
+    st = status(core, codec)
+    assert st.fault_flags == flag  # exactly this fault, no timeout after one bad cycle
+    assert st.rejected == 1
+    assert st.mode is EcuMode.ACTIVE
+    # the flag is a per-cycle condition: clean cycles clear it, the count stays
+    updated = resync(core, codec, nxt + 5)
+    assert all(updated[-4:]), updated
+    st = status(core, codec)
+    assert st.fault_flags == FaultFlag.NONE
+    assert st.rejected == sum(core.rejected.values()) >= 1
+
+
+def test_frames_not_for_the_ecu_are_rejected_without_a_fault(core: EcuCore, codec: Codec):
+    activate(core, codec)
+    core.on_frame(codec.encode(CommandFrame(0, 0, 10.0, 10.0)))  # its own command echoed back
+    assert dict(core.rejected) == {"not_for_ecu": 1}
+    core.cycle()
+    assert status(core, codec).fault_flags == FaultFlag.NONE
+
+
+def test_bad_frames_never_raise(core: EcuCore, codec: Codec):
+    rng = np.random.default_rng(7)
+    ids = [f["can_id"] for f in codec.contract.receive_ids("ECU")] + [0x000, 0x7FF, 0x200, 0x300]
+    for _ in range(300):
+        data = bytes(rng.integers(0, 256, rng.integers(0, 9), dtype=np.uint8))
+        msg = can.Message(arbitration_id=int(rng.choice(ids)), is_extended_id=bool(rng.random() < 0.1), data=data)
+        core.on_frame(msg)
+    assert sum(core.rejected.values()) + sum(core.accepted.values()) == 300
+    core.cycle()
+
+
+# -- supervision -----------------------------------------------------------------------------
+
+
+def test_sensor_timeout_falls_back_to_zero_force_and_recovers(core: EcuCore, codec: Codec):
+    nxt = activate(core, codec)
+    # after a few good cycles the skyhook demand on a moving body is not zero
+    res = good_cycle(core, codec, nxt, body=(3.0, 3.0))
+    assert res.mode is EcuMode.ACTIVE and (res.command.force_front, res.command.force_rear) != (0.0, 0.0)
+    nxt += 1
+    # sensors silent: ACTIVE for timeout_cycles - 1 cycles, then passive fallback with zero force
+    for i in range(1, TIMEOUT_CYCLES):
+        res = core.cycle()
+        assert res.mode is EcuMode.ACTIVE and not res.updated
+        assert status(core, codec).fault_flags == FaultFlag.NONE, i
+    res = core.cycle()
+    assert res.mode is EcuMode.PASSIVE_FALLBACK
+    assert (res.command.force_front, res.command.force_rear) == (0.0, 0.0)
+    st = status(core, codec)
+    assert st.mode is EcuMode.PASSIVE_FALLBACK and st.fault_flags == FaultFlag.SENSOR_TIMEOUT
+    assert core.fallbacks == 1
+    for _ in range(5):  # stays there while the sensors are away
+        res = core.cycle()
+        assert res.mode is EcuMode.PASSIVE_FALLBACK and res.command.force_front == res.command.force_rear == 0.0
+    # sensors back (the plant did not send meanwhile, counters continue): recover_cycles good cycles
+    for i in range(RECOVER_CYCLES - 1):
+        res = good_cycle(core, codec, (nxt + i) & 0xF, body=(3.0, 3.0))
+        assert res.updated and res.mode is EcuMode.PASSIVE_FALLBACK, i
+        assert res.command.force_front == res.command.force_rear == 0.0
+        assert status(core, codec).fault_flags == FaultFlag.NONE  # the timeout is over, the fallback is not
+    res = good_cycle(core, codec, (nxt + RECOVER_CYCLES - 1) & 0xF, body=(3.0, 3.0))
+    assert res.mode is EcuMode.ACTIVE
+    assert res.command.force_front != 0.0 and res.command.force_rear != 0.0
+    # the forces are the law's on the estimate
+    expected = core.law(core.estimator.last_corner)
+    np.testing.assert_allclose([res.command.force_front, res.command.force_rear], expected)
+    assert status(core, codec).mode is EcuMode.ACTIVE
+    assert core.report()["fallbacks"] == 1
+
+
+def test_recovery_after_lost_frames_relocks_the_counter(core: EcuCore, codec: Codec):
+    """Frames lost on the wire: the counter jumps, E2E relocks, the ECU comes back."""
+    nxt = activate(core, codec)
+    for _ in range(TIMEOUT_CYCLES + 2):
+        core.cycle()
+    assert core.mode is EcuMode.PASSIVE_FALLBACK
+    k = nxt + TIMEOUT_CYCLES + 2  # the counters of the lost frames went by
+    modes = []
+    for i in range(RECOVER_CYCLES + 4):
+        front, rear = sensor_pair(codec, (k + i) & 0xF)
+        core.on_frame(front)
+        core.on_frame(rear)
+        modes.append(core.cycle().mode)
+    assert modes[-1] is EcuMode.ACTIVE
+    assert core.rejected["wrong_sequence"] >= 1
+
+
+def test_timeout_from_init_stays_init_but_flags_it(core: EcuCore, codec: Codec):
+    for _ in range(TIMEOUT_CYCLES):
+        res = core.cycle()
+        assert res.command.force_front == res.command.force_rear == 0.0
+    st = status(core, codec)
+    assert st.mode is EcuMode.INIT and st.fault_flags == FaultFlag.SENSOR_TIMEOUT
+
+
+def test_non_finite_law_output_gives_zero_force_and_divergence_flag(codec: Codec):
+    core = EcuCore(codec, lambda est: np.array([np.nan, 1.0]), Estimator(dt=1e-3))
+    res = good_cycle(core, codec, 0)
+    assert res.command.force_front == res.command.force_rear == 0.0
+    assert status(core, codec).fault_flags & FaultFlag.ESTIMATOR_DIVERGENCE
+
+
+def test_report_fields(core: EcuCore, codec: Codec):
+    activate(core, codec)
+    core.on_frame(_bad_crc(codec, 5)[0])
+    rep = core.report()
+    assert rep["cycles"] == rep["updates"] == 5 and rep["mode"] == "ACTIVE"
+    assert rep["rejected"] == {"wrong_crc": 1} and rep["accepted"] == {"sensor": 10}
+    assert rep["estimator_consistency"]["updates"] == 5
+
+
+def test_status_counter_and_rejected_count(core: EcuCore, codec: Codec):
+    counters = [core.status_frame().counter for _ in range(18)]
+    assert counters == [k & 0xF for k in range(18)]
+    for _ in range(3):
+        core.on_frame(_foreign_id(codec, 0)[0])
+    assert core.status_frame().rejected == 3
+
+
+# -- layering --------------------------------------------------------------------------------
+
+
+def _imports(package: str) -> set[str]:
+    """Every module imported anywhere in ``package``'s source (also inside functions)."""
+    found: set[str] = set()
+    for path in (ROOT / package).rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                found.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                found.add(node.module)
+    return found
+
+
+def _top(modules: set[str]) -> set[str]:
+    return {m.split(".")[0] for m in modules}
+
+
+def test_ecu_never_imports_plant_at_runtime():
+    code = ("import ecu.node, ecu.core; import sys; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('plant', 'tools')); "
+            "assert not bad, bad")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+def test_plant_never_imports_ecu_at_runtime():
+    code = ("import plant.node, plant.core; import sys; "
+            "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('ecu', 'tools')); "
+            "assert not bad, bad")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize(("package", "forbidden"), [
+    ("ecu", {"plant", "tools"}),
+    ("plant", {"ecu", "tools"}),
+    ("dbc", {"plant", "ecu", "runtime", "tools"}),
+    ("runtime", {"plant", "ecu", "tools"}),
+])
+def test_source_layering(package: str, forbidden: set[str]):
+    assert not _top(_imports(package)) & forbidden
