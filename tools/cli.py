@@ -14,7 +14,7 @@ import sys
 from dbc.errors import HilError
 
 #: subcommand modules, in the order ``hil --help`` lists them
-SUBCOMMANDS = ["run", "plant", "ecu", "paper", "sweep", "bench", "vcan"]
+SUBCOMMANDS = ["run", "plant", "ecu", "paper", "sweep", "bench", "vcan", "vm"]
 
 
 def build_parser() -> argparse.ArgumentParser:

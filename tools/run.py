@@ -36,6 +36,9 @@ from runtime import BusConfig, StopFlag, open_bus, socketcan_available
 from runtime.bus import add_bus_arguments
 from runtime.timing import format_summary
 
+#: seconds the ECU process may take to start listening (an emulated VM is slow to import numpy/scipy)
+READY_TIMEOUT_S = 300.0
+
 #: seconds of estimator convergence left out of the estimator error
 ESTIMATOR_SETTLE_S = 10.0
 
@@ -59,6 +62,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bias-mg", type=float, default=0.0, help="accelerometer bias, mg")
     p.add_argument("--force-limit", type=float, default=None, help="actuator force limit, N")
     p.add_argument("--actuator-tau", type=float, default=0.0, help="actuator lag, s")
+    p.add_argument("--dbc", default=None, help="DBC file for both nodes (default: the packaged suspension.dbc)")
     p.add_argument("--in-process", action="store_true", help="both nodes in this process (threads)")
     p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for the log and results")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -70,6 +74,8 @@ def node_argv(args: argparse.Namespace, bus: BusConfig, out: Path) -> tuple[list
     common = ["-i", bus.interface, "-c", bus.channel, "--mode", args.mode]
     if bus.bitrate:
         common += ["-b", str(bus.bitrate)]
+    if args.dbc:
+        common += ["--dbc", str(args.dbc)]
     plant = common + ["--variant", args.variant, "--road", args.road, "--speed", str(args.speed),
                       "--seed", str(args.seed), "--duration", str(args.duration), "--bias-mg", str(args.bias_mg),
                       "--actuator-tau", str(args.actuator_tau), "--result", str(out / "plant.npz")]
@@ -170,8 +176,8 @@ def run_processes(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, lo
         while not ready.exists():
             if ecu.poll() is not None:
                 raise RunError(f"ECU process exited with status {ecu.returncode} before it was ready")
-            if time.monotonic() - t0 > 60:
-                raise RunError("ECU process not ready after 60 s")
+            if time.monotonic() - t0 > READY_TIMEOUT_S:
+                raise RunError(f"ECU process not ready after {READY_TIMEOUT_S:g} s")
             time.sleep(0.05)
         plant = subprocess.run([sys.executable, "-m", "plant", *plant_argv], env=env, timeout=timeout)
         if plant.returncode != 0:
