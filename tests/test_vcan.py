@@ -207,23 +207,27 @@ def test_canplayer_replay_of_recorded_sensors_reproduces_the_commands(socketcan_
     out, _ = socketcan_run
     steps = 200
     lines = [ln for ln in (out / "candump.log").read_text().splitlines() if " 100#" in ln or " 101#" in ln]
-    (tmp_path / "sensors.log").write_text("\n".join(lines[: 2 * steps]) + "\n")
+    # the recorded sensor frames, re-timed to one frame every 10 ms: the ECU in an emulated VM
+    # takes ~10 ms a cycle, and at the original 1 kHz its socket queue would overflow
+    # (canplayer's -t sends everything at once, whatever -g says)
+    retimed = [f"({1000.0 + 0.01 * i:.6f}) {ln.split(' ', 1)[1]}" for i, ln in enumerate(lines[: 2 * steps])]
+    (tmp_path / "sensors.log").write_text("\n".join(retimed) + "\n")
     codec = Codec()
     ecu = _ecu_process(tmp_path / "ecu.npz", tmp_path / "ready")
     listen = can.Bus(interface="socketcan", channel=CHANNEL, ignore_config=True,
                      can_filters=[{"can_id": codec.contract.frame_id("ACT_CMD"), "can_mask": 0x7FF, "extended": False}])
     try:
-        # -t -g 20: one frame every 20 ms, so the ECU in an emulated VM (~10 ms a cycle) never
-        # lets its socket queue overflow
-        subprocess.run(["canplayer", "-I", str(tmp_path / "sensors.log"), "-t", "-g", "20"], check=True)
+        # canplayer keeps the log's timing; the commands are read while it plays
+        player = subprocess.Popen(["canplayer", "-I", str(tmp_path / "sensors.log")])
         answered = 0
-        while answered < steps:  # every replayed pair is answered
-            msg = listen.recv(timeout=60)
-            assert msg is not None, f"only {answered} of {steps} commands came back"
+        while answered < steps and listen.recv(timeout=60) is not None:  # every replayed pair answered
             answered += 1
+        assert player.wait(60) == 0
     finally:
         listen.shutdown()
         _stop(ecu)
+    rep = json.loads(str(np.load(tmp_path / "ecu.npz")["report"]))
+    assert answered == steps, f"{answered} of {steps} commands came back; ECU: {rep}"
     original = np.load(out / "ecu.npz")["force"][:steps]
     replay = np.load(tmp_path / "ecu.npz")["force"]
     assert replay.shape == original.shape
