@@ -285,15 +285,15 @@ class PaperRandomRoad(_TimeFunctionRoad):
 
     def _xi(self, j: np.ndarray) -> np.ndarray:
         """Standard normal :math:`\\xi_j`, drawn in blocks of 4096 seeded by (seed, block)."""
-        out = np.empty(j.shape)
-        blocks = np.floor_divide(j, self._BLOCK)
-        for b in np.unique(blocks):
-            zigzag = int(2 * b) if b >= 0 else int(-2 * b - 1)  # map Z onto N for SeedSequence
+        if j.size == 0:
+            return np.empty(j.shape)
+        first, last = int(j.min()) // self._BLOCK, int(j.max()) // self._BLOCK
+        table = np.empty((last - first + 1) * self._BLOCK)
+        for i, b in enumerate(range(first, last + 1)):
+            zigzag = 2 * b if b >= 0 else -2 * b - 1  # map Z onto N for SeedSequence
             rng = np.random.default_rng(np.random.SeedSequence([int(self.seed), zigzag]))
-            values = rng.standard_normal(self._BLOCK)
-            sel = blocks == b
-            out[sel] = values[j[sel] - b * self._BLOCK]
-        return out
+            table[i * self._BLOCK:(i + 1) * self._BLOCK] = rng.standard_normal(self._BLOCK)
+        return table[j - first * self._BLOCK]
 
     def height_at(self, t: ArrayLike) -> np.ndarray:
         t = np.asarray(t, dtype=float)

@@ -34,6 +34,8 @@ digital filter sampled at ``fs`` can follow the 100 Hz analog band limit.
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy import signal as _signal
@@ -149,6 +151,13 @@ def _check_fs(fs: float) -> float:
 
 
 def wk_sos(fs: float) -> np.ndarray:
+    """Digital Wk filter for sample rate ``fs`` as second-order sections (designed once per rate,
+    see :func:`_wk_sos_cached` for the design)."""
+    return _wk_sos_cached(_check_fs(fs)).copy()
+
+
+@functools.lru_cache(maxsize=16)
+def _wk_sos_cached(fs: float) -> np.ndarray:
     """Digital Wk filter as second-order sections for sample rate `fs`.
 
     Each analog section is mapped with the prewarped bilinear transform

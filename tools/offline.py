@@ -261,10 +261,11 @@ def simulate(
         U = loop.K @ X + loop.Kr @ W
     else:
         X, U = _stepped(loop, W)
-    ys = {}
-    for name in names:
-        o = plant.outputs[name] if name in plant.outputs else loop.vehicle.output(name)
-        ys[name] = o.C @ X + o.Du @ U + o.Dr @ W
+    outs = [plant.outputs[name] if name in plant.outputs else loop.vehicle.output(name) for name in names]
+    # all outputs in three matrix products: Y = C X + Du U + Dr W
+    Y = (np.vstack([o.C for o in outs]) @ X + np.vstack([o.Du for o in outs]) @ U
+         + np.vstack([o.Dr for o in outs]) @ W)
+    ys = dict(zip(names, Y))
     forces = plant.force_C @ X + plant.force_D @ U
     N = W.shape[1]
     return SimResult(
