@@ -25,7 +25,7 @@ import can
 import numpy as np
 
 from dbc import Codec, Contract
-from runtime import BusConfig, MonotonicClock, Node, PeriodicLoop, StopFlag, TimingRecorder, open_bus
+from runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from runtime.bus import add_bus_arguments
 
 from .core import EcuCore
@@ -92,14 +92,13 @@ def config_from_args(args: argparse.Namespace) -> EcuConfig:
     )
 
 
-class EcuNode(Node):
+class EcuNode(BusNode):
     """The ECU process: bus in, bus out, records in preallocated arrays."""
 
     def __init__(self, config: EcuConfig, bus_config: BusConfig, bus: can.BusABC | None = None) -> None:
-        super().__init__()
         self.config = config
-        self.bus_config = bus_config
         self.contract = Contract.load(config.dbc)
+        super().__init__(bus_config, bus, self.contract.receive_ids("ECU"), config.result)
         self.codec = Codec(self.contract)
         self.period_s = self.contract.cycle_time_s("SENS_FRONT")
         self.status_every = max(1, round(self.contract.cycle_time_s("ECU_STATUS") / self.period_s))
@@ -107,8 +106,6 @@ class EcuNode(Node):
         noise = SensorNoise(body_density=config.body_density, wheel_density=config.wheel_density)
         self.core = EcuCore(self.codec, law, Estimator(dt=self.period_s, noise=noise, road_std=config.road_std, road_tau=config.road_tau),
                             config.timeout_cycles, config.recover_cycles)
-        self._bus = bus
-        self._own_bus = bus is None
         n = config.capacity
         self.rec_time = np.zeros(n, dtype=np.int64)  # monotonic ns when the command was sent
         self.rec_counter = np.zeros(n, dtype=np.int8)  # sensor counter used (-1: none)
@@ -119,16 +116,6 @@ class EcuNode(Node):
         self.rx_to_tx = TimingRecorder("ecu_rx_to_tx", n)
         self.lateness = TimingRecorder("ecu_lateness", n)
         self.loop: PeriodicLoop | None = None
-
-    def _start(self) -> None:
-        if self._bus is None:
-            self._bus = open_bus(self.bus_config, filters=self.contract.receive_ids("ECU"))
-
-    def _shutdown(self) -> None:
-        if self._own_bus and self._bus is not None:
-            self._bus.shutdown()
-        if self.config.result:
-            self.write_result(self.config.result)
 
     def _record(self, res: Any, t_tx: int) -> None:
         i = self.n

@@ -28,7 +28,7 @@ import numpy as np
 
 from dbc import Axle, Codec, CommandFrame, Contract, E2EReceiver, FrameError, HeightFrame, SensorFrame, TruthFrame
 from dbc.errors import HilError
-from runtime import BusConfig, MonotonicClock, Node, PeriodicLoop, StopFlag, TimingRecorder, open_bus
+from runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from runtime.bus import add_bus_arguments
 
 from .actuator import Actuator
@@ -91,14 +91,13 @@ def config_from_args(args: argparse.Namespace) -> PlantConfig:
     return PlantConfig(**{k: getattr(args, k) for k in PlantConfig.__dataclass_fields__})
 
 
-class PlantNode(Node):
+class PlantNode(BusNode):
     """The plant process: the vehicle, its sensors and the frames."""
 
     def __init__(self, config: PlantConfig, bus_config: BusConfig, bus: can.BusABC | None = None) -> None:
-        super().__init__()
         self.config = config
-        self.bus_config = bus_config
         self.contract = Contract.load(config.dbc)
+        super().__init__(bus_config, bus, self.contract.receive_ids("PLANT"), config.result)
         self.codec = Codec(self.contract)
         dt = self.contract.cycle_time_s("SENS_FRONT")
         self.dt = dt
@@ -112,8 +111,6 @@ class PlantNode(Node):
         self.truth_every = max(1, round(self.contract.cycle_time_s("PLANT_TRUTH_F") / dt))
         self.height_every = max(1, round(self.contract.cycle_time_s("SENS_HEIGHT") / dt))
         self._rx = E2EReceiver(sync_counter_init=1)
-        self._bus = bus
-        self._own_bus = bus is None
         self.send_time = np.zeros(n, dtype=np.int64)
         self.latency = TimingRecorder("plant_sensor_to_command", max(n, 1))
         self.lateness = TimingRecorder("plant_lateness", max(n, 1))
@@ -123,16 +120,6 @@ class PlantNode(Node):
         self._u = np.zeros(2)
         self._since_command = 0
         self.loop: PeriodicLoop | None = None
-
-    def _start(self) -> None:
-        if self._bus is None:
-            self._bus = open_bus(self.bus_config, filters=self.contract.receive_ids("PLANT"))
-
-    def _shutdown(self) -> None:
-        if self._own_bus and self._bus is not None:
-            self._bus.shutdown()
-        if self.config.result:
-            self.write_result(self.config.result)
 
     # ------------------------------------------------------------------ frames
     def _send_step(self, bus: can.BusABC, k: int) -> None:

@@ -16,7 +16,7 @@ from .bus import BusConfig, add_bus_arguments, open_bus, socketcan_available
 from .clock import DEFAULT_SPIN_NS, Clock, FakeClock, MonotonicClock
 from .errors import BusUnavailableError, NodeStateError, RuntimeConfigError
 from .loop import PeriodicLoop, Tick
-from .node import Node, StopFlag, install_signal_handlers
+from .node import BusNode, Node, StopFlag, install_signal_handlers
 from .timing import HISTOGRAM_EDGES_NS, TimingRecorder, format_summary
 
 __all__ = [
@@ -35,6 +35,7 @@ __all__ = [
     "socketcan_available",
     "StopFlag",
     "install_signal_handlers",
+    "BusNode",
     "Node",
     "BusUnavailableError",
     "RuntimeConfigError",

@@ -200,3 +200,35 @@ class Node:
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r} {self._state}>"
+
+
+class BusNode(Node):
+    """A node on one CAN bus: opens it at start (with its kernel filters) unless one was
+    lent to it, closes what it opened at shutdown, then writes its result file.
+
+    Subclasses implement :meth:`write_result`.
+    """
+
+    def __init__(self, bus_config: Any, bus: Any = None, filters: list[dict[str, Any]] | None = None,
+                 result: str | None = None) -> None:
+        super().__init__()
+        self.bus_config = bus_config
+        self._bus = bus
+        self._own_bus = bus is None
+        self._filters = filters
+        self._result = result
+
+    def _start(self) -> None:
+        if self._bus is None:
+            from .bus import open_bus
+
+            self._bus = open_bus(self.bus_config, filters=self._filters)
+
+    def _shutdown(self) -> None:
+        if self._own_bus and self._bus is not None:
+            self._bus.shutdown()
+        if self._result:
+            self.write_result(self._result)
+
+    def write_result(self, path: str) -> None:
+        raise NotImplementedError
