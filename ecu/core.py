@@ -40,6 +40,7 @@ from dbc import (
 
 from .estimator import Estimator
 from .laws import Law
+from .nominal import N_BIAS, N_VEHICLE
 
 #: E2E statuses that reject a frame, and the fault flag each raises
 _E2E_FAULT = {
@@ -48,10 +49,7 @@ _E2E_FAULT = {
     E2EStatus.WRONG_SEQUENCE: FaultFlag.WRONG_SEQUENCE,
     E2EStatus.SYNC: FaultFlag.WRONG_SEQUENCE,
 }
-_REASON_FAULT = {
-    "bad_length": FaultFlag.BAD_LENGTH,
-    "out_of_range": FaultFlag.OUT_OF_RANGE,
-}
+_REASON_FAULT = {"bad_length": FaultFlag.BAD_LENGTH}
 
 
 @dataclass(frozen=True, slots=True)
@@ -210,4 +208,5 @@ class EcuCore:
             "fallbacks": self.fallbacks, "accepted": dict(self.accepted),
             "rejected": dict(self.rejected), "overruns": self.overruns,
             "estimator_consistency": self.estimator.consistency(),
+            "estimated_bias_mps2": [float(b) for b in self.estimator.x[N_VEHICLE:N_VEHICLE + N_BIAS]],
         }

@@ -109,6 +109,11 @@ class PlantNode(BusNode):
         sensors = SensorConfig(config.body_noise, config.wheel_noise, bias, bias, config.sensor_seed)
         self.core = PlantCore(self.params, zr, dt, Actuator(config.force_limit, config.actuator_tau), sensors)
         self.truth_every = max(1, round(self.contract.cycle_time_s("PLANT_TRUTH_F") / dt))
+        at = {name: i for i, name in enumerate(TRUTH)}
+        # TruthFrame field order: body_vel, wheel_vel, susp_defl, tire_defl, per axle
+        self._truth_rows = [[at[f"{q}_{c}"] for q in ("body_vel", "wheel_vel", "susp_deflection", "tire_deflection")]
+                            for c in ("front", "rear")]
+        self._susp_rows = (at["susp_deflection_front"], at["susp_deflection_rear"])
         self.height_every = max(1, round(self.contract.cycle_time_s("SENS_HEIGHT") / dt))
         self._rx = E2EReceiver(sync_counter_init=1)
         self.send_time = np.zeros(n, dtype=np.int64)
@@ -133,13 +138,12 @@ class PlantNode(BusNode):
         self.send_time[k] = time.monotonic_ns()
         if k % self.truth_every == 0:
             t = core.truth()
-            idx = {name: i for i, name in enumerate(TRUTH)}
-            for axle, c in ((Axle.FRONT, "front"), (Axle.REAR, "rear")):
-                bus.send(enc(TruthFrame(axle, float(t[idx[f"body_vel_{c}"]]), float(t[idx[f"wheel_vel_{c}"]]),
-                                        float(t[idx[f"susp_deflection_{c}"]]), float(t[idx[f"tire_deflection_{c}"]]))))
+            for axle, rows in ((Axle.FRONT, self._truth_rows[0]), (Axle.REAR, self._truth_rows[1])):
+                bus.send(enc(TruthFrame(axle, *(float(t[i]) for i in rows))))
         if self.config.height and k % self.height_every == 0:
             t = core.truth()
-            bus.send(enc(HeightFrame((k // self.height_every) & 0xF, float(t[4]), float(t[5]))))
+            bus.send(enc(HeightFrame((k // self.height_every) & 0xF, float(t[self._susp_rows[0]]),
+                                     float(t[self._susp_rows[1]]))))
 
     def _command(self, msg: can.Message) -> CommandFrame | None:
         try:

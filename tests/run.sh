@@ -62,6 +62,7 @@ else
     need_tools vm
     echo "tests/run.sh: no SocketCAN on this kernel; vcan suite inside 'hil vm' (qemu, software emulation)"
     start=$(date +%s)
-    .venv/bin/hil vm -- .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider "$@"
+    # through a pipe: the VM's console handling would otherwise truncate a redirected log file
+    .venv/bin/hil vm -- .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider "$@" </dev/null | cat
     echo "tests/run.sh: vcan suite in the VM took $(( $(date +%s) - start )) s"
 fi

@@ -224,6 +224,7 @@ def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_S
 
 def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process: bool) -> dict[str, Any]:
     from ecu.laws import make_law
+    from plant.actuator import Actuator
     from plant.params import HALF_CARS
     from plant.road import make_road
 
@@ -234,8 +235,6 @@ def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process
     prep, erep = json.loads(str(plant["report"])), json.loads(str(ecu["report"]))
     dt = prep["dt"]
     law = make_law(args.law, **ecu_node.parse_gains(args.gain))
-    from plant.actuator import Actuator
-
     road = make_road(args.road, speed=args.speed, seed=args.seed)
     off = run_offline(HALF_CARS[args.variant], law, road, prep["steps"] * dt, dt,
                       Actuator(args.force_limit, args.actuator_tau))
@@ -254,7 +253,9 @@ def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process
                       "timings_representative": not in_process},
         "offline_stable": off.stable,
         "metrics": compare,
-        "estimator": {"error": estimator_error(plant, ecu, dt), "consistency": erep["estimator_consistency"]},
+        "estimator": {"error": estimator_error(plant, ecu, dt), "consistency": erep["estimator_consistency"],
+                      "bias_estimate_mps2": dict(zip(("body_front", "body_rear", "wheel_front", "wheel_rear"),
+                                                     erep["estimated_bias_mps2"]))},
         "timing": timing,
         "plant": {k: prep[k] for k in ("steps", "commands", "command_timeouts", "rejected", "saturated", "loop")},
         "ecu": {k: erep[k] for k in ("cycles", "updates", "mode", "fallbacks", "accepted", "rejected",
@@ -278,6 +279,8 @@ def format_report(rep: dict[str, Any]) -> str:
     for n in ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear"):
         if n in err and err[n]["relative"] is not None:
             lines.append(f"    {n:18s} rms error {err[n]['error_rms']:.5f} m/s = {100 * err[n]['relative']:.1f}% of true rms")
+    bias = ", ".join(f"{k} {1000 * v / 9.80665:+.2f} mg" for k, v in rep["estimator"]["bias_estimate_mps2"].items())
+    lines.append(f"  estimated accelerometer bias: {bias}")
     c = rep["estimator"]["consistency"]
     if c.get("updates"):
         lines.append(f"  NIS mean {c['nis_mean']:.3f} (95% bounds {c['nis_mean_bounds'][0]:.3f}..{c['nis_mean_bounds'][1]:.3f}, "
