@@ -244,7 +244,7 @@ def open_bus(
     if config.bitrate is not None:
         kwargs["bitrate"] = int(config.bitrate)
     try:
-        return can.Bus(
+        bus = can.Bus(
             interface=interface,
             channel=config.channel,
             can_filters=filters,
@@ -256,4 +256,10 @@ def open_bus(
         raise BusUnavailableError(
             f"cannot open CAN bus {config.describe()}: {_one_line(exc) or type(exc).__name__}"
         ) from exc
+    if filters and interface == "socketcan":
+        # python-can binds the socket before it sets the kernel filter: whatever arrived in
+        # between (on a busy bus, foreign frames) sits in the queue unfiltered. Drop it.
+        while bus.recv(timeout=0.0) is not None:
+            pass
+    return bus
 
