@@ -62,7 +62,7 @@ else
     need_tools vm
     echo "tests/run.sh: no SocketCAN on this kernel; vcan suite inside 'hil vm' (qemu, software emulation)"
     start=$(date +%s)
-    # through a pipe: the VM's console handling would otherwise truncate a redirected log file
-    .venv/bin/hil vm -- .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider "$@" </dev/null | cat
+    # stdout and stderr through a pipe: the VM's console handling truncates a log file they point to
+    .venv/bin/hil vm -- .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider "$@" </dev/null 2>&1 | cat
     echo "tests/run.sh: vcan suite in the VM took $(( $(date +%s) - start )) s"
 fi
