@@ -14,7 +14,6 @@ The bus carries kernel filters for the ECU's frames only (``Contract.receive_ids
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import time
 from dataclasses import dataclass, field
@@ -143,34 +142,25 @@ class EcuNode(BusNode):
         if self.core.cycles % self.status_every == 0:
             bus.send(self.codec.encode(self.core.status_frame()))
 
-    def run(self, stop: StopFlag, ready: Any = None) -> None:
-        """Serve until ``stop`` is set."""
-        if not self.running:
-            self.start()
-        bus = self._bus
-        if ready is not None:
-            ready()
-        gc.freeze()
-        try:
-            if self.config.mode == "lockstep":
-                while not stop.is_set():
-                    msg = bus.recv(timeout=0.05)
-                    if msg is not None and self.core.on_frame(msg):
-                        self._run_cycle(bus, time.monotonic_ns())
-            else:
-                self.loop = loop = PeriodicLoop(int(round(self.period_s * 1e9)), MonotonicClock(),
-                                                lateness_recorder=self.lateness)
-                while not stop.is_set():
-                    loop.wait()
-                    t_rx = time.monotonic_ns()
-                    while (msg := bus.recv(timeout=0.0)) is not None:
-                        self.core.on_frame(msg)
-                        t_rx = time.monotonic_ns()
-                    self._run_cycle(bus, t_rx)
-                    loop.mark_done()
-                    self.core.overruns = loop.overruns + loop.missed
-        finally:
-            gc.unfreeze()
+    def _serve(self, bus: can.BusABC, stop: StopFlag) -> None:
+        """Answer sensor sets until ``stop`` is set."""
+        if self.config.mode == "lockstep":
+            while not stop.is_set():
+                msg = bus.recv(timeout=0.05)
+                if msg is not None and self.core.on_frame(msg):
+                    self._run_cycle(bus, time.monotonic_ns())
+            return
+        self.loop = loop = PeriodicLoop(int(round(self.period_s * 1e9)), MonotonicClock(),
+                                        lateness_recorder=self.lateness)
+        while not stop.is_set():
+            loop.wait()
+            t_rx = time.monotonic_ns()
+            while (msg := bus.recv(timeout=0.0)) is not None:
+                self.core.on_frame(msg)
+                t_rx = time.monotonic_ns()
+            self._run_cycle(bus, t_rx)
+            loop.mark_done()
+            self.core.overruns = loop.overruns + loop.missed
 
     def report(self) -> dict[str, Any]:
         rep = self.core.report()

@@ -16,7 +16,6 @@ zero (passive), counted as ``command_timeouts``.
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import time
 from dataclasses import dataclass
@@ -179,20 +178,11 @@ class PlantNode(BusNode):
                 self._u = np.zeros(2)
 
     # ------------------------------------------------------------------ loops
-    def run(self, stop: StopFlag, ready: Any = None) -> None:
-        if not self.running:
-            self.start()
-        bus = self._bus
-        if ready is not None:
-            ready()
-        gc.freeze()
-        try:
-            if self.config.mode == "lockstep":
-                self._run_lockstep(bus, stop)
-            else:
-                self._run_realtime(bus, stop)
-        finally:
-            gc.unfreeze()
+    def _serve(self, bus: can.BusABC, stop: StopFlag) -> None:
+        if self.config.mode == "lockstep":
+            self._run_lockstep(bus, stop)
+        else:
+            self._run_realtime(bus, stop)
 
     def _run_lockstep(self, bus: can.BusABC, stop: StopFlag) -> None:
         core = self.core

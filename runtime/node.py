@@ -16,12 +16,14 @@ True
 from __future__ import annotations
 
 import contextlib
+import gc
 import signal
 import threading
 from collections.abc import Iterable, Iterator
 from types import FrameType
 from typing import Any
 
+from .bus import open_bus
 from .errors import NodeStateError
 
 __all__ = ["StopFlag", "install_signal_handlers", "Node"]
@@ -220,8 +222,6 @@ class BusNode(Node):
 
     def _start(self) -> None:
         if self._bus is None:
-            from .bus import open_bus
-
             self._bus = open_bus(self.bus_config, filters=self._filters)
 
     def _shutdown(self) -> None:
@@ -229,6 +229,23 @@ class BusNode(Node):
             self._bus.shutdown()
         if self._result:
             self.write_result(self._result)
+
+    def run(self, stop: StopFlag, ready: Any = None) -> None:
+        """Start if needed, call ``ready()`` once listening, then :meth:`_serve` until done or
+        ``stop``; the garbage collector's existing objects are frozen meanwhile (no long
+        collections of start-up garbage in the loop)."""
+        if not self.running:
+            self.start()
+        if ready is not None:
+            ready()
+        gc.freeze()
+        try:
+            self._serve(self._bus, stop)
+        finally:
+            gc.unfreeze()
+
+    def _serve(self, bus: Any, stop: StopFlag) -> None:
+        raise NotImplementedError
 
     def write_result(self, path: str) -> None:
         raise NotImplementedError
