@@ -135,12 +135,13 @@ class PlantNode(BusNode):
         bus.send(front)
         bus.send(rear)
         self.send_time[k] = time.monotonic_ns()
-        if k % self.truth_every == 0:
-            t = core.truth()
+        truth_due = k % self.truth_every == 0
+        height_due = self.config.height and k % self.height_every == 0
+        t = core.truth() if truth_due or height_due else None
+        if truth_due:
             for axle, rows in ((Axle.FRONT, self._truth_rows[0]), (Axle.REAR, self._truth_rows[1])):
                 bus.send(enc(TruthFrame(axle, *(float(t[i]) for i in rows))))
-        if self.config.height and k % self.height_every == 0:
-            t = core.truth()
+        if height_due:
             bus.send(enc(HeightFrame((k // self.height_every) & 0xF, float(t[self._susp_rows[0]]),
                                      float(t[self._susp_rows[1]]))))
 

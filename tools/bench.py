@@ -236,14 +236,14 @@ def bench_ecu(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     from ecu.laws import make_law
     from plant.core import PlantCore
     from plant.params import HALF_CARS
-    from plant.road import make_road, wheel_delays
+    from plant.road import make_road
 
     n = args.cycles
     codec = Codec()
     dt = codec.contract.cycle_time_s("SENS_FRONT")
     p = HALF_CARS["iwm"]
     road = make_road("paper")
-    core = PlantCore(p, road.profiles(dt, n, wheel_delays(p.wheelbase, road.speed)), dt)
+    core = PlantCore(p, road.profiles(dt, n, road_delays(p, road.speed)), dt)
     frames = []
     for k in range(n):
         a = core.sense()
