@@ -26,6 +26,7 @@ import numpy as np
 from dbc import Codec, Contract
 from runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from runtime.bus import add_bus_arguments
+from runtime.rt import RtConfig, add_rt_arguments
 
 from .core import EcuCore
 from .estimator import Estimator, SensorNoise
@@ -62,10 +63,14 @@ class EcuConfig:
     capacity: int = 1_200_000
     dbc: str | None = None
     result: str | None = None
+    rt_priority: int | None = None
+    cpu: str | None = None
+    mlock: bool = False
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
+    add_rt_arguments(p)
     p.add_argument("--law", default="skyhook",
                    help="control law name or import path package.module:Name (default skyhook)")
     p.add_argument("--gain", action="append", metavar="NAME=VALUE", help="law parameter, repeatable (e.g. c_sky=2500)")
@@ -88,6 +93,7 @@ def config_from_args(args: argparse.Namespace) -> EcuConfig:
         body_density=args.body_noise, wheel_density=args.wheel_noise,
         road_std=args.road_std, road_tau=args.road_tau,
         dbc=args.dbc, result=args.result,
+        rt_priority=args.rt_priority, cpu=args.cpu, mlock=args.mlock,
     )
 
 
@@ -97,7 +103,7 @@ class EcuNode(BusNode):
     def __init__(self, config: EcuConfig, bus_config: BusConfig, bus: can.BusABC | None = None) -> None:
         self.config = config
         self.contract = Contract.load(config.dbc)
-        super().__init__(bus_config, bus, self.contract.receive_ids("ECU"), config.result)
+        super().__init__(bus_config, bus, self.contract.receive_ids("ECU"), config.result, RtConfig.from_args(config))
         self.codec = Codec(self.contract)
         self.period_s = self.contract.cycle_time_s("SENS_FRONT")
         self.status_every = max(1, round(self.contract.cycle_time_s("ECU_STATUS") / self.period_s))
@@ -169,6 +175,7 @@ class EcuNode(BusNode):
             timing={r.name: r.summary() for r in (self.compute, self.rx_to_tx, self.lateness) if r.count},
             loop={"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,
             saturated=dict(self.codec.saturated),
+            rt=self.rt_report,
         )
         return rep
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import os
 import signal
 import threading
 from collections.abc import Iterable, Iterator
@@ -25,6 +26,7 @@ from typing import Any
 
 from .bus import open_bus
 from .errors import NodeStateError
+from .rt import RtConfig, apply_rt, restore_scheduling
 
 __all__ = ["StopFlag", "install_signal_handlers", "Node"]
 
@@ -208,17 +210,21 @@ class BusNode(Node):
     """A node on one CAN bus: opens it at start (with its kernel filters) unless one was
     lent to it, closes what it opened at shutdown, then writes its result file.
 
-    Subclasses implement :meth:`write_result`.
+    Subclasses implement :meth:`_serve` and :meth:`write_result`, and may set :attr:`rt`
+    (the real-time options requested for the loop thread) before :meth:`run`.
     """
 
     def __init__(self, bus_config: Any, bus: Any = None, filters: list[dict[str, Any]] | None = None,
-                 result: str | None = None) -> None:
+                 result: str | None = None, rt: RtConfig | None = None) -> None:
         super().__init__()
         self.bus_config = bus_config
         self._bus = bus
         self._own_bus = bus is None
         self._filters = filters
         self._result = result
+        self.rt = rt or RtConfig()
+        #: what :func:`runtime.rt.apply_rt` reported (requested, granted, notes), plus the gc state
+        self.rt_report: dict[str, Any] | None = None
 
     def _start(self) -> None:
         if self._bus is None:
@@ -231,18 +237,24 @@ class BusNode(Node):
             self.write_result(self._result)
 
     def run(self, stop: StopFlag, ready: Any = None) -> None:
-        """Start if needed, call ``ready()`` once listening, then :meth:`_serve` until done or
-        ``stop``; the garbage collector's existing objects are frozen meanwhile (no long
-        collections of start-up garbage in the loop)."""
+        """Start if needed, apply the real-time options to this thread, call ``ready()`` once
+        listening, then :meth:`_serve` until done or ``stop``. The garbage collector's existing
+        objects are frozen meanwhile (no long collections of start-up garbage in the loop);
+        the thread goes back to normal scheduling afterwards."""
         if not self.running:
             self.start()
+        before = os.sched_getaffinity(0)
+        self.rt_report = apply_rt(self.rt)
         if ready is not None:
             ready()
         gc.freeze()
+        self.rt_report["gc_frozen_objects"] = gc.get_freeze_count()
         try:
             self._serve(self._bus, stop)
         finally:
             gc.unfreeze()
+            if self.rt.priority is not None or self.rt.cpus:
+                restore_scheduling(before if self.rt.cpus else None)
 
     def _serve(self, bus: Any, stop: StopFlag) -> None:
         raise NotImplementedError

@@ -33,6 +33,10 @@ from plant.road import make_road
 from plant.weighting import wk_rms
 
 from .batch import metric_outputs, output_matrices, simulate_batch
+from .latency_bench import _args as _latency_args
+from .latency_bench import bench_latency
+from .loop_bench import _args as _loop_args
+from .loop_bench import bench_loop
 from .offline import close_loop, road_delays, road_velocity, simulate
 
 #: targets of ``hil bench offline``
@@ -304,6 +308,10 @@ BENCHES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
     "offline": ("offline closed loop vs solve_ivp and lsim, plus a vectorised batch",
                 _offline_args, bench_offline),
     "ecu": ("per-cycle ECU compute (decode + estimate + law + encode)", _ecu_args, bench_ecu),
+    "loop": ("periodic loop wake-up lateness vs cyclictest (same CPU, priority, run)",
+             _loop_args, bench_loop),
+    "latency": ("ECU sensor-to-actuator latency vs a bare python-can echo on vcan (--vm here)",
+                _latency_args, bench_latency),
 }
 
 

@@ -1,0 +1,76 @@
+"""The latency benchmark's driver, over python-can's virtual bus (mechanics, not timing)."""
+
+from __future__ import annotations
+
+import threading
+import uuid
+
+import can
+import pytest
+
+from dbc import Codec, Contract
+from ecu.node import EcuConfig, EcuNode
+from runtime import BusConfig, StopFlag
+from tools.latency_bench import measure, sensor_frames
+
+
+@pytest.fixture
+def channel():
+    return f"lat-{uuid.uuid4().hex[:8]}"
+
+
+def test_sensor_frames_have_consecutive_counters_and_decode():
+    codec = Codec(Contract.load())
+    pairs = sensor_frames(codec, 20)
+    for k, (front, rear) in enumerate(pairs):
+        f, r = codec.decode(front), codec.decode(rear)
+        assert f.crc_ok and r.crc_ok and f.frame.counter == r.frame.counter == k & 0xF
+
+
+def test_measure_against_an_echo_counts_every_answer_and_every_loss(channel):
+    contract = Contract.load()
+    trigger, answer = contract.frame_id("SENS_REAR"), contract.frame_id("ACT_CMD")
+    pairs = sensor_frames(Codec(contract), 30)
+    stop = threading.Event()
+    seen = []
+
+    def echo():
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            while not stop.is_set():
+                msg = bus.recv(timeout=0.01)
+                if msg is not None and msg.arbitration_id == trigger:
+                    seen.append(msg)
+                    if len(seen) % 10 != 0:  # every 10th request is left unanswered
+                        bus.send(can.Message(arbitration_id=answer, data=bytes(6), is_extended_id=False))
+
+    driver = can.Bus(interface="virtual", channel=channel)
+    t = threading.Thread(target=echo)
+    t.start()
+    try:
+        ns, lost = measure(driver, pairs, answer, period_ns=0, timeout_s=0.2)
+    finally:
+        stop.set()
+        t.join()
+        driver.shutdown()
+    assert len(seen) == 30
+    assert lost == 3 and len(ns) == 27 and (ns > 0).all()
+
+
+def test_measure_against_the_real_ecu_node(channel):
+    contract = Contract.load()
+    codec = Codec(contract)
+    node = EcuNode(EcuConfig(), BusConfig("virtual", channel))
+    stop, ready = StopFlag(), threading.Event()
+    t = threading.Thread(target=lambda: node.run(stop, ready=ready.set))
+    driver = can.Bus(interface="virtual", channel=channel)
+    try:
+        with node:
+            t.start()
+            assert ready.wait(30)
+            ns, lost = measure(driver, sensor_frames(codec, 40), contract.frame_id("ACT_CMD"), period_ns=0)
+            stop.set()
+            t.join(10)
+    finally:
+        driver.shutdown()
+    assert lost == 0 and len(ns) == 40
+    assert node.core.updates == 40  # every pair became one Kalman update and one command

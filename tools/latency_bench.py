@@ -1,0 +1,219 @@
+"""``hil bench latency``: the ECU pipeline's sensor-to-actuator latency against a bare echo.
+
+One driver (this process) plays the plant's side: it sends a ``SENS_FRONT``/``SENS_REAR``
+pair, and times from the return of the ``SENS_REAR`` send to the receipt of the answer
+(``ACT_CMD``'s ID), one request at a time on a fixed grid (``--period-us``; a late answer
+pushes the next request to the next free slot, so requests never queue). The same driver
+measures, on the same bus in the same run:
+
+* **echo**: a bare python-can process (``can.Bus`` + ``recv`` + ``send``, no decoding) that
+  answers each ``SENS_REAR`` with a fixed ``ACT_CMD``-sized frame: the transport's floor;
+* **ecu**: the real ECU process (``python -m ecu``, lock-step: decode, E2E, Kalman filter,
+  law, encode, send).
+
+Rounds run echo, ecu, echo (the echo twice, before and after, so drift in the host's load
+shows). Target: ECU p99 <= 1.5x echo p99. It needs SocketCAN (``vcan0``); where the kernel
+has none, ``--vm`` runs the whole benchmark inside ``hil vm``. Both sides use the driver's
+monotonic clock only (kernel receive timestamps are CLOCK_REALTIME; not mixed in).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc import Axle, Codec, Contract, SensorFrame
+from runtime import TimingRecorder, socketcan_available
+from runtime.errors import RuntimeConfigError
+
+from .loop_bench import where
+
+TARGET_RATIO = 1.5
+READY_TIMEOUT_S = 300.0
+
+
+class LatencyBenchError(RuntimeConfigError):
+    """The benchmark cannot run here, or a responder failed."""
+
+
+def sensor_frames(codec: Codec, n: int, seed: int = 0) -> list[tuple[can.Message, can.Message]]:
+    """``n`` encoded front/rear pairs with consecutive counters and plausible accelerations."""
+    rng = np.random.default_rng(seed)
+    acc = rng.normal(0.0, [0.5, 0.5, 5.0, 5.0], size=(n, 4))
+    return [(codec.encode(SensorFrame(Axle.FRONT, k & 0xF, float(a[0]), float(a[2]))),
+             codec.encode(SensorFrame(Axle.REAR, k & 0xF, float(a[1]), float(a[3])))) for k, a in enumerate(acc)]
+
+
+def measure(bus: can.BusABC, pairs: list[tuple[can.Message, can.Message]], answer_id: int,
+            period_ns: int, timeout_s: float = 2.0) -> tuple[np.ndarray, int]:
+    """Round trips in ns (one per answered pair) and the number of pairs left unanswered."""
+    rec = TimingRecorder("round_trip", max(len(pairs), 1))
+    lost = 0
+    now = time.monotonic_ns
+    t_next = now()
+    for front, rear in pairs:
+        while (wait := t_next - now()) > 0:
+            time.sleep(wait * 1e-9)
+        while bus.recv(timeout=0.0) is not None:
+            pass  # a late answer to an earlier, already timed-out request
+        bus.send(front)
+        bus.send(rear)
+        t_send = now()
+        deadline = t_send + int(timeout_s * 1e9)
+        while True:
+            msg = bus.recv(timeout=max(0.0, (deadline - now()) * 1e-9))
+            if msg is None:
+                lost += 1
+                break
+            if msg.arbitration_id == answer_id:
+                rec.record(now() - t_send)
+                break
+        t_next = max(t_next + period_ns, now())
+    return rec.samples(), lost
+
+
+def echo_main(argv: list[str]) -> int:
+    """The bare responder: ``python -m tools.latency_bench echo CHANNEL TRIGGER ANSWER DLC READY``."""
+    channel, trigger, answer, dlc, ready = argv[0], int(argv[1], 0), int(argv[2], 0), int(argv[3]), argv[4]
+    bus = can.Bus(interface="socketcan", channel=channel, can_filters=[{"can_id": trigger, "can_mask": 0x7FF}])
+    reply = can.Message(arbitration_id=answer, data=bytes(dlc), is_extended_id=False)
+    Path(ready).write_text("ready\n")
+    try:
+        while True:
+            msg = bus.recv()
+            if msg is not None and msg.arbitration_id == trigger:
+                bus.send(reply)
+    except KeyboardInterrupt:
+        return 0
+    finally:
+        bus.shutdown()
+
+
+def _start(cmd: list[str], ready: Path) -> subprocess.Popen:
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
+    t0 = time.monotonic()
+    while not ready.exists():
+        if proc.poll() is not None:
+            raise LatencyBenchError(f"responder {cmd[2]} exited with status {proc.returncode} before it was ready")
+        if time.monotonic() - t0 > READY_TIMEOUT_S:
+            proc.kill()
+            raise LatencyBenchError(f"responder {cmd[2]} not ready after {READY_TIMEOUT_S:g} s")
+        time.sleep(0.05)
+    return proc
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        proc.wait(30)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+def _stats(ns: np.ndarray) -> dict[str, Any]:
+    if not len(ns):
+        return {"count": 0}
+    p50, p99, p999 = np.percentile(ns, [50, 99, 99.9]) / 1e3
+    return {"count": int(len(ns)), "p50_us": float(p50), "p99_us": float(p99), "p99_9_us": float(p999),
+            "max_us": float(ns.max() / 1e3), "mean_us": float(ns.mean() / 1e3)}
+
+
+def _args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--samples", type=int, default=2000, help="requests per round (default 2000)")
+    p.add_argument("--warmup", type=int, default=200, help="requests per round left out at the start (default 200)")
+    p.add_argument("--period-us", type=int, default=1000, help="request grid, us (default 1000)")
+    p.add_argument("-c", "--channel", default="vcan0", help="SocketCAN channel (default vcan0)")
+    p.add_argument("--dbc", default=None, help="DBC file (default: the packaged one)")
+    p.add_argument("--vm", action="store_true", help="run the benchmark inside `hil vm` (no SocketCAN here)")
+    p.add_argument("--json-out", default=None, help=argparse.SUPPRESS)  # used by --vm
+
+
+def _rerun_in_vm(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
+    from .vm import run_in_vm
+
+    out = Path("out") / "bench"
+    out.mkdir(parents=True, exist_ok=True)
+    result = (out / "latency.json").resolve()
+    result.unlink(missing_ok=True)
+    cmd = [sys.executable, "-m", "tools.cli", "bench", "latency", "--samples", str(args.samples),
+           "--warmup", str(args.warmup), "--period-us", str(args.period_us), "-c", args.channel,
+           "--json-out", str(result)]
+    if args.dbc:
+        cmd += ["--dbc", str(Path(args.dbc).resolve())]
+    status = run_in_vm(cmd, [args.channel])
+    if status != 0 or not result.exists():
+        raise LatencyBenchError(f"the benchmark failed inside the VM (status {status})")
+    report = json.loads(result.read_text())
+    return report, report.pop("lines")
+
+
+def bench_latency(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
+    if args.vm:
+        return _rerun_in_vm(args)
+    ok, why = socketcan_available(args.channel)
+    if not ok:
+        raise LatencyBenchError(f"{why}; this benchmark needs SocketCAN: run `hil bench latency --vm`")
+    contract = Contract.load(args.dbc)
+    codec = Codec(contract)
+    trigger, answer = contract.frame_id("SENS_REAR"), contract.frame_id("ACT_CMD")
+    pairs = sensor_frames(codec, args.samples + args.warmup)
+    period = args.period_us * 1000
+    bus = can.Bus(interface="socketcan", channel=args.channel, can_filters=[{"can_id": answer, "can_mask": 0x7FF}])
+    rounds: list[tuple[str, np.ndarray, int]] = []
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            for i, kind in enumerate(("echo", "ecu", "echo")):
+                ready = Path(tmp) / f"ready-{i}"
+                if kind == "echo":
+                    cmd = [sys.executable, "-m", "tools.latency_bench", "echo", args.channel, hex(trigger),
+                           hex(answer), str(contract.dlc("ACT_CMD")), str(ready)]
+                else:
+                    cmd = [sys.executable, "-m", "ecu", "-i", "socketcan", "-c", args.channel, "--mode", "lockstep",
+                           "--ready-file", str(ready)] + (["--dbc", str(args.dbc)] if args.dbc else [])
+                proc = _start(cmd, ready)
+                try:
+                    ns, lost = measure(bus, pairs, answer, period)
+                finally:
+                    _stop(proc)
+                rounds.append((kind, ns[args.warmup:], lost))
+    finally:
+        bus.shutdown()
+    echo = np.concatenate([ns for kind, ns, _ in rounds if kind == "echo"])
+    ecu = rounds[1][1]
+    es, cs = _stats(echo), _stats(ecu)
+    ratio50, ratio99 = cs["p50_us"] / es["p50_us"], cs["p99_us"] / es["p99_us"]
+    passed = ratio99 <= TARGET_RATIO
+    report = {"where": where(), "channel": args.channel, "samples_per_round": args.samples, "warmup": args.warmup,
+              "period_us": args.period_us, "echo": es, "ecu": cs,
+              "echo_rounds": [_stats(ns) for kind, ns, _ in rounds if kind == "echo"],
+              "lost": {f"{kind}{i}": lost for i, (kind, _, lost) in enumerate(rounds)},
+              "p50_ratio": ratio50, "p99_ratio": ratio99, "target_ratio": TARGET_RATIO, "pass": passed}
+    lines = [f"bench latency ({report['where']}, {args.channel}): SENS_REAR sent -> answer received, "
+             f"{args.samples} requests per round after {args.warmup} warm-up",
+             f"  {'':22s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s}  (us)"]
+    for name, st in (("bare python-can echo", es), ("ECU pipeline", cs)):
+        lines.append(f"  {name:22s} {st['p50_us']:8.0f} {st['p99_us']:8.0f} {st['p99_9_us']:8.0f} {st['max_us']:8.0f}")
+    lines.append(f"  echo rounds before/after: p99 {report['echo_rounds'][0]['p99_us']:.0f} / "
+                 f"{report['echo_rounds'][1]['p99_us']:.0f} us; unanswered {report['lost']}")
+    lines.append(f"  ECU/echo: p50 {ratio50:.2f}x, p99 {ratio99:.2f}x (target p99 <= {TARGET_RATIO:g}x): "
+                 f"{'PASS' if passed else 'MISS'}")
+    if getattr(args, "json_out", None):
+        Path(args.json_out).write_text(json.dumps({**report, "lines": lines}, indent=2))
+    return report, lines
+
+
+if __name__ == "__main__":
+    if sys.argv[1:2] == ["echo"]:
+        sys.exit(echo_main(sys.argv[2:]))
+    sys.exit("usage: python -m tools.latency_bench echo CHANNEL TRIGGER ANSWER DLC READYFILE")
