@@ -207,13 +207,18 @@ def _import_law(path: str) -> type:
 
 
 def make_law(name: str, **gains: Any) -> Law:
-    """Build a control law by registry name or import path ``package.module:Name``.
+    """Build a control law by registry name, import path ``package.module:Name``, or C
+    firmware ``firmware:PATH`` / ``PATH.so`` (:class:`ecu.firmware.FirmwareLaw`).
 
     Raises
     ------
     LawError
         For an unknown name, an unknown gain or a bad value, in one line.
     """
+    if name.startswith("firmware:") or name.endswith(".so"):
+        from .firmware import FirmwareLaw  # ctypes only when firmware is asked for
+
+        return FirmwareLaw(name.removeprefix("firmware:"), **gains)
     if ":" in name:
         cls: Any = _import_law(name)
     else:

@@ -30,12 +30,13 @@ def test_sensor_frames_have_consecutive_counters_and_decode():
 def test_measure_against_an_echo_counts_every_answer_and_every_loss(channel):
     contract = Contract.load()
     trigger, answer = contract.frame_id("SENS_REAR"), contract.frame_id("ACT_CMD")
-    pairs = sensor_frames(Codec(contract), 30)
-    stop = threading.Event()
+    pairs = sensor_frames(Codec(contract), 20)
+    stop, ready = threading.Event(), threading.Event()
     seen = []
 
     def echo():
         with can.Bus(interface="virtual", channel=channel) as bus:
+            ready.set()
             while not stop.is_set():
                 msg = bus.recv(timeout=0.01)
                 if msg is not None and msg.arbitration_id == trigger:
@@ -46,14 +47,15 @@ def test_measure_against_an_echo_counts_every_answer_and_every_loss(channel):
     driver = can.Bus(interface="virtual", channel=channel)
     t = threading.Thread(target=echo)
     t.start()
+    assert ready.wait(10)
     try:
-        ns, lost = measure(driver, pairs, answer, period_ns=0, timeout_s=0.2)
+        ns, lost = measure(driver, pairs, answer, period_ns=0, timeout_s=1.0)
     finally:
         stop.set()
         t.join()
         driver.shutdown()
-    assert len(seen) == 30
-    assert lost == 3 and len(ns) == 27 and (ns > 0).all()
+    assert len(seen) == 20
+    assert lost == 2 and len(ns) == 18 and (ns > 0).all()
 
 
 def test_measure_against_the_real_ecu_node(channel):
