@@ -15,9 +15,16 @@ interface without hardware filtering) python-can applies the same filters in sof
 >>> import argparse
 >>> parser = add_bus_arguments(argparse.ArgumentParser())
 >>> BusConfig.from_args(parser.parse_args([]))
-BusConfig(interface='socketcan', channel='vcan0', bitrate=None, explicit=False)
+BusConfig(interface='socketcan', channel='vcan0', bitrate=None, explicit=False, emulate_bitrate=None)
 >>> BusConfig.from_args(parser.parse_args(["-i", "virtual"]))
-BusConfig(interface='virtual', channel='vcan0', bitrate=None, explicit=True)
+BusConfig(interface='virtual', channel='vcan0', bitrate=None, explicit=True, emulate_bitrate=None)
+
+Bit-rate emulation
+------------------
+``--emulate-bitrate BPS`` (``BusConfig.emulate_bitrate``) makes :func:`open_bus` return a
+:class:`runtime.bitrate.BitrateBus`: each frame takes its worst-case transmission time at
+that rate (vcan and ``virtual`` have no bit rate of their own). Given the DBC contract,
+:func:`open_bus` first refuses a schedule that needs more than 100 % of that rate.
 """
 
 from __future__ import annotations
@@ -70,12 +77,16 @@ class BusConfig:
         on socketcan the bit rate is set with ``ip link``, not by python-can).
     explicit
         Whether the user gave any of ``-i/-c/-b`` on the command line (not compared).
+    emulate_bitrate
+        Bit rate in bit/s that :func:`open_bus` emulates with a
+        :class:`~runtime.bitrate.BitrateBus`, or ``None`` (default) for none.
     """
 
     interface: str = DEFAULT_INTERFACE
     channel: str = DEFAULT_CHANNEL
     bitrate: int | None = None
     explicit: bool = field(default=False, compare=False)
+    emulate_bitrate: int | None = None
 
     def __post_init__(self) -> None:
         if not self.interface:
@@ -84,6 +95,8 @@ class BusConfig:
             raise RuntimeConfigError(f"CAN channel name is empty for interface {self.interface!r}")
         if self.bitrate is not None and int(self.bitrate) <= 0:
             raise RuntimeConfigError(f"bitrate must be > 0 bit/s; got {self.bitrate}")
+        if self.emulate_bitrate is not None and int(self.emulate_bitrate) <= 0:
+            raise RuntimeConfigError(f"emulated bit rate must be > 0 bit/s; got {self.emulate_bitrate}")
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> BusConfig:
@@ -101,12 +114,14 @@ class BusConfig:
             channel=channel if channel is not None else getattr(args, _DEFAULT_CHANNEL_DEST, DEFAULT_CHANNEL),
             bitrate=bitrate,
             explicit=explicit,
+            emulate_bitrate=getattr(args, "emulate_bitrate", None),
         )
 
     def describe(self) -> str:
         """``'socketcan:vcan0'`` or ``'virtual:hil @ 500000 bit/s'``."""
         text = f"{self.interface}:{self.channel}"
-        return f"{text} @ {self.bitrate} bit/s" if self.bitrate else text
+        text = f"{text} @ {self.bitrate} bit/s" if self.bitrate else text
+        return f"{text} (emulating {self.emulate_bitrate} bit/s)" if self.emulate_bitrate else text
 
 
 def _positive_int(text: str) -> int:
@@ -142,6 +157,11 @@ def add_bus_arguments(
     group.add_argument(
         "-b", "--bitrate", default=None, type=_positive_int, metavar="BITS_PER_S",
         help="bit rate in bit/s (default: the interface's own; vcan has none)",
+    )
+    group.add_argument(
+        "--emulate-bitrate", default=None, type=_positive_int, metavar="BPS",
+        help="hold every sent frame for its worst-case transmission time at BPS bit/s, one frame at a "
+             "time as this node sees the bus (default: off)",
     )
     parser.set_defaults(**{_DEFAULT_INTERFACE_DEST: default_interface, _DEFAULT_CHANNEL_DEST: default_channel})
     return parser
@@ -212,6 +232,9 @@ def open_bus(
     config: BusConfig,
     filters: can.typechecking.CanFilters | None = None,
     receive_own_messages: bool = False,
+    *,
+    contract: Any = None,
+    clock: Any = None,
 ) -> can.BusABC:
     """Open the bus described by ``config``; the caller owns it (use it as a context manager).
 
@@ -224,13 +247,25 @@ def open_bus(
         socketcan, software filters on virtual (see the module docstring).
     receive_own_messages
         Whether this bus also receives the frames it sends.
+    contract
+        With ``config.emulate_bitrate``: the :class:`dbc.Contract` whose schedule must fit
+        in that bit rate (:func:`runtime.canbits.check_schedule_fits`); ``None`` skips the check.
+    clock
+        With ``config.emulate_bitrate``: the clock of the :class:`~runtime.bitrate.BitrateBus`
+        (default :class:`~runtime.clock.MonotonicClock`).
 
     Raises
     ------
     BusUnavailableError
         With one line saying what is missing and how to get it: no SocketCAN in the kernel,
         channel absent or down, unknown interface, or any python-can/OS error while opening.
+    RuntimeConfigError
+        When ``contract``'s schedule does not fit in ``config.emulate_bitrate``.
     """
+    if config.emulate_bitrate and contract is not None:
+        from .canbits import check_schedule_fits
+
+        check_schedule_fits(contract, config.emulate_bitrate)
     interface = config.interface
     if interface not in can.interfaces.VALID_INTERFACES:
         raise BusUnavailableError(
@@ -261,5 +296,10 @@ def open_bus(
         # between (on a busy bus, foreign frames) sits in the queue unfiltered. Drop it.
         while bus.recv(timeout=0.0) is not None:
             pass
+    if config.emulate_bitrate:
+        from .bitrate import BitrateBus
+        from .clock import MonotonicClock
+
+        return BitrateBus(bus, config.emulate_bitrate, clock if clock is not None else MonotonicClock())  # type: ignore[return-value]
     return bus
 

@@ -228,7 +228,8 @@ class BusNode(Node):
 
     def _start(self) -> None:
         if self._bus is None:
-            self._bus = open_bus(self.bus_config, filters=self._filters)
+            # a node that has a DBC contract refuses a schedule that does not fit an emulated bit rate
+            self._bus = open_bus(self.bus_config, filters=self._filters, contract=getattr(self, "contract", None))
 
     def _shutdown(self) -> None:
         if self._own_bus and self._bus is not None:

@@ -33,6 +33,7 @@ from plant.road import make_road
 from plant.weighting import wk_rms
 
 from .batch import metric_outputs, output_matrices, simulate_batch
+from .busload_bench import bench_busload, busload_args
 from .latency_bench import _args as _latency_args
 from .latency_bench import bench_latency
 from .loop_bench import _args as _loop_args
@@ -312,6 +313,7 @@ BENCHES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
              _loop_args, bench_loop),
     "latency": ("ECU sensor-to-actuator latency vs a bare python-can echo on vcan (--vm here)",
                 _latency_args, bench_latency),
+    "busload": ("our bus load vs canbusload -e on the same vcan traffic (--vm here)", busload_args, bench_busload),
 }
 
 

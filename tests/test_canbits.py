@@ -1,0 +1,316 @@
+"""CAN frame bit lengths, exact stuffing, schedule load, and the bit-rate emulating bus wrapper."""
+
+from __future__ import annotations
+
+import random
+
+import can
+import pytest
+from crccheck.crc import Crc15Can
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from dbc import Contract
+from runtime import BusConfig, FakeClock, open_bus
+from runtime.bitrate import BitrateBus
+from runtime.canbits import (
+    check_schedule_fits,
+    count_stuff_bits,
+    crc15,
+    exact_bits,
+    frame_bitstream,
+    frame_bits,
+    message_bits,
+    schedule_load,
+    stuff,
+    transmission_time_ns,
+    unstuffed_bits,
+    worst_case_bits,
+)
+from runtime.errors import RuntimeConfigError
+
+# -- worst case: the published formulas, evaluated by hand ------------------------------------
+
+# Davis, Burns, Bril, Lukkien 2007, eq. (1), IFS included:
+#   standard 47 + 8n + floor((34 + 8n - 1)/4), extended 67 + 8n + floor((54 + 8n - 1)/4)
+# n:        0   1   2   3   4    5    6    7    8
+HAND_STD = [55, 65, 75, 85, 95, 105, 115, 125, 135]  # e.g. n=3: 47+24+floor(57/4)=71+14=85
+HAND_EXT = [80, 90, 100, 110, 120, 130, 140, 150, 160]  # e.g. n=5: 67+40+floor(93/4)=107+23=130
+
+
+@pytest.mark.parametrize("n", range(9))
+def test_worst_case_matches_hand_evaluated_formula(n):
+    assert worst_case_bits(n) == HAND_STD[n]
+    assert worst_case_bits(n, extended=True) == HAND_EXT[n]
+    # can-utils CFL_WORSTCASE: (eff ? 80 : 55) + 10 n; DOMAIN.md: 55 + 10 n
+    assert worst_case_bits(n) == 55 + 10 * n and worst_case_bits(n, extended=True) == 80 + 10 * n
+
+
+@pytest.mark.parametrize("n", range(9))
+def test_unstuffed_lengths_include_the_interframe_space(n):
+    # SOF 1 + ID 11 + RTR/IDE/r0 3 + DLC 4 + 8n + CRC 15 + CRC del 1 + ACK 2 + EOF 7 + IFS 3
+    assert unstuffed_bits(n) == 1 + 11 + 3 + 4 + 8 * n + 15 + 1 + 2 + 7 + 3
+    # SOF 1 + base 11 + SRR/IDE 2 + ext 18 + RTR/r1/r0 3 + DLC 4 + 8n + CRC 15 + 13
+    assert unstuffed_bits(n, extended=True) == 1 + 11 + 2 + 18 + 3 + 4 + 8 * n + 15 + 13
+
+
+def test_transmission_time_of_a_full_frame():
+    assert transmission_time_ns(135, 500_000) == pytest.approx(270_000)  # DOMAIN.md: 270 us
+    assert transmission_time_ns(135, 1_000_000) == pytest.approx(135_000)
+    with pytest.raises(RuntimeConfigError):
+        transmission_time_ns(135, 0)
+
+
+# -- CRC-15 against an independent implementation --------------------------------------------
+
+
+def _bits_of(data: bytes) -> list[int]:
+    return [(b >> (7 - i)) & 1 for b in data for i in range(8)]
+
+
+@pytest.mark.parametrize("data", [b"123456789", b"\x00", b"\xff" * 8, bytes(range(13))])
+def test_crc15_equals_crccheck_on_byte_aligned_input(data):
+    assert crc15(_bits_of(data)) == Crc15Can.calc(data)
+
+
+def test_crc15_check_value():
+    assert crc15(_bits_of(b"123456789")) == 0x059E  # CRC-15/CAN catalogue check value
+
+
+# -- the bit stream and stuffing ----------------------------------------------------------------
+
+
+def test_bitstream_layout_of_a_standard_frame():
+    bits = frame_bitstream(0x123, b"\xa5")
+    assert bits[0] == 0  # SOF
+    assert bits[1:12] == [0, 0, 1, 0, 0, 1, 0, 0, 0, 1, 1]  # 0x123
+    assert bits[12:15] == [0, 0, 0]  # RTR (data), IDE (standard), r0
+    assert bits[15:19] == [0, 0, 0, 1]  # DLC 1
+    assert bits[19:27] == [1, 0, 1, 0, 0, 1, 0, 1]  # 0xA5
+    assert len(bits) == 27 + 15 and crc15(bits[:27]) == int("".join(map(str, bits[27:])), 2)
+
+
+def test_bitstream_layout_of_an_extended_remote_frame():
+    bits = frame_bitstream(0x1ABCDEF5, extended=True, remote=True, dlc=4)
+    ident = 0x1ABCDEF5
+    assert bits[1:12] == [(ident >> (28 - i)) & 1 for i in range(11)]  # base ID = bits 28..18
+    assert bits[12:14] == [1, 1]  # SRR, IDE recessive
+    assert bits[14:32] == [(ident >> (17 - i)) & 1 for i in range(18)]
+    assert bits[32:35] == [1, 0, 0]  # RTR recessive (remote), r1, r0
+    assert bits[35:39] == [0, 1, 0, 0]  # DLC 4, no data field follows
+    assert len(bits) == 39 + 15
+
+
+def test_stuffing_by_hand():
+    assert stuff([0] * 5) == [0] * 5 + [1]
+    # the stuff bit starts the next run: 0000 0 [1] 1111 [0]
+    assert stuff([0] * 5 + [1] * 4) == [0] * 5 + [1] + [1] * 4 + [0]
+    assert count_stuff_bits([0, 1] * 20) == 0
+    assert count_stuff_bits([1] * 14) == 2  # after bits 5 and 10: the 0 stuff bit breaks the run of ones
+
+
+# Golden lengths from can-utils' canframelen.c (CFL_EXACT, the canbusload -e calculation),
+# compiled and run on these frames: (id, extended, data hex, bits).
+CAN_UTILS_EXACT = [
+    (0x000, False, "000f0f0f0f0f0003", 132),
+    (0x078, False, "000f0f0f0f0f07c1", 132),
+    (0x77E, False, "007fc3f07fc1", 110),
+    (0x000, False, "20f3e17c3c000df0", 128),
+    (0x1FFF7C3E, True, "", 77),
+    (0x1F83BF56, True, "0f0f7c3c0f84", 132),
+    (0x11CE1E14, True, "3d3e000787803c01", 152),
+    (0x100, False, "0f0a00000000", 106),
+    (0x7FF, False, "ffffffffffffffff", 126),
+    (0x000, False, "", 53),
+    (0x000, True, "", 74),
+    (0x1FFFFFFF, True, "0000000000000000", 151),
+    (0x123, False, "112233", 72),
+    (0x12345678, True, "1122334455667788", 134),
+]
+
+
+@pytest.mark.parametrize("ident, ext, data, bits", CAN_UTILS_EXACT)
+def test_exact_length_matches_can_utils(ident, ext, data, bits):
+    assert exact_bits(ident, bytes.fromhex(data), ext) == bits
+
+
+def test_adversarial_frames_come_close_to_the_worst_case():
+    # searched for the most stuff bits (greedy data, then all values of the last two bytes)
+    assert worst_case_bits(8) - exact_bits(0x000, bytes.fromhex("000f0f0f0f0f0003")) == 3
+    assert worst_case_bits(0, True) - exact_bits(0x1FFF7C3E, b"", True) == 3
+
+
+@settings(max_examples=300, deadline=None)
+@given(ext=st.booleans(), ident=st.integers(0, 0x1FFFFFFF), data=st.binary(max_size=8))
+def test_exact_never_exceeds_worst_case(ext, ident, data):
+    ident = ident if ext else ident & 0x7FF
+    n = exact_bits(ident, data, ext)
+    assert unstuffed_bits(len(data), ext) <= n <= worst_case_bits(len(data), ext)
+
+
+def test_random_frames_stay_below_the_bound():
+    rng = random.Random(5)
+    gaps = []
+    for _ in range(2000):
+        data = bytes(rng.choice((0x00, 0x0F, 0xF0, 0xFF, 0x83, 0x7C)) for _ in range(8))
+        gaps.append(worst_case_bits(8) - exact_bits(rng.getrandbits(11), data))
+    assert min(gaps) >= 0
+    # the searched adversarial frame (3 bits short of the bound) beats every random one
+    assert worst_case_bits(8) - exact_bits(0x000, bytes.fromhex("000f0f0f0f0f0003")) < min(gaps)
+
+
+def test_remote_frame_has_no_data_field():
+    # ISO 11898-1: a remote frame carries a DLC but no data (can-utils counts DLC bytes here)
+    bits = frame_bitstream(0x123, remote=True, dlc=8)
+    assert len(bits) == 19 + 15 and bits[12] == 1  # RTR recessive, no 64 data bits
+    assert exact_bits(0x123, remote=True, dlc=8) <= worst_case_bits(0)
+    assert frame_bits(0x123, b"", remote=True, stuffing="worst", dlc=8) == worst_case_bits(0)
+
+
+def test_message_bits_of_python_can_messages():
+    msg = can.Message(arbitration_id=0x123, data=bytes.fromhex("112233"), is_extended_id=False)
+    assert message_bits(msg) == 72 and message_bits(msg, "worst") == 85
+    with pytest.raises(RuntimeConfigError):
+        message_bits(can.Message(is_error_frame=True))
+    with pytest.raises(RuntimeConfigError):
+        frame_bits(0x1, b"", stuffing="best")  # type: ignore[arg-type]
+    with pytest.raises(RuntimeConfigError):
+        exact_bits(0x800, b"")  # does not fit 11 bits
+
+
+# -- the schedule of the DBC ------------------------------------------------------------------------
+
+
+def test_schedule_load_of_the_packaged_dbc():
+    contract = Contract.load()
+    # computed by hand from suspension.dbc: 1 ms: SENS_FRONT, SENS_REAR, ACT_CMD (6 bytes, 115 bits);
+    # 10 ms: SENS_HEIGHT (6 bytes) and ECU_STATUS, PLANT_TRUTH_F/R (8 bytes, 135 bits)
+    bits_per_s = 3 * 115 * 1000 + 115 * 100 + 3 * 135 * 100
+    assert bits_per_s == 397_000
+    s500 = schedule_load(contract, 500_000)
+    assert s500.bits_per_s == pytest.approx(397_000)
+    assert s500.load == pytest.approx(0.794) and s500.fits
+    assert schedule_load(contract, 1_000_000).load == pytest.approx(0.397)
+    act = next(m for m in s500.messages if m.name == "ACT_CMD")
+    assert act.send_type == "OnEvent" and act.period_s == pytest.approx(1e-3)
+    assert check_schedule_fits(contract, 500_000).fits
+
+
+@pytest.mark.parametrize("bitrate, percent", [(125_000, "317.6"), (250_000, "158.8")])
+def test_a_schedule_that_does_not_fit_is_refused(bitrate, percent):
+    with pytest.raises(RuntimeConfigError, match=rf"needs {percent} % of {bitrate} bit/s"):
+        check_schedule_fits(Contract.load(), bitrate)
+
+
+def test_open_bus_refuses_the_schedule_at_125_kbit(virtual_channel):
+    cfg = BusConfig("virtual", virtual_channel, emulate_bitrate=125_000)
+    with pytest.raises(RuntimeConfigError, match="does not fit"):
+        open_bus(cfg, contract=Contract.load())
+
+
+# -- BitrateBus on a fake clock -------------------------------------------------------------------------
+
+
+@pytest.fixture
+def virtual_channel(request):
+    return f"test-canbits-{request.node.name}"
+
+
+def _frame(ident: int, n: int = 8) -> can.Message:
+    return can.Message(arbitration_id=ident, data=bytes(n), is_extended_id=False)
+
+
+def test_bitrate_bus_holds_each_frame_for_its_transmission_time(virtual_channel):
+    clock = FakeClock(start_ns=1_000)
+    with can.Bus(interface="virtual", channel=virtual_channel, ignore_config=True) as raw_tx, \
+            can.Bus(interface="virtual", channel=virtual_channel, ignore_config=True) as raw_rx:
+        bus = BitrateBus(raw_tx, 500_000, clock)
+        bus.send(_frame(0x100))
+        assert clock.now_ns() == 1_000 + 270_000  # 135 bits at 500 kbit/s, delivered at the end
+        assert raw_rx.recv(0) is not None
+        clock.advance(1_000_000)  # idle bus: the next frame starts at once
+        bus.send(_frame(0x101, 6))
+        assert clock.now_ns() == 1_271_000 + 230_000  # 115 bits
+        assert bus.sent == 2 and bus.bits_sent == 250 and bus.wait_ns == 0
+
+
+def test_bitrate_bus_waits_for_a_received_frame_and_for_its_own(virtual_channel):
+    clock = FakeClock()
+    with can.Bus(interface="virtual", channel=virtual_channel, ignore_config=True) as raw_a, \
+            can.Bus(interface="virtual", channel=virtual_channel, ignore_config=True) as raw_b:
+        a = BitrateBus(raw_a, 1_000_000, clock, stuffing="exact")
+        raw_b.send(_frame(0x123, 3))
+        assert a.recv(0) is not None and a.received == 1
+        assert a.busy_until_ns == 0  # it arrived now: the bus is idle from now on
+        a.busy_until_ns = 50_000  # as if the bus were still busy for 50 us
+        a.send(can.Message(arbitration_id=0x123, data=bytes.fromhex("112233"), is_extended_id=False))
+        # exact: 72 bits (the can-utils golden value above) = 72 us at 1 Mbit/s
+        assert clock.now_ns() == 50_000 + 72_000
+        assert a.wait_ns == 50_000 and a.max_wait_ns == 50_000
+
+
+def test_two_threads_of_one_node_never_overlap(virtual_channel):
+    # the slot is reserved before the sleep: a second send starts after the first ends
+    clock = FakeClock()
+    with can.Bus(interface="virtual", channel=virtual_channel, ignore_config=True) as raw:
+        bus = BitrateBus(raw, 500_000, clock)
+        bus.busy_until_ns = 0
+        bus.send(_frame(0x1))
+        t1 = clock.now_ns()
+        bus.send(_frame(0x2))
+        assert clock.now_ns() - t1 == 270_000
+
+
+def test_open_bus_wraps_when_asked_and_not_otherwise(virtual_channel):
+    with open_bus(BusConfig("virtual", virtual_channel)) as plain:
+        assert not isinstance(plain, BitrateBus)
+    clock = FakeClock()
+    with open_bus(BusConfig("virtual", virtual_channel, emulate_bitrate=500_000), clock=clock,
+                  contract=Contract.load()) as bus:
+        assert isinstance(bus, BitrateBus) and bus.bitrate == 500_000
+        bus.send(_frame(0x7F0))
+        assert clock.now_ns() == 270_000
+        assert bus.channel_info  # the rest of the bus interface is the real bus's
+
+
+def test_emulate_bitrate_option_reaches_the_config():
+    import argparse
+
+    from runtime import add_bus_arguments
+
+    p = add_bus_arguments(argparse.ArgumentParser())
+    assert BusConfig.from_args(p.parse_args([])).emulate_bitrate is None
+    cfg = BusConfig.from_args(p.parse_args(["-i", "virtual", "--emulate-bitrate", "500000"]))
+    assert cfg.emulate_bitrate == 500_000 and "emulating 500000 bit/s" in cfg.describe()
+    with pytest.raises(SystemExit):
+        p.parse_args(["--emulate-bitrate", "0"])
+    with pytest.raises(RuntimeConfigError):
+        BusConfig("virtual", "x", emulate_bitrate=-5)
+
+
+def test_hil_run_passes_the_emulated_bit_rate_to_both_nodes(tmp_path):
+    from ecu import node as ecu_node
+    from plant import node as plant_node
+    from tools import run as run_mod
+    from tools.cli import build_parser
+
+    args = run_mod.resolve_args(build_parser().parse_args(["run", "--in-process", "--emulate-bitrate", "1000000"]))
+    bus, in_process = run_mod.choose_bus(args)
+    assert in_process and bus.emulate_bitrate == 1_000_000
+    plant_argv, ecu_argv = run_mod.node_argv(args, bus, tmp_path)
+    for module, argv in ((plant_node, plant_argv), (ecu_node, ecu_argv)):
+        parsed = run_mod._parse(module, argv)
+        assert BusConfig.from_args(parsed).emulate_bitrate == 1_000_000
+    plain = run_mod.resolve_args(build_parser().parse_args(["run", "--in-process"]))
+    assert "--emulate-bitrate" not in run_mod.node_argv(plain, run_mod.choose_bus(plain)[0], tmp_path)[0]
+
+
+def test_hil_run_refuses_an_emulated_bit_rate_the_schedule_does_not_fit(tmp_path, capsys):
+    from tools.cli import main
+
+    assert main(["run", "--in-process", "--emulate-bitrate", "250000", "--duration", "0.1",
+                 "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["error: the DBC schedule needs 158.8 % of 250000 bit/s (397000 bit/s with worst-case "
+                   "stuffing): it does not fit; use a bit rate of at least 397000 bit/s"]
+    assert not (tmp_path / "run.log").exists()  # refused before anything ran

@@ -1,0 +1,32 @@
+"""``hil bench busload`` on real vcan: our exact-stuffing bus load against ``canbusload -e``.
+
+Marked ``vcan``: runs natively where vcan0 exists, or in ``hil vm`` (``bash tests/run.sh --vcan``).
+About 20-30 s of VM time: 1500 + 750 frames from cangen (at least three one-second canbusload intervals).
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+
+import pytest
+
+from runtime import socketcan_available
+from tools.busload_bench import TOLERANCE_PP, bench_busload
+
+pytestmark = pytest.mark.vcan
+
+
+@pytest.mark.timeout(120)
+def test_bus_load_agrees_with_canbusload(tmp_path):
+    ok, why = socketcan_available("vcan0")
+    if not ok:
+        pytest.skip(why)
+    if shutil.which("canbusload") is None:
+        pytest.skip("can-utils not installed")
+    args = argparse.Namespace(vm=False, channel="vcan0", bitrate=500_000, frames=1500, gap_ms=1.0, out=tmp_path)
+    rep, lines = bench_busload(args)
+    c = rep["comparison"]
+    assert c["bits_identical"], "\n".join(lines)
+    assert c["total_bits_ours"] == c["total_bits_canbusload"]
+    assert abs(c["difference_pp"]) <= TOLERANCE_PP, "\n".join(lines)
