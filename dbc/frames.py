@@ -52,6 +52,8 @@ class FaultFlag(enum.IntFlag):
     OUT_OF_RANGE = 1 << 5
     ESTIMATOR_DIVERGENCE = 1 << 6
     OVERRUN = 1 << 7
+    STUCK_SENSOR = 1 << 8
+    IMPLAUSIBLE = 1 << 9
 
 
 @dataclass(frozen=True, slots=True)

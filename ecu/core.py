@@ -9,10 +9,22 @@ one control period::
     control law on the estimate  -> force demand
     Kalman predict with it       -> the command frame to send
 
-Supervision: a sensor set is missing or invalid for ``timeout_cycles`` cycles in a
-row -> passive fallback (zero force, fault flags set); ``recover_cycles`` good
-cycles in a row -> active again.  Tests drive all of it through :meth:`on_frame`
-and :meth:`cycle` without a bus.
+Supervision, per cycle (the fault flags are what holds in this cycle):
+
+* no fresh valid set for ``timeout_cycles`` cycles in a row -> ``SENSOR_TIMEOUT``
+  and passive fallback (zero force); the E2E, length and range rejections of the
+  cycle raise their own flags at once;
+* plausibility (off unless configured): an accelerometer repeating the same raw
+  value ``stuck_count`` times in a row (per sensor; noise makes that improbable,
+  see :func:`stuck_counts`) ->
+  ``STUCK_SENSOR``, the set is not used; the Kalman innovation's NIS above
+  ``nis_limit`` for ``nis_cycles`` cycles in a row (a noise burst, a sudden bias
+  step) -> ``IMPLAUSIBLE``; either enters the passive fallback at once.  A slow
+  bias drift stays below the NIS limit: the estimator's bias states absorb it.
+* ``recover_cycles`` good cycles in a row (fresh, plausible) -> active again.
+
+Each rising flag is counted in :attr:`EcuCore.detected`.  Tests drive all of it
+through :meth:`on_frame` and :meth:`cycle` without a bus.
 """
 
 from __future__ import annotations
@@ -38,7 +50,7 @@ from dbc import (
     StatusFrame,
 )
 
-from .estimator import Estimator
+from .estimator import Estimator, SensorNoise
 from .laws import Law
 from .nominal import N_BIAS, N_VEHICLE
 
@@ -50,6 +62,23 @@ _E2E_FAULT = {
     E2EStatus.SYNC: FaultFlag.WRONG_SEQUENCE,
 }
 _REASON_FAULT = {"bad_length": FaultFlag.BAD_LENGTH}
+
+
+def stuck_counts(noise: SensorNoise, dt: float, false_alarm: float = 1e-9) -> np.ndarray:
+    """Identical readings in a row that flag each accelerometer as stuck.
+
+    Two successive readings of a sensor with white noise ``sigma`` quantised at
+    ``lsb`` (``sigma >> lsb``) are equal with probability ``p = lsb / (2 sqrt(pi) sigma)``
+    (the difference is ``N(0, 2 sigma^2)``); ``n`` equal in a row happen with
+    ``p^(n-1)`` per cycle even at standstill.  The count is the smallest ``n`` with
+    ``p^(n-1) <= false_alarm``: 7 for the body and 8 for the wheel sensors with
+    the default datasheet values (at 1 kHz, 1e-9 is one false alarm in 11 days).
+    """
+    sigma = np.sqrt(noise.variances(dt) - np.array([noise.body_lsb, noise.body_lsb, noise.wheel_lsb,
+                                                    noise.wheel_lsb]) ** 2 / 12)
+    lsb = np.array([noise.body_lsb, noise.body_lsb, noise.wheel_lsb, noise.wheel_lsb])
+    p = np.minimum(lsb / (2 * np.sqrt(np.pi) * sigma), 0.5)
+    return (1 + np.ceil(np.log(false_alarm) / np.log(p))).astype(int)
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,13 +95,22 @@ class EcuCore:
     """Decode, supervise, estimate, control.  Pure: no bus, no clock, no threads."""
 
     def __init__(self, codec: Codec, law: Law, estimator: Estimator,
-                 timeout_cycles: int = 3, recover_cycles: int = 3, use_height: bool = True) -> None:
+                 timeout_cycles: int = 3, recover_cycles: int = 3, use_height: bool = True,
+                 stuck_count: int | np.ndarray | None = None, nis_limit: float | None = None, nis_cycles: int = 2) -> None:
         self.codec = codec
         self.law = law
         self.estimator = estimator
         self.timeout_cycles = timeout_cycles
         self.recover_cycles = recover_cycles
         self.use_height = use_height
+        self.stuck_count = stuck_count
+        self.nis_limit = nis_limit
+        self.nis_cycles = nis_cycles
+        self._last_raw = np.full(4, np.nan)  # previous set's readings, for the stuck check
+        self._same = np.zeros(4, dtype=int)  # identical readings in a row, per accelerometer
+        self._high_nis = 0
+        self.detected: Counter[str] = Counter()  # rising fault flags, by name
+        self.fallback_reasons: Counter[str] = Counter()
         # per axle, indexed 0 = front, 1 = rear (lists: enum-keyed dicts cost on the hot path)
         self._rx = [E2EReceiver(sync_counter_init=1), E2EReceiver(sync_counter_init=1)]
         self._rx_height = E2EReceiver(sync_counter_init=1)
@@ -148,17 +186,27 @@ class EcuCore:
         self.cycles += 1
         taken = self._take_sensor_set()
         est = self.estimator
+        implausible = FaultFlag.NONE
         if taken is not None:
             accel, counter = taken
             self._echo = counter
-            est.update(accel, self._u)
-            self.updates += 1
-            if self.use_height and self._height is not None:
-                est.update_height(np.array([self._height.susp_defl_front, self._height.susp_defl_rear]))
-                self._height = None
+            if self._stuck(accel):
+                implausible |= FaultFlag.STUCK_SENSOR  # not used: predict only
+                self._high_nis = 0
+            else:
+                nis = est.update(accel, self._u)
+                self.updates += 1
+                if self.nis_limit is not None:
+                    self._high_nis = self._high_nis + 1 if nis > self.nis_limit else 0
+                    if self._high_nis >= self.nis_cycles:
+                        implausible |= FaultFlag.IMPLAUSIBLE
+                if self.use_height and self._height is not None:
+                    est.update_height(np.array([self._height.susp_defl_front, self._height.susp_defl_rear]))
+                    self._height = None
         else:
             counter = None
-        self._supervise(taken is not None)
+            self._high_nis = 0  # "in a row" counts cycles, not updates
+        self._supervise(taken is not None, implausible)
         corner = est.corner_estimate()
         if self.mode is EcuMode.ACTIVE:
             u = np.asarray(self.law(corner), dtype=float)
@@ -173,25 +221,38 @@ class EcuCore:
         self._tx_counter = (self._tx_counter + 1) & 0xF
         return CycleResult(cmd, self.mode, taken is not None, counter)
 
-    def _supervise(self, fresh: bool) -> None:
+    def _stuck(self, accel: np.ndarray) -> bool:
+        """Count identical readings in a row; True when one accelerometer reached ``stuck_count``."""
+        if self.stuck_count is None:
+            return False
+        same = accel == self._last_raw
+        self._same = np.where(same, self._same + 1, 1)
+        self._last_raw = accel
+        return bool(np.any(self._same >= self.stuck_count))
+
+    def _supervise(self, fresh: bool, implausible: FaultFlag = FaultFlag.NONE) -> None:
         frame_faults, self._frame_faults = self._frame_faults, FaultFlag.NONE
+        good = fresh and not implausible
         if fresh:
             self._bad_cycles = 0
-            self._good_cycles += 1
         else:
-            self._good_cycles = 0
             self._bad_cycles += 1
-        current = frame_faults
+        self._good_cycles = self._good_cycles + 1 if good else 0
+        current = frame_faults | implausible
         if self._bad_cycles >= self.timeout_cycles:
             current |= FaultFlag.SENSOR_TIMEOUT
+        for flag in current & ~self.faults:
+            self.detected[flag.name.lower()] += 1
         self.faults = current
         if self.mode is EcuMode.INIT:
-            if fresh:
+            if good:
                 self.mode = EcuMode.ACTIVE
         elif self.mode is EcuMode.ACTIVE:
-            if self._bad_cycles >= self.timeout_cycles:
+            if self._bad_cycles >= self.timeout_cycles or implausible:
                 self.mode = EcuMode.PASSIVE_FALLBACK
                 self.fallbacks += 1
+                for flag in current:
+                    self.fallback_reasons[flag.name.lower()] += 1
         elif self.mode is EcuMode.PASSIVE_FALLBACK:
             if self._good_cycles >= self.recover_cycles:
                 self.mode = EcuMode.ACTIVE
@@ -205,7 +266,8 @@ class EcuCore:
     def report(self) -> dict[str, Any]:
         return {
             "cycles": self.cycles, "updates": self.updates, "mode": self.mode.name,
-            "fallbacks": self.fallbacks, "accepted": dict(self.accepted),
+            "fallbacks": self.fallbacks, "fallback_reasons": dict(self.fallback_reasons),
+            "detected": dict(self.detected), "accepted": dict(self.accepted),
             "rejected": dict(self.rejected), "overruns": self.overruns,
             "estimator_consistency": self.estimator.consistency(),
             "estimated_bias_mps2": [float(b) for b in self.estimator.x[N_VEHICLE:N_VEHICLE + N_BIAS]],

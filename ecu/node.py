@@ -2,9 +2,11 @@
 
 Two modes:
 
-* ``lockstep``: event-driven; every complete front+rear sensor set is answered
-  with one command at once (the plant waits for it), so results do not depend on
-  machine speed;
+* ``lockstep``: event-driven; every frame with the ``SENS_REAR`` ID (valid or
+  not, or the plant's remote-frame step marker when a fault removed it, see
+  :mod:`plant.faults`) is answered with one cycle and one command at once (the
+  plant waits for it), so results do not depend on machine speed and the
+  supervision counts plant steps also when a step brings no fresh set;
 * ``realtime``: a periodic loop at the DBC cycle time of the sensor frames, on the
   ECU's own monotonic clock, using whatever arrived since the previous cycle.
 
@@ -28,7 +30,7 @@ from runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, 
 from runtime.bus import add_bus_arguments
 from runtime.rt import RtConfig, add_rt_arguments
 
-from .core import EcuCore
+from .core import EcuCore, stuck_counts
 from .estimator import Estimator, SensorNoise
 from .laws import describe_law, make_law
 
@@ -56,6 +58,9 @@ class EcuConfig:
     mode: str = "lockstep"
     timeout_cycles: int = 3
     recover_cycles: int = 3
+    stuck_count: int | None = None  # None: from the sensor noise (ecu.core.stuck_counts); 0: off
+    nis_limit: float | None = None
+    nis_cycles: int = 2
     body_density: float = 100e-6
     wheel_density: float = 300e-6
     road_std: float = 0.01
@@ -77,6 +82,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--mode", choices=MODES, default="lockstep", help="lockstep (default) or realtime")
     p.add_argument("--timeout-cycles", type=int, default=3, help="missing sensor cycles before passive fallback")
     p.add_argument("--recover-cycles", type=int, default=3, help="good cycles before leaving the fallback")
+    p.add_argument("--stuck-count", type=int, default=None,
+                   help="identical accelerometer readings in a row that flag a stuck sensor "
+                        "(default: from the assumed noise, 7 body / 8 wheel; 0: off)")
+    p.add_argument("--nis-limit", type=float, default=None,
+                   help="innovation NIS above which a set is implausible (default: off; hil run sets it)")
+    p.add_argument("--nis-cycles", type=int, default=2, help="cycles in a row above --nis-limit (default 2)")
     p.add_argument("--body-noise", type=float, default=100e-6, help="assumed body accelerometer noise, g/sqrt(Hz)")
     p.add_argument("--wheel-noise", type=float, default=300e-6, help="assumed wheel accelerometer noise, g/sqrt(Hz)")
     p.add_argument("--road-std", type=float, default=0.01, help="assumed road height std, m (default 0.01)")
@@ -90,6 +101,7 @@ def config_from_args(args: argparse.Namespace) -> EcuConfig:
     return EcuConfig(
         law=args.law, gains=parse_gains(args.gain), mode=args.mode,
         timeout_cycles=args.timeout_cycles, recover_cycles=args.recover_cycles,
+        stuck_count=args.stuck_count, nis_limit=args.nis_limit, nis_cycles=args.nis_cycles,
         body_density=args.body_noise, wheel_density=args.wheel_noise,
         road_std=args.road_std, road_tau=args.road_tau,
         dbc=args.dbc, result=args.result,
@@ -109,13 +121,18 @@ class EcuNode(BusNode):
         self.status_every = max(1, round(self.contract.cycle_time_s("ECU_STATUS") / self.period_s))
         law = make_law(config.law, **config.gains)
         noise = SensorNoise(body_density=config.body_density, wheel_density=config.wheel_density)
+        stuck = stuck_counts(noise, self.period_s) if config.stuck_count is None else config.stuck_count or None
         self.core = EcuCore(self.codec, law, Estimator(dt=self.period_s, noise=noise, road_std=config.road_std, road_tau=config.road_tau),
-                            config.timeout_cycles, config.recover_cycles)
+                            config.timeout_cycles, config.recover_cycles, stuck_count=stuck,
+                            nis_limit=config.nis_limit, nis_cycles=config.nis_cycles)
+        self._rear_id = self.contract.frame_id("SENS_REAR")
         n = config.capacity
         self.rec_time = np.zeros(n, dtype=np.int64)  # monotonic ns when the command was sent
         self.rec_counter = np.zeros(n, dtype=np.int8)  # sensor counter used (-1: none)
         self.rec_est = np.zeros((n, 4))  # body_vel f/r, wheel_vel f/r
         self.rec_force = np.zeros((n, 2))
+        self.rec_flags = np.zeros(n, dtype=np.uint16)  # fault flags after the cycle
+        self.rec_mode = np.zeros(n, dtype=np.uint8)
         self.n = 0
         self.compute = TimingRecorder("ecu_compute", n)
         self.rx_to_tx = TimingRecorder("ecu_rx_to_tx", n)
@@ -132,6 +149,8 @@ class EcuNode(BusNode):
             self.rec_est[i, 2:4] = est.wheel_vel
             self.rec_force[i, 0] = res.command.force_front
             self.rec_force[i, 1] = res.command.force_rear
+            self.rec_flags[i] = int(self.core.faults)
+            self.rec_mode[i] = int(res.mode)
             self.n = i + 1
 
     def _run_cycle(self, bus: can.BusABC, t_rx: int) -> None:
@@ -151,10 +170,16 @@ class EcuNode(BusNode):
     def _serve(self, bus: can.BusABC, stop: StopFlag) -> None:
         """Answer sensor sets until ``stop`` is set."""
         if self.config.mode == "lockstep":
+            rear = self._rear_id
             while not stop.is_set():
                 msg = bus.recv(timeout=0.05)
-                if msg is not None and self.core.on_frame(msg):
-                    self._run_cycle(bus, time.monotonic_ns())
+                if msg is None or msg.arbitration_id != rear or msg.is_extended_id:
+                    if msg is not None:
+                        self.core.on_frame(msg)
+                    continue
+                if not msg.is_remote_frame:  # a remote SENS_REAR only marks the end of a step
+                    self.core.on_frame(msg)
+                self._run_cycle(bus, time.monotonic_ns())
             return
         self.loop = loop = PeriodicLoop(int(round(self.period_s * 1e9)), MonotonicClock(),
                                         lateness_recorder=self.lateness)
@@ -182,4 +207,5 @@ class EcuNode(BusNode):
     def write_result(self, path: str | Path) -> None:
         n = self.n
         np.savez(path, report=json.dumps(self.report()), time_ns=self.rec_time[:n],
-                 counter=self.rec_counter[:n], estimate=self.rec_est[:n], force=self.rec_force[:n])
+                 counter=self.rec_counter[:n], estimate=self.rec_est[:n], force=self.rec_force[:n],
+                 flags=self.rec_flags[:n], mode=self.rec_mode[:n])

@@ -11,6 +11,13 @@ their own DBC cycle times, and advances the vehicle with the actuator command:
 
 No valid command for ``--command-timeout`` cycles: the actuator force goes to
 zero (passive), counted as ``command_timeouts``.
+
+``--fault KIND@START[+DURATION][:PARAMS]`` (repeatable, :mod:`plant.faults`)
+changes the readings and sensor frames sent, never the physics or the truth.
+In lock-step mode a step whose ``SENS_REAR`` a fault removed ends with a remote
+``SENS_REAR`` frame (the step marker), and the plant takes the first ``ACT_CMD``
+after its step's frames as the step's answer, valid or not: the ECU answers
+each step exactly once, with or without fresh data.
 """
 
 from __future__ import annotations
@@ -18,26 +25,43 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
 import can
 import numpy as np
 
-from dbc import Axle, Codec, CommandFrame, Contract, E2EReceiver, FrameError, HeightFrame, SensorFrame, TruthFrame
+from dbc import Axle, Codec, CommandFrame, Contract, E2EReceiver, FrameError, HeightFrame, TruthFrame
 from dbc.errors import HilError
 from runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from runtime.bus import add_bus_arguments
+from runtime.rt import RtConfig, add_rt_arguments
 
 from .actuator import Actuator
 from .core import TRUTH, PlantCore
-from .params import HALF_CARS
+from .faults import FaultSchedule, lockstep_marker, parse_fault
+from .params import HALF_CARS, HalfCarParams, ParameterError
 from .road import make_road, wheel_delays
 from .sensors import SensorConfig
 
 MODES = ("lockstep", "realtime")
 G0 = 9.80665
+
+
+def vehicle_params(variant: str, items: list[str] | None = None) -> HalfCarParams:
+    """``HALF_CARS[variant]`` with ``['ms=1300', ...]`` applied by ``dataclasses.replace``."""
+    names = [f.name for f in fields(HalfCarParams)]
+    changes: dict[str, float] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or key not in names:
+            raise ParameterError(f"vehicle parameter must be NAME=VALUE with NAME one of {names}, got {item!r}")
+        try:
+            changes[key] = float(value)
+        except ValueError:
+            raise ParameterError(f"vehicle parameter {key!r} must be a number, got {value!r}") from None
+    return replace(HALF_CARS[variant], **changes)
 
 
 class LockstepTimeout(HilError, TimeoutError):
@@ -61,12 +85,19 @@ class PlantConfig:
     height: bool = False
     command_timeout: int = 3
     lockstep_timeout: float = 5.0
+    faults: list[str] | None = None
+    fault_seed: int = 0
     dbc: str | None = None
     result: str | None = None
+    param: list[str] | None = None
+    rt_priority: int | None = None
+    cpu: str | None = None
+    mlock: bool = False
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
+    add_rt_arguments(p)
     p.add_argument("--variant", choices=sorted(HALF_CARS), default="iwm", help="vehicle (default iwm)")
     p.add_argument("--road", default="paper", help="road spec: paper, iso:C, bump, ... (default paper)")
     p.add_argument("--speed", type=float, default=20.0, help="forward speed, m/s")
@@ -82,8 +113,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--height", action="store_true", help="also send the ride-height frame")
     p.add_argument("--command-timeout", type=int, default=3, help="cycles without command before zero force")
     p.add_argument("--lockstep-timeout", type=float, default=5.0, help="seconds to wait for a command in lockstep")
+    p.add_argument("--fault", dest="faults", action="append", metavar="KIND@START[+DURATION][:PARAMS]",
+                   help="inject a fault, repeatable (e.g. drop@2+0.5:30,axle=rear; see plant/faults.py)")
+    p.add_argument("--fault-seed", type=int, default=0, help="seed of the random faults (drop, noise)")
     p.add_argument("--dbc", default=None, help="DBC file (default: the packaged suspension.dbc)")
     p.add_argument("--result", default=None, help="write the plant's report and records here (.npz)")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="vehicle parameter over the variant's (a HalfCarParams field, e.g. ms=1300), repeatable")
 
 
 def config_from_args(args: argparse.Namespace) -> PlantConfig:
@@ -96,11 +132,15 @@ class PlantNode(BusNode):
     def __init__(self, config: PlantConfig, bus_config: BusConfig, bus: can.BusABC | None = None) -> None:
         self.config = config
         self.contract = Contract.load(config.dbc)
-        super().__init__(bus_config, bus, self.contract.receive_ids("PLANT"), config.result)
+        super().__init__(bus_config, bus, self.contract.receive_ids("PLANT"), config.result, RtConfig.from_args(config))
         self.codec = Codec(self.contract)
         dt = self.contract.cycle_time_s("SENS_FRONT")
         self.dt = dt
-        self.params = HALF_CARS[config.variant]
+        self.faults = FaultSchedule([parse_fault(f) for f in config.faults or []], dt, self.codec.encode,
+                                    config.fault_seed)
+        self._rear_id = self.contract.frame_id("SENS_REAR")
+        self._cmd_id = self.contract.frame_id("ACT_CMD")
+        self.params = vehicle_params(config.variant, config.param)
         self.road = make_road(config.road, speed=config.speed, seed=config.seed)
         n = int(round(config.duration / dt))
         zr = self.road.profiles(dt, n, wheel_delays(self.params.wheelbase, self.road.speed))
@@ -128,15 +168,14 @@ class PlantNode(BusNode):
     # ------------------------------------------------------------------ frames
     def _send_step(self, bus: can.BusABC, k: int) -> None:
         core, enc = self.core, self.codec.encode
-        counter = k & 0xF
-        accel = core.sense()
-        front = enc(SensorFrame(Axle.FRONT, counter, float(accel[0]), float(accel[2])))
-        rear = enc(SensorFrame(Axle.REAR, counter, float(accel[1]), float(accel[3])))
-        bus.send(front)
-        bus.send(rear)
+        frames = self.faults.step(k, core.sense())
+        if self.config.mode == "lockstep":
+            frames = lockstep_marker(frames, self._rear_id)
+        for msg in frames:
+            bus.send(msg)
         self.send_time[k] = time.monotonic_ns()
         truth_due = k % self.truth_every == 0
-        height_due = self.config.height and k % self.height_every == 0
+        height_due = self.config.height and k % self.height_every == 0 and not self.faults.silent(k)
         t = core.truth() if truth_due or height_due else None
         if truth_due:
             for axle, rows in ((Axle.FRONT, self._truth_rows[0]), (Axle.REAR, self._truth_rows[1])):
@@ -168,8 +207,9 @@ class PlantNode(BusNode):
             self._since_command = 0
             self._u = np.array([cmd.force_front, cmd.force_rear])
             # latency: the step whose counter the command echoes (the latest such step)
+            # (in lock-step only an answer to this very step: after a fault the echo can be stale)
             j = k - ((k - cmd.sensor_counter) & 0xF)
-            if 0 <= j <= k:
+            if 0 <= j <= k and (j == k or self.config.mode != "lockstep"):
                 self.latency.record(t_rx - self.send_time[j])
         else:
             self._since_command += 1
@@ -192,12 +232,13 @@ class PlantNode(BusNode):
             self._send_step(bus, k)
             deadline = time.monotonic() + self.config.lockstep_timeout
             cmd = None
-            while cmd is None:
+            while True:
                 msg = bus.recv(timeout=0.05)
                 if msg is not None:
-                    cmd = self._command(msg)
-                    if cmd is not None and cmd.sensor_counter != (k & 0xF):
-                        cmd = None  # an answer to an earlier step
+                    if msg.arbitration_id == self._cmd_id and not msg.is_extended_id:
+                        cmd = self._command(msg)  # this step's one answer, None when it is not usable
+                        break
+                    self._command(msg)
                 elif stop.is_set():
                     return
                 elif time.monotonic() > deadline:
@@ -234,9 +275,11 @@ class PlantNode(BusNode):
             "vehicle": self.config.variant, "road": self.road.label, "road_spec": self.config.road,
             "seed": self.config.seed, "commands": self.commands, "command_timeouts": self.command_timeouts,
             "rejected": self.rejected, "saturated": dict(self.codec.saturated),
+            "faults": self.faults.describe(), "fault_seed": self.config.fault_seed,
             "metrics": self.core.metrics(),
             "timing": {r.name: r.summary() for r in (self.latency, self.lateness) if r.count},
             "loop": {"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,
+            "rt": self.rt_report,
         }
 
     def write_result(self, path: str | Path) -> None:

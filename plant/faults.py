@@ -1,0 +1,406 @@
+"""Fault injection on what the plant sends: sensor values and sensor frames (pure, seeded).
+
+The physics and the truth stay correct; a fault only changes the readings and
+the frames the plant puts on the bus.  One fault, as a flag or a scenario table::
+
+    KIND@START[+DURATION][:PARAMS]          --fault drop@2+0.5:30,axle=rear
+    {kind = "drop", start = 2.0, duration = 0.5, percent = 30, axle = "rear"}
+
+``START`` and ``DURATION`` are simulated seconds (no duration: to the end of the
+run); ``PARAMS`` is the kind's main value and/or ``key=value`` pairs:
+
+=========  =====================================================================  ==================
+kind       what the plant sends from START for DURATION                           params (default)
+=========  =====================================================================  ==================
+drop       each sensor frame dropped with probability ``percent`` %               percent (100), axle
+delay      each sensor frame sent ``steps`` steps late (stale data)               steps (5), axle
+repeat     the previous step's frame again instead of the fresh one               axle
+crc        the E2E CRC byte inverted                                              axle
+counter    the alive counter frozen at the last value sent before START (CRC ok)  axle
+dlc        the frame cut (or zero-padded) to ``dlc`` bytes                        dlc (4), axle
+silent     no sensor frame at all (accelerometers and ride height)                -
+stuck      one accelerometer keeps the last value it sent before START            sensor (body_front), value
+bias       a bias added to one accelerometer, stepped or ramped over ``ramp`` s   value (0.5 m/s^2), sensor, ramp (0)
+noise      white noise of std ``value`` added (a noise burst)                     value (1.0 m/s^2), sensor (all)
+=========  =====================================================================  ==================
+
+``axle`` is ``front``, ``rear`` or ``both`` (default); ``sensor`` one of
+``body_front``, ``body_rear``, ``wheel_front``, ``wheel_rear`` or ``all``.
+
+Lock-step marker: in lock-step mode the ECU answers once per frame carrying the
+``SENS_REAR`` ID.  A step whose ``SENS_REAR`` the faults removed (drop, delay,
+silent) ends with a remote frame of that ID instead (:func:`lockstep_marker`),
+so the ECU still cycles on that step, sees no fresh data and its timeout counts
+steps; the plant never waits for an answer the ECU cannot give.  Every fault
+keeps at most one ``SENS_REAR`` frame per step, which keeps one ECU cycle per
+plant step.  A ``delay`` is therefore defined in steps; when it ends, the frames
+still queued are discarded (stale), so the counter jumps.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc import Axle, EcuMode, FaultFlag, SensorFrame
+from dbc.errors import HilError
+
+from .sensors import ACCEL_NAMES
+
+__all__ = ["FaultSpecError", "Fault", "FaultSchedule", "parse_fault", "fault_from_mapping",
+           "lockstep_marker", "fault_outcomes", "format_fault", "KINDS"]
+
+FRAME_KINDS = ("drop", "delay", "repeat", "crc", "counter", "dlc")
+VALUE_KINDS = ("stuck", "bias", "noise")
+KINDS = (*FRAME_KINDS, "silent", *VALUE_KINDS)
+AXLES = ("front", "rear", "both")
+SENSORS = (*ACCEL_NAMES, "all")
+
+#: per kind: parameter -> (type, default); the first one is the value a bare PARAM sets
+_PARAMS: dict[str, dict[str, tuple[type, Any]]] = {
+    "drop": {"percent": (float, 100.0), "axle": (str, "both")},
+    "delay": {"steps": (int, 5), "axle": (str, "both")},
+    "repeat": {"axle": (str, "both")},
+    "crc": {"axle": (str, "both")},
+    "counter": {"axle": (str, "both")},
+    "dlc": {"dlc": (int, 4), "axle": (str, "both")},
+    "silent": {},
+    "stuck": {"sensor": (str, "body_front"), "value": (float, None)},
+    "bias": {"value": (float, 0.5), "sensor": (str, "body_front"), "ramp": (float, 0.0)},
+    "noise": {"value": (float, 1.0), "sensor": (str, "all")},
+}
+
+
+class FaultSpecError(HilError, ValueError):
+    """A fault specification that cannot be understood."""
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One fault: its kind, when (s), for how long (s, None = to the end) and its parameters."""
+
+    kind: str
+    start: float
+    duration: float | None = None
+    params: Mapping[str, Any] = field(default_factory=dict)
+
+    def steps(self, dt: float) -> tuple[int, int | None]:
+        """First faulted step and the first step after the fault (None: to the end)."""
+        k0 = int(round(self.start / dt))
+        return k0, None if self.duration is None else k0 + max(1, int(round(self.duration / dt)))
+
+    def to_text(self) -> str:
+        """The ``--fault`` form; ``parse_fault(f.to_text()) == f``."""
+        text = f"{self.kind}@{self.start:g}" + ("" if self.duration is None else f"+{self.duration:g}")
+        params = ",".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+                          for k, v in self.params.items() if v is not None)
+        return f"{text}:{params}" if params else text
+
+    def to_mapping(self) -> dict[str, Any]:
+        """The scenario-table form; ``fault_from_mapping(f.to_mapping()) == f``."""
+        out: dict[str, Any] = {"kind": self.kind, "start": self.start}
+        if self.duration is not None:
+            out["duration"] = self.duration
+        out.update({k: v for k, v in self.params.items() if v is not None})
+        return out
+
+
+def _number(name: str, value: Any, kind: str) -> float:
+    if isinstance(value, bool):
+        raise FaultSpecError(f"fault {kind}: {name} must be a number of seconds; got {value!r}")
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise FaultSpecError(f"fault {kind}: {name} must be a number of seconds; got {value!r}") from None
+    if not math.isfinite(x) or x < 0:
+        raise FaultSpecError(f"fault {kind}: {name} must be >= 0 s; got {value!r}")
+    return x
+
+
+def fault_from_mapping(table: Mapping[str, Any]) -> Fault:
+    """A :class:`Fault` from a scenario table ``{kind=..., start=..., duration=..., <params>}``.
+
+    Raises
+    ------
+    FaultSpecError
+        Unknown kind or parameter, or a value of the wrong type or range (one line).
+    """
+    if not isinstance(table, Mapping):
+        raise FaultSpecError(f"a fault must be a table with kind and start; got {table!r}")
+    items = dict(table)
+    kind = items.pop("kind", None)
+    if kind not in _PARAMS:
+        raise FaultSpecError(f"unknown fault kind {kind!r}; choose from {list(KINDS)}")
+    if "start" not in items:
+        raise FaultSpecError(f"fault {kind}: start (s) is missing")
+    start = _number("start", items.pop("start"), kind)
+    duration = items.pop("duration", None)
+    if duration is not None:
+        duration = _number("duration", duration, kind)
+        if duration == 0:
+            raise FaultSpecError(f"fault {kind}: duration must be > 0 s; got {duration!r}")
+    spec = _PARAMS[kind]
+    unknown = sorted(set(items) - set(spec))
+    if unknown:
+        raise FaultSpecError(f"fault {kind}: unknown parameter(s) {unknown}; choose from {sorted(spec)}")
+    params: dict[str, Any] = {}
+    for name, (typ, default) in spec.items():
+        value = items.get(name, default)
+        if value is not None:
+            value = _typed(kind, name, typ, value)
+        params[name] = value
+    _check(kind, params)
+    return Fault(kind, start, duration, params)
+
+
+def _typed(kind: str, name: str, typ: type, value: Any) -> Any:
+    if typ is str:
+        if not isinstance(value, str):
+            raise FaultSpecError(f"fault {kind}: {name} must be a name; got {value!r}")
+        return value
+    if isinstance(value, bool):
+        raise FaultSpecError(f"fault {kind}: {name} must be a number; got {value!r}")
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise FaultSpecError(f"fault {kind}: {name} must be a number; got {value!r}") from None
+    if not math.isfinite(number):
+        raise FaultSpecError(f"fault {kind}: {name} must be finite; got {value!r}")
+    if typ is int:
+        if number != int(number):
+            raise FaultSpecError(f"fault {kind}: {name} must be an integer; got {value!r}")
+        return int(number)
+    return number
+
+
+def _check(kind: str, p: dict[str, Any]) -> None:
+    if "axle" in p and p["axle"] not in AXLES:
+        raise FaultSpecError(f"fault {kind}: axle must be one of {list(AXLES)}; got {p['axle']!r}")
+    if "sensor" in p and p["sensor"] not in SENSORS:
+        raise FaultSpecError(f"fault {kind}: sensor must be one of {list(SENSORS)}; got {p['sensor']!r}")
+    bounds = {"percent": (0.0, 100.0), "steps": (1, 10_000), "dlc": (0, 8), "ramp": (0.0, math.inf)}
+    for name, (lo, hi) in bounds.items():
+        if name in p and not lo <= p[name] <= hi:
+            raise FaultSpecError(f"fault {kind}: {name} must be in {lo:g}..{hi:g}; got {p[name]:g}")
+    if kind == "noise" and p["value"] < 0:
+        raise FaultSpecError(f"fault noise: value (std, m/s^2) must be >= 0; got {p['value']:g}")
+
+
+def parse_fault(text: str) -> Fault:
+    """``KIND@START[+DURATION][:PARAMS]`` -> :class:`Fault` (see the module docstring).
+
+    >>> parse_fault("drop@2+0.5:30,axle=rear")
+    Fault(kind='drop', start=2.0, duration=0.5, params={'percent': 30.0, 'axle': 'rear'})
+    """
+    head, _, tail = text.strip().partition(":")
+    kind, at, when = head.partition("@")
+    if not at or not kind:
+        raise FaultSpecError(f"fault must be KIND@START[+DURATION][:PARAMS]; got {text!r}")
+    table: dict[str, Any] = {"kind": kind.strip()}
+    start, plus, duration = when.partition("+")
+    table["start"] = start.strip()
+    if plus:
+        table["duration"] = duration.strip()
+    if table["kind"] not in _PARAMS:
+        raise FaultSpecError(f"unknown fault kind {table['kind']!r} in {text!r}; choose from {list(KINDS)}")
+    names = list(_PARAMS[table["kind"]])
+    for i, item in enumerate(x for x in tail.split(",") if x.strip()):
+        key, eq, value = item.partition("=")
+        if not eq:
+            if i != 0 or not names:
+                raise FaultSpecError(f"fault {text!r}: parameter {item!r} must be NAME=VALUE")
+            key, value = names[0], item
+        table[key.strip()] = value.strip()
+    return fault_from_mapping(table)
+
+
+def _targets(axle: str) -> tuple[Axle, ...]:
+    return {"front": (Axle.FRONT,), "rear": (Axle.REAR,), "both": (Axle.FRONT, Axle.REAR)}[axle]
+
+
+def _sensor_rows(sensor: str) -> list[int]:
+    return list(range(len(ACCEL_NAMES))) if sensor == "all" else [ACCEL_NAMES.index(sensor)]
+
+
+def lockstep_marker(frames: list[can.Message], rear_id: int) -> list[can.Message]:
+    """``frames`` plus a remote ``SENS_REAR`` frame when none of them has that ID (ends a lock-step step)."""
+    if any(m.arbitration_id == rear_id and not m.is_extended_id for m in frames):
+        return frames
+    return [*frames, can.Message(arbitration_id=rear_id, is_extended_id=False, is_remote_frame=True, dlc=0)]
+
+
+class FaultSchedule:
+    """The faults of one run, applied step by step.  Pure: no bus, no clock; seeded.
+
+    Parameters
+    ----------
+    faults : the faults
+    dt : the step (s)
+    encode : typed frame -> :class:`can.Message` (``Codec.encode``)
+    seed : seeds the drop and noise draws (one generator per fault)
+    """
+
+    def __init__(self, faults: Sequence[Fault], dt: float, encode: Callable[[SensorFrame], can.Message],
+                 seed: int = 0) -> None:
+        self.faults = list(faults)
+        self.dt = dt
+        self.encode = encode
+        self.windows = [f.steps(dt) for f in self.faults]
+        self._rng = [np.random.default_rng([seed, i]) for i in range(len(self.faults))]
+        self._last_sent = np.zeros(len(ACCEL_NAMES))  # readings of the previous step, after faults
+        self._stuck: dict[int, np.ndarray] = {}
+        self._frozen: dict[tuple[int, Axle], int] = {}
+        self._prev: dict[Axle, can.Message] = {}
+        self._queues: dict[int, dict[Axle, deque[can.Message]]] = {}
+
+    def active(self, k: int) -> list[int]:
+        """Indices of the faults active at step ``k``."""
+        return [i for i, (k0, k1) in enumerate(self.windows) if k >= k0 and (k1 is None or k < k1)]
+
+    def silent(self, k: int) -> bool:
+        """True when no sensor frame (also no ride height) goes out at step ``k``."""
+        return any(self.faults[i].kind == "silent" for i in self.active(k))
+
+    # ------------------------------------------------------------------ values
+    def values(self, k: int, accel: np.ndarray) -> np.ndarray:
+        """The readings ``[body_f, body_r, wheel_f, wheel_r]`` (m/s^2) the sensors report at step ``k``."""
+        out = np.array(accel, dtype=float)
+        active = self.active(k)
+        for i in active:
+            f = self.faults[i]
+            rows = _sensor_rows(f.params.get("sensor", "all"))
+            if f.kind == "bias":
+                k0 = self.windows[i][0]
+                ramp = f.params["ramp"]
+                scale = 1.0 if ramp <= 0 else min(1.0, (k - k0 + 1) * self.dt / ramp)
+                out[rows] += f.params["value"] * scale
+            elif f.kind == "noise":
+                out[rows] += f.params["value"] * self._rng[i].standard_normal(len(rows))
+        for i in active:  # a stuck sensor overrides everything else on it
+            f = self.faults[i]
+            if f.kind == "stuck":
+                rows = _sensor_rows(f.params["sensor"])
+                if i not in self._stuck:
+                    v = f.params["value"]
+                    self._stuck[i] = self._last_sent[rows].copy() if v is None else np.full(len(rows), v)
+                out[rows] = self._stuck[i]
+        for i in list(self._stuck):
+            if i not in active:
+                del self._stuck[i]
+        self._last_sent = out.copy()
+        return out
+
+    # ------------------------------------------------------------------ frames
+    def frames(self, k: int, accel: np.ndarray) -> list[can.Message]:
+        """The sensor frames to send at step ``k`` from the readings ``accel`` (after :meth:`values`)."""
+        active = self.active(k)
+        kinds = {self.faults[i].kind for i in active}
+        out: list[can.Message] = []
+        for axle, body, wheel in ((Axle.FRONT, accel[0], accel[2]), (Axle.REAR, accel[1], accel[3])):
+            counter = k & 0xF
+            for i in active:
+                f = self.faults[i]
+                if f.kind == "counter" and axle in _targets(f.params["axle"]):
+                    counter = self._frozen.setdefault((i, axle), (self.windows[i][0] - 1) & 0xF)
+            msg: can.Message | None = self.encode(SensorFrame(axle, counter, float(body), float(wheel)))
+            fresh = msg
+            for i in active:
+                f = self.faults[i]
+                if f.kind in ("stuck", "bias", "noise", "counter", "silent") or axle not in _targets(f.params["axle"]):
+                    continue
+                msg = self._frame_fault(i, f, k, axle, msg)
+            self._prev[axle] = msg if msg is not None and "repeat" in kinds else fresh
+            if msg is not None:
+                out.append(msg)
+        for key in [key for key in self._frozen if key[0] not in active]:
+            del self._frozen[key]
+        for i in [i for i in self._queues if i not in active]:
+            del self._queues[i]  # the delay is over: what is still queued is stale, dropped
+        if "silent" in kinds:
+            out = []
+        return out
+
+    def _frame_fault(self, i: int, f: Fault, k: int, axle: Axle, msg: can.Message | None) -> can.Message | None:
+        if msg is None:
+            return None
+        kind = f.kind
+        if kind == "repeat":
+            return self._prev.get(axle, msg)
+        if kind == "delay":
+            q = self._queues.setdefault(i, {}).setdefault(axle, deque())
+            q.append(msg)
+            return q.popleft() if len(q) > f.params["steps"] else None
+        if kind == "drop":
+            return None if self._rng[i].random() * 100.0 < f.params["percent"] else msg
+        data = bytearray(msg.data)
+        if kind == "crc":
+            data[0] ^= 0xFF
+        elif kind == "dlc":
+            n = f.params["dlc"]
+            data = data[:n] + bytes(max(0, n - len(data)))
+        return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, dlc=len(data), data=bytes(data),
+                           check=False)
+
+    def step(self, k: int, accel: np.ndarray) -> list[can.Message]:
+        """:meth:`values` then :meth:`frames`: what the plant sends at step ``k``."""
+        return self.frames(k, self.values(k, accel))
+
+    def describe(self) -> list[dict[str, Any]]:
+        """The faults with their step windows, for the plant's report."""
+        out = []
+        for f, (k0, k1) in zip(self.faults, self.windows):
+            out.append({"kind": f.kind, "spec": f.to_text(), "start_s": f.start, "duration_s": f.duration,
+                        "start_step": k0, "end_step": k1, "params": dict(f.params)})
+        return out
+
+
+def fault_outcomes(injected: Sequence[Mapping[str, Any]], step: np.ndarray, flags: np.ndarray, modes: np.ndarray,
+                   dt: float, grace: int = 3) -> list[dict[str, Any]]:
+    """Each injected fault against the ECU's per-cycle records.
+
+    Parameters
+    ----------
+    injected : :meth:`FaultSchedule.describe` of the plant
+    step : plant step each ECU cycle answered (same length as ``flags`` and ``modes``)
+    flags, modes : the ECU's fault flags and mode per cycle
+    grace : cycles after the fault's end still attributed to it (the E2E relock after a delay, say)
+
+    Detected: the first cycle from the fault's first step with any fault flag set;
+    fallback: the ECU was in passive fallback in the window; recovered: the first
+    ACTIVE cycle after the fault's end, following that fallback.
+    """
+    step, flags, modes = np.asarray(step), np.asarray(flags), np.asarray(modes)
+    out = []
+    for f in injected:
+        k0, k1 = f["start_step"], f["end_step"]
+        end = np.inf if k1 is None else k1 + grace
+        window = (step >= k0) & (step < end)
+        hit = np.flatnonzero(window & (flags != 0))
+        fell = np.flatnonzero(window & (modes == EcuMode.PASSIVE_FALLBACK))
+        row: dict[str, Any] = {"kind": f["kind"], "spec": f["spec"], "injected_s": k0 * dt,
+                               "detected_s": None, "cycles_to_detection": None, "flags": [],
+                               "fallback": bool(fell.size), "fallback_s": None, "recovered_s": None}
+        if hit.size:
+            j = hit[0]
+            row["detected_s"] = float(step[j] * dt)
+            row["cycles_to_detection"] = int(step[j] - k0 + 1)
+            row["flags"] = [fl.name for fl in FaultFlag if fl and int(flags[j]) & fl]
+        if fell.size:
+            row["fallback_s"] = float(step[fell[0]] * dt)
+            if k1 is not None:
+                back = np.flatnonzero((step >= max(k1, step[fell[0]])) & (modes == EcuMode.ACTIVE))
+                if back.size:
+                    row["recovered_s"] = float(step[back[0]] * dt)
+        out.append(row)
+    return out
+
+
+def format_fault(fault: Fault) -> str:
+    """The ``--fault`` text of ``fault`` (:meth:`Fault.to_text`)."""
+    return fault.to_text()

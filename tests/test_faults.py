@@ -1,0 +1,413 @@
+"""Fault injection (plant.faults) and the ECU's supervision that must detect it.
+
+Three levels: the pure ``FaultSchedule`` against plain encoding (no bus); the
+plant's physics + schedule + ``EcuCore`` in one pure closed loop (no bus, no
+clock), one fault kind at a time; one in-process lock-step ``hil run`` over the
+``virtual`` bus with the faults section of its report.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import binom, chi2
+
+from dbc import Axle, Codec, EcuMode, FaultFlag, SensorFrame, StatusFrame
+from dbc.errors import HilError
+from ecu.core import EcuCore, stuck_counts
+from ecu.estimator import Estimator, SensorNoise
+from ecu.laws import make_law
+from plant.actuator import Actuator
+from plant.core import PlantCore
+from plant.faults import (
+    KINDS,
+    Fault,
+    FaultSchedule,
+    FaultSpecError,
+    fault_from_mapping,
+    fault_outcomes,
+    format_fault,
+    lockstep_marker,
+    parse_fault,
+)
+from plant.node import PlantConfig, PlantNode
+from plant.params import HALF_CARS
+from plant.road import make_road, wheel_delays
+from plant.sensors import SensorConfig
+from runtime import BusConfig
+from tools.cli import main as hil
+from tools.run import HIL_NIS_LIMIT
+
+pytestmark = pytest.mark.timeout(120)
+
+DT = 1e-3
+CODEC = Codec()
+FRONT_ID = CODEC.contract.frame_id("SENS_FRONT")
+REAR_ID = CODEC.contract.frame_id("SENS_REAR")
+STUCK = stuck_counts(SensorNoise(), DT)
+
+
+# -- parsing ---------------------------------------------------------------------------------
+
+
+def test_parse_fault_examples():
+    assert parse_fault("drop@2+0.5:30,axle=rear") == Fault("drop", 2.0, 0.5, {"percent": 30.0, "axle": "rear"})
+    assert parse_fault("silent@5+0.02") == Fault("silent", 5.0, 0.02, {})
+    assert parse_fault("delay@1:3") == Fault("delay", 1.0, None, {"steps": 3, "axle": "both"})
+    assert parse_fault("stuck@3+1:wheel_front") == Fault("stuck", 3.0, 1.0, {"sensor": "wheel_front", "value": None})
+    assert parse_fault("bias@4:0.3,sensor=body_rear,ramp=2").params == {"value": 0.3, "sensor": "body_rear",
+                                                                         "ramp": 2.0}
+    # the scenario-table form goes through the same checks
+    assert fault_from_mapping({"kind": "noise", "start": 1, "duration": 0.1, "value": 2}) == \
+        Fault("noise", 1.0, 0.1, {"value": 2.0, "sensor": "all"})
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("wobble@1", "unknown fault kind 'wobble'"),
+    ("drop", "KIND@START"),
+    ("drop@x", "start must be a number"),
+    ("drop@-1", "start must be >= 0"),
+    ("drop@1+0", "duration must be > 0"),
+    ("drop@1:200", "percent must be in 0..100"),
+    ("drop@1:axle=top", "axle must be one of"),
+    ("drop@1:foo=2", "unknown parameter(s) ['foo']"),
+    ("delay@1:2.5", "steps must be an integer"),
+    ("stuck@1:sensor=knee", "sensor must be one of"),
+    ("silent@1:5", "must be NAME=VALUE"),
+    ("drop@1:30,40", "must be NAME=VALUE"),
+])
+def test_bad_fault_specs_raise_one_clear_line(text, message):
+    with pytest.raises(FaultSpecError) as info:
+        parse_fault(text)
+    assert message in str(info.value) and "\n" not in str(info.value)
+    assert isinstance(info.value, HilError) and isinstance(info.value, ValueError)
+
+
+def test_bad_tables_raise():
+    for table in ({"start": 1}, {"kind": "drop"}, {"kind": "drop", "start": True}, "drop@1",
+                  {"kind": "noise", "start": 1, "value": "loud"}):
+        with pytest.raises(FaultSpecError):
+            fault_from_mapping(table)
+
+
+_NUMBERS = st.floats(min_value=0, max_value=100, allow_nan=False).map(lambda x: round(x, 3))
+
+
+@st.composite
+def faults(draw):
+    kind = draw(st.sampled_from(KINDS))
+    table = {"kind": kind, "start": draw(_NUMBERS)}
+    if draw(st.booleans()):
+        table["duration"] = draw(_NUMBERS.filter(lambda x: x > 0))
+    if kind in ("drop", "delay", "repeat", "crc", "counter", "dlc"):
+        table["axle"] = draw(st.sampled_from(["front", "rear", "both"]))
+    if kind == "drop":
+        table["percent"] = draw(_NUMBERS)
+    if kind == "delay":
+        table["steps"] = draw(st.integers(1, 20))
+    if kind == "dlc":
+        table["dlc"] = draw(st.integers(0, 8))
+    if kind in ("stuck", "bias", "noise"):
+        table["sensor"] = draw(st.sampled_from(["body_front", "body_rear", "wheel_front", "wheel_rear", "all"]))
+    if kind in ("bias", "noise") or (kind == "stuck" and draw(st.booleans())):
+        table["value"] = draw(_NUMBERS)
+    return fault_from_mapping(table)
+
+
+@settings(max_examples=60, deadline=None)
+@given(faults())
+def test_text_and_table_forms_round_trip(fault):
+    assert parse_fault(format_fault(fault)) == fault
+    assert fault_from_mapping(fault.to_mapping()) == fault
+
+
+# -- the pure schedule -----------------------------------------------------------------------
+
+
+def plain(k: int, accel: np.ndarray) -> list[can.Message]:
+    """The frames of step k without faults, built here from the typed frames."""
+    return [CODEC.encode(SensorFrame(Axle.FRONT, k & 0xF, float(accel[0]), float(accel[2]))),
+            CODEC.encode(SensorFrame(Axle.REAR, k & 0xF, float(accel[1]), float(accel[3])))]
+
+
+def readings(n: int, seed: int = 5) -> np.ndarray:
+    return np.random.default_rng(seed).normal(0, [0.5, 0.5, 5.0, 5.0], (n, 4))
+
+
+def run_schedule(specs: list[str], n: int = 60, seed: int = 0) -> list[list[can.Message]]:
+    sched = FaultSchedule([parse_fault(s) for s in specs], DT, CODEC.encode, seed)
+    acc = readings(n)
+    return [sched.step(k, acc[k]) for k in range(n)]
+
+
+def key(msgs: list[can.Message]) -> list[tuple[int, int, bytes, bool]]:
+    return [(m.arbitration_id, m.dlc, bytes(m.data), m.is_remote_frame) for m in msgs]
+
+
+def test_no_fault_sends_exactly_the_plain_frames():
+    acc = readings(40)
+    for k, sent in enumerate(run_schedule([], 40)):
+        assert key(sent) == key(plain(k, acc[k]))
+
+
+def test_fault_window_in_steps():
+    # fault at 10 ms for 5 ms: steps 10..14 faulted, 15 clean again
+    acc = readings(30)
+    sent = run_schedule(["crc@0.01+0.005"], 30)
+    for k in range(30):
+        crc_ok = [CODEC.decode(m).crc_ok for m in sent[k]]
+        assert crc_ok == ([False, False] if 10 <= k < 15 else [True, True]), k
+        if not 10 <= k < 15:
+            assert key(sent[k]) == key(plain(k, acc[k]))
+
+
+def test_drop_rate_and_determinism():
+    n = 4000
+    sent = run_schedule(["drop@0:30,axle=rear"], n, seed=3)
+    rear = sum(any(m.arbitration_id == REAR_ID for m in s) for s in sent)
+    front = sum(any(m.arbitration_id == FRONT_ID for m in s) for s in sent)
+    assert front == n  # only the rear axle is faulted
+    lo, hi = binom.ppf([1e-6, 1 - 1e-6], n, 0.7)
+    assert lo <= rear <= hi
+    assert [key(s) for s in sent] == [key(s) for s in run_schedule(["drop@0:30,axle=rear"], n, seed=3)]
+    assert [key(s) for s in sent] != [key(s) for s in run_schedule(["drop@0:30,axle=rear"], n, seed=4)]
+
+
+def test_delay_sends_the_frame_of_d_steps_before_then_drops_the_stale_ones():
+    acc = readings(40)
+    sent = run_schedule(["delay@0.01+0.01:3"], 40)  # steps 10..19, 3 steps late
+    for k in range(10, 13):
+        assert sent[k] == []  # the queue fills
+    for k in range(13, 20):
+        assert key(sent[k]) == key(plain(k - 3, acc[k - 3]))
+    assert key(sent[20]) == key(plain(20, acc[20]))  # over: fresh, the queued 17..19 are gone
+
+
+def test_repeat_counter_crc_dlc():
+    acc = readings(20)
+    rep = run_schedule(["repeat@0.005+0.003:axle=front"], 20)
+    for k in (5, 6, 7):
+        assert key(rep[k])[0] == key(plain(4, acc[4]))[0]  # the frame of step 4 again
+        assert key(rep[k])[1] == key(plain(k, acc[k]))[1]  # rear untouched
+    cnt = run_schedule(["counter@0.005+0.003"], 20)
+    for k in (5, 6, 7):
+        for m, ref in zip(cnt[k], plain(k, acc[k])):
+            d, r = CODEC.decode(m), CODEC.decode(ref)
+            assert d.crc_ok and d.frame.counter == 4  # the last counter sent before the fault, CRC valid
+            assert (d.frame.body_accel, d.frame.wheel_accel) == (r.frame.body_accel, r.frame.wheel_accel)
+    dlc = run_schedule(["dlc@0.005+0.001:dlc=8,axle=rear"], 20)
+    assert [m.dlc for m in dlc[5]] == [6, 8] and bytes(dlc[5][1].data)[:6] == bytes(plain(5, acc[5])[1].data)
+
+
+def test_silent_suppresses_everything_and_the_lockstep_marker_closes_the_step():
+    sched = FaultSchedule([parse_fault("silent@0.002+0.002")], DT, CODEC.encode)
+    acc = readings(6)
+    sent = [sched.step(k, acc[k]) for k in range(6)]
+    assert [len(s) for s in sent] == [2, 2, 0, 0, 2, 2]
+    assert [sched.silent(k) for k in range(6)] == [False, False, True, True, False, False]
+    marker = lockstep_marker(sent[2], REAR_ID)
+    assert len(marker) == 1 and marker[0].is_remote_frame and marker[0].arbitration_id == REAR_ID
+    assert lockstep_marker(sent[0], REAR_ID) == sent[0]  # SENS_REAR there: nothing added
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(faults(), max_size=4), st.integers(0, 3))
+def test_at_most_one_sens_rear_per_step_whatever_the_faults(fs, seed):
+    fs = [Fault(f.kind, f.start / 1000.0, None if f.duration is None else f.duration / 1000.0, f.params)
+          for f in fs]  # into the 100 simulated ms below
+    sched = FaultSchedule(fs, DT, CODEC.encode, seed)
+    acc = readings(100, seed)
+    for k in range(100):
+        sent = lockstep_marker(sched.step(k, acc[k]), REAR_ID)
+        assert sum(m.arbitration_id == REAR_ID for m in sent) == 1
+        for m in sent:
+            if not m.is_remote_frame and m.dlc == CODEC.contract.dlc("SENS_REAR"):
+                CODEC.decode(m)  # whatever the faults, a frame of the right length stays decodable
+
+
+def test_value_faults():
+    acc = readings(200)
+    sched = FaultSchedule([parse_fault("stuck@0.01+0.01:body_rear"), parse_fault("bias@0.05+0.02:0.4,ramp=0.01"),
+                           parse_fault("noise@0.1+0.08:2.0,sensor=wheel_front")], DT, CODEC.encode, seed=1)
+    out = np.array([sched.values(k, acc[k]) for k in range(200)])
+    np.testing.assert_array_equal(out[10:20, 1], acc[9, 1])  # frozen at the last value sent
+    np.testing.assert_array_equal(np.delete(out[10:20], 1, axis=1), np.delete(acc[10:20], 1, axis=1))
+    np.testing.assert_allclose(out[50:70, 0] - acc[50:70, 0], np.minimum(1, np.arange(1, 21) / 10) * 0.4)
+    added = out[100:180, 2] - acc[100:180, 2]
+    lo, hi = chi2.ppf([1e-6, 1 - 1e-6], 80)
+    assert lo <= np.sum(added ** 2) / 2.0 ** 2 <= hi
+    clean = np.r_[0:10, 20:50, 70:100, 180:200]
+    np.testing.assert_array_equal(out[clean], acc[clean])
+
+
+def test_stuck_count_matches_monte_carlo_repeat_probability():
+    """The repeat probability behind stuck_counts, against quantised white noise."""
+    noise = SensorNoise()
+    rng = np.random.default_rng(11)
+    for sigma, lsb in ((noise.body_density * 9.80665 * np.sqrt(500), noise.body_lsb),
+                       (noise.wheel_density * 9.80665 * np.sqrt(500), noise.wheel_lsb)):
+        raw = np.round(rng.normal(0, sigma, 2_000_000) / lsb)
+        p_mc = np.mean(raw[1:] == raw[:-1])
+        p = lsb / (2 * np.sqrt(np.pi) * sigma)
+        assert p_mc == pytest.approx(p, rel=0.03)
+    np.testing.assert_array_equal(STUCK, [7, 7, 8, 8])
+
+
+# -- the ECU against each fault, in a pure closed loop ----------------------------------------
+
+
+def closed_loop(specs: list[str], duration: float, road: str = "paper", seed: int = 0) -> dict:
+    """Plant physics -> sensors -> faults -> EcuCore -> actuator, step by step; no bus, no clock."""
+    params = HALF_CARS["iwm"]
+    r = make_road(road, speed=20.0, seed=0)
+    n = int(round(duration / DT))
+    plant = PlantCore(params, r.profiles(DT, n, wheel_delays(params.wheelbase, r.speed)), DT, Actuator(),
+                      SensorConfig())
+    sched = FaultSchedule([parse_fault(s) for s in specs], DT, CODEC.encode, seed)
+    ecu = EcuCore(Codec(CODEC.contract), make_law("skyhook", c_sky=2500.0), Estimator(dt=DT),
+                  stuck_count=STUCK, nis_limit=HIL_NIS_LIMIT)
+    flags, modes, force = np.zeros(n, int), np.zeros(n, int), np.zeros((n, 2))
+    for k in range(n):
+        for msg in sched.step(k, plant.sense()):
+            ecu.on_frame(msg)
+        res = ecu.cycle()
+        u = np.array([res.command.force_front, res.command.force_rear])
+        plant.advance(u)
+        flags[k], modes[k], force[k] = int(ecu.faults), int(res.mode), u
+    return {"flags": flags, "modes": modes, "force": force, "ecu": ecu, "schedule": sched}
+
+
+K0, K1 = 300, 400  # every fault below: at 0.3 s for 0.1 s
+CASES = [
+    # spec, flag expected, cycles to detection (at most), reason counted where
+    ("crc@0.3+0.1", FaultFlag.WRONG_CRC, 1, ("rejected", "wrong_crc")),
+    ("dlc@0.3+0.1:5", FaultFlag.BAD_LENGTH, 1, ("rejected", "bad_length")),
+    ("repeat@0.3+0.1", FaultFlag.REPEATED, 1, ("rejected", "repeated")),
+    ("counter@0.3+0.1", FaultFlag.REPEATED, 1, ("rejected", "repeated")),
+    ("silent@0.3+0.1", FaultFlag.SENSOR_TIMEOUT, 3, ("detected", "sensor_timeout")),
+    ("drop@0.3+0.1:100,axle=front", FaultFlag.SENSOR_TIMEOUT, 3, ("detected", "sensor_timeout")),
+    ("delay@0.3+0.1:5", FaultFlag.SENSOR_TIMEOUT, 3, ("detected", "sensor_timeout")),
+    ("noise@0.3+0.1:1.0", FaultFlag.IMPLAUSIBLE, 3, ("detected", "implausible")),
+    ("bias@0.3+0.1:1.0,sensor=body_rear", FaultFlag.IMPLAUSIBLE, 2, ("detected", "implausible")),
+    ("stuck@0.3+0.1:body_rear,value=3", FaultFlag.IMPLAUSIBLE, 2, ("detected", "implausible")),
+    # a sensor frozen at its own last value is only seen by the repeats: 7 in a row for a body sensor
+    ("stuck@0.3+0.1:body_front", FaultFlag.STUCK_SENSOR, STUCK[0] - 1, ("detected", "stuck_sensor")),
+    ("stuck@0.3+0.1:wheel_front", FaultFlag.STUCK_SENSOR, STUCK[2] - 1, ("detected", "stuck_sensor")),
+]
+
+
+@pytest.mark.parametrize(("spec", "flag", "within", "counted"), CASES, ids=[c[0] for c in CASES])
+def test_each_fault_is_detected_counted_falls_back_and_recovers(spec, flag, within, counted):
+    run = closed_loop([spec], 0.6)
+    flags, modes, force, ecu = run["flags"], run["modes"], run["force"], run["ecu"]
+    assert np.all(flags[100:K0] == 0) and np.all(modes[100:K0] == EcuMode.ACTIVE)  # clean before
+    hit = np.flatnonzero(flags[K0:] & flag)
+    assert hit.size and hit[0] + 1 <= within, (spec, hit[:5], flags[K0:K0 + 8])
+    counter = getattr(ecu, counted[0])
+    assert counter[counted[1]] >= 1, dict(counter)
+    # passive fallback with zero force, entered by the 3rd faulted cycle (the stuck repeats: at detection)
+    fell = np.flatnonzero(modes[K0:] == EcuMode.PASSIVE_FALLBACK)
+    assert fell.size and fell[0] + 1 <= max(3, within), (spec, modes[K0:K0 + 8])
+    assert np.all(force[K0 + fell[0]:K1][modes[K0 + fell[0]:K1] == EcuMode.PASSIVE_FALLBACK] == 0.0)
+    assert ecu.fallbacks >= 1
+    # recovered after the fault: active again, flags clear, the law back in charge
+    back = np.flatnonzero(modes[K1:] == EcuMode.ACTIVE)
+    assert back.size and back[0] < 40, (spec, modes[K1:K1 + 40])
+    assert np.all(modes[K1 + 60:] == EcuMode.ACTIVE) and np.all(flags[K1 + 60:] == 0)
+    assert np.any(force[K1 + 60:] != 0.0)
+    # the report's reading of the same records agrees
+    row = fault_outcomes(run["schedule"].describe(), np.arange(len(flags)), flags, modes, DT)[0]
+    assert row["cycles_to_detection"] <= within and row["fallback"]
+    assert row["recovered_s"] == pytest.approx((K1 + back[0]) * DT)
+
+
+def test_status_frame_carries_the_fault_and_the_mode():
+    run = closed_loop(["silent@0.3+0.1"], 0.35)
+    frame = CODEC.decode(CODEC.encode(run["ecu"].status_frame())).frame
+    assert isinstance(frame, StatusFrame)
+    assert frame.mode is EcuMode.PASSIVE_FALLBACK and frame.fault_flags == FaultFlag.SENSOR_TIMEOUT
+
+
+def test_a_slow_bias_step_is_estimated_not_flagged():
+    """A 5 mg step on one body sensor stays below the NIS limit: the bias state absorbs it."""
+    run = closed_loop(["bias@1:0.05,sensor=body_front"], 8.0)
+    ecu = run["ecu"]
+    assert ecu.fallbacks == 0 and not ecu.detected and np.all(run["flags"] == 0)
+    bias = ecu.estimator.x[8:12]  # b_bf, b_br, b_wf, b_wr
+    assert bias[0] == pytest.approx(0.05, rel=0.1)
+    assert abs(bias[1]) < 0.005
+
+
+def test_wheel_value_faults_below_the_road_driven_innovation_are_not_flagged():
+    """The wheel accelerometer's innovation is ~5 m/s^2 rms (the unknown road), so a 2 m/s^2 noise burst
+    or bias on it stays inside the NIS limit: only the repeat count (stuck), timeouts and E2E see the wheel."""
+    S = np.linalg.inv(Estimator(dt=DT)._SI_ss)
+    assert np.sqrt(S[2, 2]) > 4.0 and np.sqrt(S[0, 0]) < 0.03
+    run = closed_loop(["noise@0.3+0.1:2.0,sensor=wheel_front", "bias@0.4+0.1:2.0,sensor=wheel_rear"], 0.6)
+    assert not run["ecu"].detected and np.all(run["modes"][100:] == EcuMode.ACTIVE)
+
+
+@pytest.mark.parametrize("road", ["paper", "bump"])
+def test_no_false_alarm_without_faults(road):
+    run = closed_loop([], 5.0, road=road)
+    assert not run["ecu"].detected and run["ecu"].fallbacks == 0
+
+
+# -- the plant's own guard: lost actuator commands --------------------------------------------
+
+
+def test_lost_commands_bring_the_force_to_zero_at_exactly_three_cycles():
+    from dbc import CommandFrame
+
+    node = PlantNode(PlantConfig(duration=0.01), BusConfig("virtual", "test-faults-unused"))
+    assert node.config.command_timeout == 3
+    node._apply(CommandFrame(0, 0, 800.0, -600.0), 0, 0)
+    applied = []
+    for k in range(1, 6):
+        node._apply(None, k, 0)
+        applied.append(tuple(node._u))
+    assert applied[:2] == [(800.0, -600.0)] * 2  # 1 and 2 lost cycles: the last command holds
+    assert applied[2:] == [(0.0, 0.0)] * 3  # the 3rd lost cycle: zero force
+    assert node.command_timeouts == 1
+
+
+# -- end to end: lock-step over the virtual bus ------------------------------------------------
+
+
+def test_lockstep_run_with_faults_reports_them(tmp_path: Path):
+    before = set(threading.enumerate())
+    rc = hil(["run", "--in-process", "--duration", "1.0", "--out", str(tmp_path), "--json",
+              "--fault", "silent@0.3+0.05", "--fault", "crc@0.6+0.05:axle=rear", "--fault", "noise@0.8+0.05:1.0"])
+    assert rc == 0
+    assert not [t for t in threading.enumerate() if t not in before and t.is_alive()]
+    rep = json.loads((tmp_path / "report.json").read_text())
+    # lock-step did not stall: one command per step, also for the steps without sensor frames
+    assert rep["plant"]["steps"] == rep["plant"]["commands"] == rep["ecu"]["cycles"] == 1000
+    rows = {r["kind"]: r for r in rep["faults"]}
+    assert set(rows) == {"silent", "crc", "noise"}
+    assert rows["silent"]["injected_s"] == pytest.approx(0.3)
+    assert rows["silent"]["cycles_to_detection"] == 3 and rows["silent"]["flags"] == ["SENSOR_TIMEOUT"]
+    assert rows["crc"]["cycles_to_detection"] == 1 and "WRONG_CRC" in rows["crc"]["flags"]
+    assert rows["noise"]["cycles_to_detection"] <= 2 and rows["noise"]["flags"] == ["IMPLAUSIBLE"]
+    for r in rows.values():
+        assert r["fallback"] and r["recovered_s"] is not None and r["recovered_s"] >= r["injected_s"] + 0.05
+    assert rep["ecu"]["detected"]["sensor_timeout"] >= 1 and rep["ecu"]["rejected"]["wrong_crc"] == 50
+    # the bus shows it too: remote SENS_REAR markers while silent, status frames in fallback with the flags
+    log = list(can.LogReader(str(tmp_path / "run.log")))
+    assert sum(m.is_remote_frame and m.arbitration_id == REAR_ID for m in log) == 50
+    status = [CODEC.decode(m).frame for m in log if m.arbitration_id == CODEC.contract.frame_id("ECU_STATUS")]
+    assert any(s.mode is EcuMode.PASSIVE_FALLBACK and s.fault_flags & FaultFlag.SENSOR_TIMEOUT for s in status)
+    assert status[-1].mode is EcuMode.ACTIVE
+
+
+def test_hil_run_with_a_bad_fault_is_one_error_line(tmp_path: Path, capsys):
+    assert hil(["run", "--in-process", "--duration", "0.1", "--out", str(tmp_path), "--fault", "wobble@1"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: unknown fault kind 'wobble'")
