@@ -51,7 +51,7 @@ from dbc import (
 )
 
 from .estimator import Estimator, SensorNoise
-from .laws import Law
+from .laws import CycleEstimate, Law
 from .nominal import N_BIAS, N_VEHICLE
 
 #: E2E statuses that reject a frame, and the fault flag each raises
@@ -106,6 +106,10 @@ class EcuCore:
         self.stuck_count = stuck_count
         self.nis_limit = nis_limit
         self.nis_cycles = nis_cycles
+        self._cycle_inputs = bool(getattr(law, "wants_cycle_inputs", False))
+        ranges = [codec.contract.signal_range(name) for name in ("FORCE_F", "FORCE_R")]
+        self._force_lo = np.array([r[0] for r in ranges])
+        self._force_hi = np.array([r[1] for r in ranges])
         self._last_raw = np.full(4, np.nan)  # previous set's readings, for the stuck check
         self._same = np.zeros(4, dtype=int)  # identical readings in a row, per accelerometer
         self._high_nis = 0
@@ -208,11 +212,19 @@ class EcuCore:
             self._high_nis = 0  # "in a row" counts cycles, not updates
         self._supervise(taken is not None, implausible)
         corner = est.corner_estimate()
+        if self._cycle_inputs:
+            raw = taken[0] if taken is not None else None
+            corner = CycleEstimate(corner.body_vel, corner.wheel_vel, corner.tire_defl_rate,
+                                   None if raw is None else raw[:2], None if raw is None else raw[2:4],
+                                   self.cycles - 1, self.mode)
         if self.mode is EcuMode.ACTIVE:
             u = np.asarray(self.law(corner), dtype=float)
             if not np.all(np.isfinite(u)):
                 self.faults |= FaultFlag.ESTIMATOR_DIVERGENCE
                 u = np.zeros(2)
+            else:
+                # what the wire can carry is what the actuator gets, and what the estimator predicts with
+                u = np.clip(u, self._force_lo, self._force_hi)
         else:
             u = np.zeros(2)
         est.predict(u)

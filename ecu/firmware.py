@@ -38,7 +38,6 @@ import shutil
 import subprocess
 import sysconfig
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +45,7 @@ import numpy as np
 
 from dbc import Contract, EcuMode
 
-from .laws import CornerEstimate, LawError
+from .laws import CornerEstimate, CycleEstimate, LawError  # noqa: F401  (CycleEstimate re-exported)
 
 #: ``HIL_CTRL_ABI_VERSION`` of ``hil_controller.h`` this loader speaks
 ABI_VERSION = 1
@@ -122,23 +121,6 @@ STRUCTS: dict[str, type[ctypes.Structure]] = {
     "hil_ctrl_inputs": HilCtrlInputs,
     "hil_ctrl_outputs": HilCtrlOutputs,
 }
-
-
-@dataclass(frozen=True, slots=True)
-class CycleEstimate(CornerEstimate):
-    """A :class:`CornerEstimate` plus what else the ECU knows this cycle.
-
-    A firmware law reads these optional attributes (from any estimate object that
-    has them) into ``hil_ctrl_inputs``; Python laws see a plain CornerEstimate.
-    ``body_accel`` / ``wheel_accel`` (m/s^2, per corner) are the decoded sensor set
-    of this cycle, ``None`` when none arrived (``fresh = 0``); ``cycle`` replaces the
-    law's own call count; ``mode`` is an :class:`~dbc.EcuMode` value.
-    """
-
-    body_accel: np.ndarray | None = None
-    wheel_accel: np.ndarray | None = None
-    cycle: int | None = None
-    mode: int = EcuMode.ACTIVE
 
 
 # -- building ------------------------------------------------------------------------------
@@ -235,6 +217,9 @@ class FirmwareLaw:
     >>> law(CornerEstimate(np.array([0.1, 0.0]), np.zeros(2), np.zeros(2)))  # doctest: +SKIP
     array([-200.,   -0.])
     """
+
+    #: the ECU passes a :class:`~ecu.laws.CycleEstimate` (raw accelerations, cycle, mode)
+    wants_cycle_inputs = True
 
     def __init__(self, path: str | os.PathLike[str], *, n_corners: int = 2, dt: float | None = None,
                  **params: Any) -> None:

@@ -37,6 +37,7 @@ from typing import Any, Callable, ClassVar
 import numpy as np
 
 from dbc.errors import HilError
+from dbc.frames import EcuMode
 
 
 class LawError(HilError, ValueError):
@@ -58,6 +59,26 @@ class CornerEstimate:
     @property
     def susp_defl_rate(self) -> np.ndarray:
         return self.body_vel - self.wheel_vel
+
+
+@dataclass(frozen=True, slots=True)
+class CycleEstimate(CornerEstimate):
+    """A :class:`CornerEstimate` plus what else the ECU knows this cycle.
+
+    The ECU passes one to laws whose ``wants_cycle_inputs`` attribute is true (the
+    firmware law); every other law gets the plain :class:`CornerEstimate`.
+
+    A firmware law reads these optional attributes (from any estimate object that
+    has them) into ``hil_ctrl_inputs``; Python laws see a plain CornerEstimate.
+    ``body_accel`` / ``wheel_accel`` (m/s^2, per corner) are the decoded sensor set
+    of this cycle, ``None`` when none arrived (``fresh = 0``); ``cycle`` replaces the
+    law's own call count; ``mode`` is an :class:`~dbc.EcuMode` value.
+    """
+
+    body_accel: np.ndarray | None = None
+    wheel_accel: np.ndarray | None = None
+    cycle: int | None = None
+    mode: int = EcuMode.ACTIVE
 
 
 class ControlLaw:

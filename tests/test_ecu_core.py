@@ -294,9 +294,10 @@ def test_sensor_timeout_falls_back_to_zero_force_and_recovers(core: EcuCore, cod
     res = good_cycle(core, codec, (nxt + RECOVER_CYCLES - 1) & 0xF, body=(3.0, 3.0))
     assert res.mode is EcuMode.ACTIVE
     assert res.command.force_front != 0.0 and res.command.force_rear != 0.0
-    # the forces are the law's on the estimate
-    expected = core.law(core.estimator.last_corner)
-    np.testing.assert_allclose([res.command.force_front, res.command.force_rear], expected)
+    # the forces are the law's on the estimate, limited to the DBC's +-10 kN (this law asks for more)
+    demand = core.law(core.estimator.last_corner)
+    assert np.abs(demand).max() > 10_000.0
+    np.testing.assert_allclose([res.command.force_front, res.command.force_rear], np.clip(demand, -10_000.0, 10_000.0))
     assert status(core, codec).mode is EcuMode.ACTIVE
     assert core.report()["fallbacks"] == 1
 
@@ -393,3 +394,43 @@ def test_plant_never_imports_ecu_at_runtime():
 ])
 def test_source_layering(package: str, forbidden: set[str]):
     assert not _top(_imports(package)) & forbidden
+
+
+def test_the_estimator_predicts_with_the_force_actually_commanded(codec: Codec):
+    # a demand beyond the DBC range is clipped in the core, so the Kalman predict uses what the
+    # plant will apply (the wire's saturation), not the unreachable demand
+    core = EcuCore(Codec(codec.contract), lambda est: np.array([50_000.0, -50_000.0]), Estimator(dt=1e-3))
+    seen = []
+    real_predict = core.estimator.predict
+    core.estimator.predict = lambda u: (seen.append(np.array(u)), real_predict(u))[1]
+    res = good_cycle(core, codec, 0)
+    assert res.mode is EcuMode.ACTIVE
+    assert (res.command.force_front, res.command.force_rear) == (10_000.0, -10_000.0)
+    np.testing.assert_array_equal(seen[-1], [10_000.0, -10_000.0])
+
+
+def test_a_law_that_asks_for_cycle_inputs_gets_the_decoded_set_and_the_mode(codec: Codec):
+    from ecu.laws import CycleEstimate
+
+    class Recording:
+        wants_cycle_inputs = True
+
+        def __init__(self):
+            self.seen = []
+
+        def __call__(self, est):
+            self.seen.append(est)
+            return np.zeros(2)
+
+    law = Recording()
+    core = EcuCore(Codec(codec.contract), law, Estimator(dt=1e-3))
+    good_cycle(core, codec, 0, body=(0.5, -0.4), wheel=(3.0, -2.0))
+    good_cycle(core, codec, 1, body=(0.25, 0.125), wheel=(1.0, 2.0))
+    first, second = law.seen
+    assert isinstance(second, CycleEstimate) and (first.cycle, second.cycle) == (0, 1)
+    # the wire's quantisation (0.00125 and 0.01 m/s2 steps) represents these values exactly
+    np.testing.assert_array_equal(second.body_accel, [0.25, 0.125])
+    np.testing.assert_array_equal(second.wheel_accel, [1.0, 2.0])
+    assert second.mode == EcuMode.ACTIVE
+    core.cycle()  # no fresh set: the law is called in ACTIVE still (within the timeout), without readings
+    assert law.seen[-1].body_accel is None and law.seen[-1].wheel_accel is None
