@@ -137,6 +137,9 @@ class EcuNode(BusNode):
         self.compute = TimingRecorder("ecu_compute", n)
         self.rx_to_tx = TimingRecorder("ecu_rx_to_tx", n)
         self.lateness = TimingRecorder("ecu_lateness", n)
+        # kernel receive time stamp (CLOCK_REALTIME on socketcan) to send, on the same clock
+        self.kernel_rx_to_tx = TimingRecorder("ecu_kernel_rx_to_tx", n)
+        self._kernel_ts = bus_config.interface == "socketcan"
         self.loop: PeriodicLoop | None = None
 
     def _record(self, res: Any, t_tx: int) -> None:
@@ -153,7 +156,7 @@ class EcuNode(BusNode):
             self.rec_mode[i] = int(res.mode)
             self.n = i + 1
 
-    def _run_cycle(self, bus: can.BusABC, t_rx: int) -> None:
+    def _run_cycle(self, bus: can.BusABC, t_rx: int, rx_stamp: float = 0.0) -> None:
         t0 = time.monotonic_ns()
         res = self.core.cycle()
         msg = self.codec.encode(res.command)
@@ -163,6 +166,8 @@ class EcuNode(BusNode):
         self.compute.record(t1 - t0)
         if res.updated:
             self.rx_to_tx.record(t_tx - t_rx)
+            if self._kernel_ts and rx_stamp:
+                self.kernel_rx_to_tx.record(time.time_ns() - int(rx_stamp * 1e9))
         self._record(res, t_tx)
         if self.core.cycles % self.status_every == 0:
             bus.send(self.codec.encode(self.core.status_frame()))
@@ -179,17 +184,17 @@ class EcuNode(BusNode):
                     continue
                 if not msg.is_remote_frame:  # a remote SENS_REAR only marks the end of a step
                     self.core.on_frame(msg)
-                self._run_cycle(bus, time.monotonic_ns())
+                self._run_cycle(bus, time.monotonic_ns(), msg.timestamp)
             return
         self.loop = loop = PeriodicLoop(int(round(self.period_s * 1e9)), MonotonicClock(),
                                         lateness_recorder=self.lateness)
         while not stop.is_set():
             loop.wait()
-            t_rx = time.monotonic_ns()
+            t_rx, stamp = time.monotonic_ns(), 0.0
             while (msg := bus.recv(timeout=0.0)) is not None:
                 self.core.on_frame(msg)
-                t_rx = time.monotonic_ns()
-            self._run_cycle(bus, t_rx)
+                t_rx, stamp = time.monotonic_ns(), msg.timestamp
+            self._run_cycle(bus, t_rx, stamp)
             loop.mark_done()
             self.core.overruns = loop.overruns + loop.missed
 
@@ -197,7 +202,8 @@ class EcuNode(BusNode):
         rep = self.core.report()
         rep.update(
             law=describe_law(self.core.law), run_mode=self.config.mode,
-            timing={r.name: r.summary() for r in (self.compute, self.rx_to_tx, self.lateness) if r.count},
+            timing={r.name: r.summary() for r in (self.compute, self.rx_to_tx, self.kernel_rx_to_tx, self.lateness)
+                    if r.count},
             loop={"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,
             saturated=dict(self.codec.saturated),
             rt=self.rt_report,

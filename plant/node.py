@@ -158,6 +158,11 @@ class PlantNode(BusNode):
         self.send_time = np.zeros(n, dtype=np.int64)
         self.latency = TimingRecorder("plant_sensor_to_command", max(n, 1))
         self.lateness = TimingRecorder("plant_lateness", max(n, 1))
+        self.compute = TimingRecorder("plant_compute", max(n, 1))
+        # on socketcan: sensor send to the command's kernel receive time stamp, both CLOCK_REALTIME
+        self.send_time_real = np.zeros(n, dtype=np.int64)
+        self.kernel_latency = TimingRecorder("plant_sensor_to_command_kernel", max(n, 1))
+        self._kernel_ts = bus_config.interface == "socketcan"
         self.command_timeouts = 0
         self.commands = 0
         self.rejected: dict[str, int] = {}
@@ -174,6 +179,7 @@ class PlantNode(BusNode):
         for msg in frames:
             bus.send(msg)
         self.send_time[k] = time.monotonic_ns()
+        self.send_time_real[k] = time.time_ns()
         truth_due = k % self.truth_every == 0
         height_due = self.config.height and k % self.height_every == 0 and not self.faults.silent(k)
         t = core.truth() if truth_due or height_due else None
@@ -201,7 +207,7 @@ class PlantNode(BusNode):
             return None
         return frame
 
-    def _apply(self, cmd: CommandFrame | None, k: int, t_rx: int) -> None:
+    def _apply(self, cmd: CommandFrame | None, k: int, t_rx: int, rx_stamp: float = 0.0) -> None:
         if cmd is not None:
             self.commands += 1
             self._since_command = 0
@@ -211,6 +217,8 @@ class PlantNode(BusNode):
             j = k - ((k - cmd.sensor_counter) & 0xF)
             if 0 <= j <= k and (j == k or self.config.mode != "lockstep"):
                 self.latency.record(t_rx - self.send_time[j])
+                if self._kernel_ts and rx_stamp:
+                    self.kernel_latency.record(int(rx_stamp * 1e9) - self.send_time_real[j])
         else:
             self._since_command += 1
             if self._since_command >= self.config.command_timeout:
@@ -229,14 +237,18 @@ class PlantNode(BusNode):
         core = self.core
         while not core.done and not stop.is_set():
             k = core.k
+            t0 = time.monotonic_ns()
             self._send_step(bus, k)
+            t_sent = time.monotonic_ns()
             deadline = time.monotonic() + self.config.lockstep_timeout
             cmd = None
+            stamp = 0.0
             while True:
                 msg = bus.recv(timeout=0.05)
                 if msg is not None:
                     if msg.arbitration_id == self._cmd_id and not msg.is_extended_id:
                         cmd = self._command(msg)  # this step's one answer, None when it is not usable
+                        stamp = msg.timestamp
                         break
                     self._command(msg)
                 elif stop.is_set():
@@ -244,8 +256,10 @@ class PlantNode(BusNode):
                 elif time.monotonic() > deadline:
                     raise LockstepTimeout(f"lockstep: no command for step {k} within "
                                           f"{self.config.lockstep_timeout:g} s; is the ECU running on the same bus?")
-            self._apply(cmd, k, time.monotonic_ns())
+            t_rx = time.monotonic_ns()
+            self._apply(cmd, k, t_rx, stamp)
             core.advance(self._u)
+            self.compute.record(t_sent - t0 + time.monotonic_ns() - t_rx)  # the step's work, not the wait
 
     def _run_realtime(self, bus: can.BusABC, stop: StopFlag) -> None:
         core = self.core
@@ -255,18 +269,19 @@ class PlantNode(BusNode):
             k = core.k
             self._send_step(bus, k)
             latest = None
-            t_rx = 0
+            t_rx, stamp = 0, 0.0
             while (msg := bus.recv(timeout=0.0)) is not None:
                 cmd = self._command(msg)
                 if cmd is not None:
-                    latest, t_rx = cmd, time.monotonic_ns()
-            self._apply(latest, k, t_rx)
+                    latest, t_rx, stamp = cmd, time.monotonic_ns(), msg.timestamp
+            self._apply(latest, k, t_rx, stamp)
             # the missed periods are steps too: the vehicle keeps moving
             for _ in range(1 + tick.skipped):
                 if core.done:
                     break
                 core.advance(self._u)
             loop.mark_done()
+            self.compute.record(time.monotonic_ns() - tick.wake_ns)
 
     # ------------------------------------------------------------------ results
     def report(self) -> dict[str, Any]:
@@ -277,7 +292,8 @@ class PlantNode(BusNode):
             "rejected": self.rejected, "saturated": dict(self.codec.saturated),
             "faults": self.faults.describe(), "fault_seed": self.config.fault_seed,
             "metrics": self.core.metrics(),
-            "timing": {r.name: r.summary() for r in (self.latency, self.lateness) if r.count},
+            "timing": {r.name: r.summary() for r in (self.latency, self.kernel_latency, self.lateness, self.compute)
+                       if r.count},
             "loop": {"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,
             "rt": self.rt_report,
         }
