@@ -14,7 +14,7 @@ import sys
 from dbc.errors import HilError
 
 #: subcommand modules, in the order ``hil --help`` lists them
-SUBCOMMANDS = ["run", "plant", "ecu", "paper", "sweep", "bench", "vcan", "vm"]
+SUBCOMMANDS = ["run", "plant", "ecu", "log", "decode", "plot", "replay", "paper", "sweep", "bench", "jitter", "vcan", "vm"]
 
 
 def build_parser() -> argparse.ArgumentParser:

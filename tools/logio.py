@@ -1,0 +1,319 @@
+"""What ``hil log``, ``decode``, ``plot`` and ``replay`` share: log files by suffix, the DBC, decoding.
+
+- :func:`open_writer` / :func:`read_log`: python-can's writers and readers chosen by suffix,
+  every failure as one :class:`LogFileError` line.
+- :func:`load_database`: a DBC strictly through cantools; when it is this project's contract
+  a :class:`dbc.Codec` comes with it (E2E Profile 2 checks), otherwise decoding is generic.
+- :class:`Decoder`: per frame the DBC signals (cantools ``decode_message``) and, for
+  protected messages, the E2E status from one :class:`dbc.E2EReceiver` per message.
+- :func:`parse_ids`, :func:`select`: ``0x100,0x101`` lists and message/signal name lists.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import can.io.logger
+import can.io.player
+import cantools
+
+from dbc import Codec, Contract, E2EReceiver, E2EStatus
+from dbc.codec import PACKAGED_DBC
+from dbc.errors import DbcError, FrameError, HilError
+
+__all__ = [
+    "LogFileError",
+    "SelectionError",
+    "WRITE_SUFFIXES",
+    "open_writer",
+    "read_log",
+    "load_database",
+    "Database",
+    "DecodedFrame",
+    "Decoder",
+    "parse_ids",
+    "id_filters",
+    "select",
+    "run_alone",
+]
+
+#: formats ``hil log`` writes (python-can writers); ``.log`` is candump ``-L``
+WRITE_SUFFIXES = (".log", ".asc", ".blf")
+
+
+class LogFileError(HilError, ValueError):
+    """A log file cannot be read or written: unknown suffix, missing, or malformed."""
+
+
+class SelectionError(HilError, ValueError):
+    """An unknown message or signal name, or a malformed ID list."""
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split()) or type(exc).__name__
+
+
+def _suffix(path: str | Path) -> str:
+    return Path(path).suffix.lower()
+
+
+def open_writer(path: str | Path) -> can.io.generic.MessageWriter:
+    """A python-can writer for ``path`` (``.log``, ``.asc`` or ``.blf``), the file created now."""
+    suffix = _suffix(path)
+    if suffix not in WRITE_SUFFIXES:
+        raise LogFileError(f"cannot write {str(path)!r}: unknown log suffix {suffix!r}; choose from {list(WRITE_SUFFIXES)}")
+    try:
+        return can.Logger(str(path))
+    except OSError as exc:
+        raise LogFileError(f"cannot write {path}: {exc.strerror or _one_line(exc)}") from exc
+
+
+class _CompleteLines:
+    """A text file seen as its complete lines only: a last line without ``\\n`` (cut by a kill) is left out."""
+
+    def __init__(self, path: Path) -> None:
+        self._file = path.open("r", encoding="ascii", errors="replace", newline="")
+        self.incomplete = False
+
+    def __iter__(self) -> Iterator[str]:
+        for line in self._file:
+            if not line.endswith("\n"):
+                self.incomplete = bool(line.strip())
+                return
+            yield line
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def read_log(path: str | Path) -> Iterator[can.Message]:
+    """The frames of a log in file order, through ``can.LogReader`` (any suffix it reads).
+
+    A candump ``.log`` whose last line has no newline (a recording killed mid-write) is read
+    up to its last complete line.
+
+    Raises
+    ------
+    LogFileError
+        Unknown suffix, missing file, or a frame that does not parse (with its index).
+    """
+    p = Path(path)
+    suffix = _suffix(p)
+    if suffix not in can.io.player.MESSAGE_READERS:
+        raise LogFileError(f"cannot read {str(path)!r}: unknown log suffix {suffix!r}; "
+                           f"choose from {sorted(can.io.player.MESSAGE_READERS)}")
+    if not p.is_file():
+        raise LogFileError(f"cannot read log {path}: no such file")
+    index = -1
+    try:
+        if suffix == ".log":
+            reader: Any = can.io.CanutilsLogReader(_CompleteLines(p))
+        else:
+            reader = can.LogReader(str(p))
+        with reader:
+            for index, msg in enumerate(reader):  # noqa: B007 - index used in the error
+                yield msg
+    except (ValueError, IndexError, KeyError, struct.error, EOFError, can.CanError, OSError) as exc:
+        if isinstance(exc, HilError):
+            raise
+        raise LogFileError(f"malformed log {path}: frame {index + 2}: {_one_line(exc)}") from exc
+    if index < 0 and p.stat().st_size > 0:  # python-can's .asc and .trc readers skip lines they cannot parse
+        raise LogFileError(f"malformed log {path}: no CAN frame found in it")
+
+
+@dataclass(frozen=True)
+class Database:
+    """A loaded DBC: the cantools database, and the codec when it is this project's contract."""
+
+    db: cantools.database.can.Database
+    codec: Codec | None
+    source: str
+
+
+def load_database(path: str | Path | None = None) -> Database:
+    """Load ``path`` (the packaged contract when None) strictly.
+
+    A DBC that cantools reads but that is not this project's contract (other messages) is
+    decoded generically, without E2E checks.
+
+    Raises
+    ------
+    DbcError
+        Missing file or malformed DBC.
+    """
+    if path is None:
+        contract = Contract.load()
+        return Database(contract.database, Codec(contract), f"packaged {PACKAGED_DBC}")
+    p = Path(path)
+    if not p.is_file():
+        raise DbcError(f"cannot read DBC {path}: no such file")
+    try:
+        db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
+    except Exception as exc:  # cantools raises many types for bad syntax or layout
+        raise DbcError(f"malformed DBC {path}: {_one_line(exc)}") from exc
+    if not db.messages:
+        raise DbcError(f"malformed DBC {path}: no message (BO_) in it")
+    try:
+        codec: Codec | None = Codec(Contract(db, str(path)))
+    except DbcError:
+        codec = None
+    return Database(db, codec, str(path))
+
+
+def parse_ids(text: str | None) -> list[int] | None:
+    """``'0x100,0x101'`` (or decimal) -> ``[256, 257]``; None stays None."""
+    if text is None:
+        return None
+    ids = []
+    for part in text.split(","):
+        part = part.strip()
+        try:
+            value = int(part, 0)
+        except ValueError:
+            raise SelectionError(f"bad CAN ID {part!r} in {text!r}; expected e.g. 0x100,0x101") from None
+        if not 0 <= value <= 0x1FFFFFFF:
+            raise SelectionError(f"CAN ID {part} out of range 0..0x1FFFFFFF")
+        ids.append(value)
+    return ids
+
+
+def id_filters(ids: Iterable[int] | None) -> list[dict[str, Any]] | None:
+    """python-can filters passing exactly ``ids`` (11-bit when <= 0x7FF), None for all."""
+    if ids is None:
+        return None
+    return [{"can_id": i, "can_mask": 0x7FF if i <= 0x7FF else 0x1FFFFFFF, "extended": i > 0x7FF} for i in ids]
+
+
+def _names(text: str | None) -> list[str]:
+    return [n.strip() for n in (text or "").split(",") if n.strip()]
+
+
+def select(db: cantools.database.can.Database, messages: str | None = None,
+           signals: str | None = None) -> dict[str, tuple[str, ...]]:
+    """Which signals of which messages to show: ``{message: (signal, ...)}`` in DBC order.
+
+    ``messages`` and ``signals`` are comma-separated names (None: all). A signal name selects
+    the messages that carry it.
+
+    Raises
+    ------
+    SelectionError
+        A name not in the DBC, with the valid choices.
+    """
+    by_name = {m.name: m for m in db.messages}
+    wanted_msgs = _names(messages)
+    wanted_sigs = _names(signals)
+    for name in wanted_msgs:
+        if name not in by_name:
+            raise SelectionError(f"unknown message {name!r}; choose from {sorted(by_name)}")
+    all_sigs = {s.name for m in db.messages for s in m.signals}
+    for name in wanted_sigs:
+        if name not in all_sigs:
+            raise SelectionError(f"unknown signal {name!r}; choose from {sorted(all_sigs)}")
+    out: dict[str, tuple[str, ...]] = {}
+    for m in db.messages:
+        if wanted_msgs and m.name not in wanted_msgs:
+            continue
+        sigs = tuple(s.name for s in m.signals if not wanted_sigs or s.name in wanted_sigs)
+        if sigs:
+            out[m.name] = sigs
+    if not out:
+        raise SelectionError(f"none of the signals {wanted_sigs} is in the messages {wanted_msgs}" if wanted_sigs
+                             else "the DBC defines no signal in these messages")
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class DecodedFrame:
+    """One logged frame after :meth:`Decoder.decode`.
+
+    Attributes
+    ----------
+    msg
+        The frame as read.
+    name
+        DBC message name, None for an ID the DBC does not know.
+    signals
+        Physical values by signal name (empty when the payload did not decode).
+    e2e
+        Status from the message's :class:`E2EReceiver` (None when the message is unprotected
+        or the DBC is not this project's contract).
+    error
+        Why the payload did not decode (e.g. a wrong DLC), else None.
+    """
+
+    msg: can.Message
+    name: str | None
+    signals: dict[str, float | int | str]
+    e2e: E2EStatus | None
+    error: str | None = None
+
+
+class Decoder:
+    """Decodes frames in log order: DBC signals, and E2E status per protected message.
+
+    The receivers see one check per received frame (the log has no notion of a receive
+    cycle without data), so a gap of one lost frame is ``OK_SOME_LOST``, a repeated
+    counter ``REPEATED``, a bad CRC ``WRONG_CRC``.
+    """
+
+    def __init__(self, database: Database, decode_choices: bool = False) -> None:
+        self.database = database
+        self.decode_choices = decode_choices
+        self._by_id = {(m.frame_id, bool(m.is_extended_frame)): m for m in database.db.messages}
+        self._receivers: dict[str, E2EReceiver] = {}
+
+    def decode(self, msg: can.Message) -> DecodedFrame:
+        m = None if msg.is_error_frame or msg.is_remote_frame else self._by_id.get(
+            (msg.arbitration_id, bool(msg.is_extended_id)))
+        if m is None:
+            return DecodedFrame(msg, None, {}, None)
+        data = bytes(msg.data or b"")
+        e2e = None
+        codec = self.database.codec
+        if codec is not None and codec.contract.is_protected(m.name):
+            rx = self._receivers.setdefault(m.name, E2EReceiver())
+            try:
+                d = codec.decode(msg)
+            except FrameError as exc:
+                return DecodedFrame(msg, m.name, {}, None, exc.reason)
+            e2e = rx.check(getattr(d.frame, "counter"), crc_ok=d.crc_ok)
+        try:
+            values = m.decode(data, decode_choices=self.decode_choices, scaling=True)
+        except Exception as exc:  # cantools raises DecodeError, ValueError, ...
+            return DecodedFrame(msg, m.name, {}, e2e, _one_line(exc))
+        return DecodedFrame(msg, m.name, {k: v if isinstance(v, (int, float)) else str(v)
+                                          for k, v in values.items()}, e2e)
+
+
+def run_alone(add_parser: Any, argv: list[str] | None = None) -> int:
+    """One subcommand as its own program (``python -m tools.log ...``), with ``hil``'s error rule.
+
+    The same parser and ``main`` as ``hil <name>``, without importing every other subcommand
+    (numpy, scipy, the plant and the ECU): start-up in an emulated VM drops from minutes to
+    seconds. Errors of ours print one ``error: ...`` line and exit 2; ``--debug`` raises.
+    """
+    import argparse
+    import sys
+
+    parser = argparse.ArgumentParser(prog="hil")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    add_parser(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (HilError, OSError, ValueError) as exc:
+        if args.debug:
+            raise
+        print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
+        return 2
