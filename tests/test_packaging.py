@@ -33,3 +33,19 @@ def test_plant_and_ecu_never_import_each_other_nor_tools():
         "    assert not bad, (side, bad)\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
+
+
+def test_hil_imports_only_the_chosen_subcommand():
+    # start-up time matters in the VM (Python there is ~10x slower): `hil log` must not pull in
+    # the estimator (filterpy -> scipy.stats) or matplotlib
+    import subprocess
+    import sys
+
+    code = ("import sys; from tools import cli; p = cli.build_parser(cli._chosen(['--debug', 'vcan', 'up'])); "
+            "print(sorted(m for m in ('filterpy', 'matplotlib', 'tools.run', 'tools.paper') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+    from tools import cli
+
+    assert cli._chosen(["-v", "log", "x.log"]) == "log"
+    assert cli._chosen(["--help"]) is None and cli._chosen(["nonsense"]) is None

@@ -17,7 +17,17 @@ from dbc.errors import HilError
 SUBCOMMANDS = ["run", "plant", "ecu", "log", "decode", "plot", "replay", "paper", "sweep", "bench", "jitter", "vcan", "vm"]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _chosen(argv: list[str]) -> str | None:
+    """The subcommand named on the command line, if it is one of ours (skipping ``--debug``/``-v``)."""
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg if arg in SUBCOMMANDS else None
+    return None
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``hil`` parser; with ``only``, just that subcommand's module is imported (fast start-up:
+    ``hil log`` need not import the estimator, matplotlib or scipy.stats)."""
     parser = argparse.ArgumentParser(
         prog="hil",
         description="Hardware-in-the-loop CAN emulator for active vehicle suspension.",
@@ -26,7 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    for name in SUBCOMMANDS:
+    for name in [only] if only else SUBCOMMANDS:
         try:
             module = importlib.import_module(f"tools.{name}")
         except ModuleNotFoundError as exc:
@@ -38,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(_chosen(argv))
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.WARNING - 10 * min(args.verbose, 2),
