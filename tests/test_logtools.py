@@ -418,6 +418,10 @@ def feed():
             tx.send(frame(i))
             if mode == "kill" and i >= kill_after and os.path.getsize(path) > 0:
                 os.kill(os.getpid(), signal.SIGKILL)  # frames still flowing, the recorder mid-write
+        if mode == "kill":  # a slow recorder had written nothing yet: kill as soon as it has
+            while os.path.getsize(path) == 0:
+                threading.Event().wait(0.01)
+            os.kill(os.getpid(), signal.SIGKILL)
         print(f"sent {total}", flush=True)
 
 real_open = L.open_bus
@@ -446,7 +450,12 @@ def test_sigkill_leaves_a_log_whose_complete_lines_are_a_prefix_of_the_frames_se
     path = tmp_path / "killed.log"
     total = 200_000
     proc = start_child(path, "kill", total, kill_after=3000)
-    out, err = proc.communicate(timeout=50)
+    try:
+        out, err = proc.communicate(timeout=50)
+    finally:
+        if proc.poll() is None:  # never leave a recorder behind
+            proc.kill()
+            proc.wait()
     assert proc.returncode == -signal.SIGKILL, err
     text = path.read_text()
     complete = text[: text.rfind("\n") + 1]
