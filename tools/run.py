@@ -10,6 +10,9 @@ The report: vehicle metrics over CAN beside the same scenario simulated offline
 with ideal state feedback; the estimator's error against the plant's truth and
 its consistency (NIS); timing (loop lateness, overruns, sensor-to-actuator
 latency); frames rejected and saturated.  ``--json`` prints it for machines.
+
+A scenario (a TOML file, or the name of a shipped one: ``hil run paper-iwm-groundhook``)
+sets any of the options below; options given as well override it (``tools/scenario.py``).
 """
 
 from __future__ import annotations
@@ -29,11 +32,14 @@ from typing import Any
 import can
 import numpy as np
 
+from dbc import Contract
 from dbc.errors import HilError
 from ecu import node as ecu_node
 from plant import node as plant_node
 from runtime import BusConfig, StopFlag, open_bus, socketcan_available
 from runtime.bus import add_bus_arguments
+from runtime.canbits import bus_load_report, format_bus_load
+from runtime.rt import RtConfig, add_rt_arguments, format_rt
 from runtime.timing import format_summary
 
 #: seconds the ECU process may take to start listening (an emulated VM is slow to import numpy/scipy)
@@ -41,6 +47,9 @@ READY_TIMEOUT_S = 300.0
 
 #: seconds of estimator convergence left out of the estimator error
 ESTIMATOR_SETTLE_S = 10.0
+
+#: the ECU's innovation (NIS) limit in hil run: above the largest two-cycle NIS of clean runs (see README)
+HIL_NIS_LIMIT = 200.0
 
 
 class RunError(HilError, RuntimeError):
@@ -50,11 +59,14 @@ class RunError(HilError, RuntimeError):
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the plant and the ECU over CAN and report",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("scenario", nargs="?", default=None, metavar="SCENARIO",
+                   help="scenario: a TOML file or a shipped name (see tools/scenarios); flags override its values")
     add_bus_arguments(p)
+    add_rt_arguments(p)
     p.add_argument("--mode", choices=plant_node.MODES, default="lockstep", help="lockstep (default) or realtime")
     p.add_argument("--law", default="skyhook", help="control law name or package.module:Name (default skyhook)")
     p.add_argument("--gain", action="append", metavar="NAME=VALUE", help="law parameter, repeatable")
-    p.add_argument("--variant", default="iwm", help="vehicle: iwm (default) or normal")
+    p.add_argument("--variant", choices=sorted(plant_node.HALF_CARS), default="iwm", help="vehicle (default iwm)")
     p.add_argument("--road", default="paper", help="road spec (default paper)")
     p.add_argument("--speed", type=float, default=20.0)
     p.add_argument("--seed", type=int, default=0)
@@ -62,18 +74,62 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bias-mg", type=float, default=0.0, help="accelerometer bias, mg")
     p.add_argument("--force-limit", type=float, default=None, help="actuator force limit, N")
     p.add_argument("--actuator-tau", type=float, default=0.0, help="actuator lag, s")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="plant vehicle parameter (a HalfCarParams field, e.g. ms=1300), repeatable")
+    p.add_argument("--fault", action="append", metavar="KIND@START[+DURATION][:PARAMS]",
+                   help="fault injected by the plant, repeatable (e.g. drop@2+0.5:30; see plant/faults.py)")
+    p.add_argument("--fault-seed", type=int, default=0, help="seed of the random faults (default 0)")
+    g = p.add_argument_group("sensors (the plant's truth)")
+    g.add_argument("--body-noise", type=float, default=100e-6, help="body accelerometer noise, g/sqrt(Hz)")
+    g.add_argument("--wheel-noise", type=float, default=300e-6, help="wheel accelerometer noise, g/sqrt(Hz)")
+    g.add_argument("--sensor-seed", type=int, default=1, help="sensor noise seed (default 1)")
+    g.add_argument("--height", action="store_true", help="the plant also sends the ride-height frame")
+    g = p.add_argument_group("ECU assumptions (its estimator's noise and road model; default: the ECU's own)")
+    g.add_argument("--ecu-body-noise", type=float, default=None, help="assumed body accelerometer noise, g/sqrt(Hz)")
+    g.add_argument("--ecu-wheel-noise", type=float, default=None, help="assumed wheel accelerometer noise, g/sqrt(Hz)")
+    g.add_argument("--ecu-road-std", type=float, default=None, help="assumed road height std, m")
+    g.add_argument("--ecu-road-tau", type=float, default=None, help="assumed road correlation time, s")
     p.add_argument("--dbc", default=None, help="DBC file for both nodes (default: the packaged suspension.dbc)")
     p.add_argument("--in-process", action="store_true", help="both nodes in this process (threads)")
     p.add_argument("--out", type=Path, default=Path("out/run"), help="folder for the log and results")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=main)
+    command_line_only(p)
+
+
+#: namespace attribute holding the real defaults of ``hil run`` (see :func:`command_line_only`)
+DEFAULTS_DEST = "_run_defaults"
+
+
+def command_line_only(p: argparse.ArgumentParser) -> None:
+    """Make ``p`` return only the options given on its command line.
+
+    The defaults move to ``DEFAULTS_DEST``, so :func:`resolve_args` can layer
+    defaults, then a scenario file, then the command line.
+    """
+    defaults = {a.dest: a.default for a in p._actions if a.dest != "help"}
+    for a in p._actions:
+        if a.dest != "help":
+            a.default = argparse.SUPPRESS
+    p.set_defaults(**{DEFAULTS_DEST: defaults})
+
+
+def resolve_args(args: argparse.Namespace) -> argparse.Namespace:
+    """Defaults, overlaid by the scenario file named in ``args`` (if any), overlaid by ``args``."""
+    from .scenario import Scenario
+
+    given = vars(args)
+    scenario = Scenario.load(given["scenario"]) if given.get("scenario") else Scenario({})
+    return scenario.namespace(given, defaults=given.get(DEFAULTS_DEST))
 
 
 def node_argv(args: argparse.Namespace, bus: BusConfig, out: Path) -> tuple[list[str], list[str]]:
     """The command lines of the two nodes for this scenario (also parsed in-process)."""
-    common = ["-i", bus.interface, "-c", bus.channel, "--mode", args.mode]
+    common = ["-i", bus.interface, "-c", bus.channel, "--mode", args.mode, *RtConfig.from_args(args).argv()]
     if bus.bitrate:
         common += ["-b", str(bus.bitrate)]
+    if bus.emulate_bitrate:
+        common += ["--emulate-bitrate", str(bus.emulate_bitrate)]
     if args.dbc:
         common += ["--dbc", str(args.dbc)]
     plant = common + ["--variant", args.variant, "--road", args.road, "--speed", str(args.speed),
@@ -81,9 +137,20 @@ def node_argv(args: argparse.Namespace, bus: BusConfig, out: Path) -> tuple[list
                       "--actuator-tau", str(args.actuator_tau), "--result", str(out / "plant.npz")]
     if args.force_limit is not None:
         plant += ["--force-limit", str(args.force_limit)]
-    ecu = common + ["--law", args.law, "--result", str(out / "ecu.npz")]
+    plant += ["--body-noise", str(args.body_noise), "--wheel-noise", str(args.wheel_noise),
+              "--sensor-seed", str(args.sensor_seed), *(["--height"] if args.height else [])]
+    for item in args.param or []:
+        plant += ["--param", item]
+    for item in args.fault or []:
+        plant += ["--fault", item]
+    plant += ["--fault-seed", str(args.fault_seed)]
+    ecu = common + ["--law", args.law, "--result", str(out / "ecu.npz"), "--nis-limit", str(HIL_NIS_LIMIT)]
     for g in args.gain or []:
         ecu += ["--gain", g]
+    for flag, value in (("--body-noise", args.ecu_body_noise), ("--wheel-noise", args.ecu_wheel_noise),
+                        ("--road-std", args.ecu_road_std), ("--road-tau", args.ecu_road_tau)):
+        if value is not None:
+            ecu += [flag, str(value)]
     return plant, ecu
 
 
@@ -97,7 +164,7 @@ class Recorder:
     """Records every frame on the bus to a candump ``.log`` through python-can's writer."""
 
     def __init__(self, bus_config: BusConfig, path: Path) -> None:
-        self.bus = open_bus(bus_config)
+        self.bus = open_bus(BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate))  # no emulation
         self.writer = can.Logger(str(path))
         self.notifier = can.Notifier(self.bus, [self.writer], timeout=0.05)
 
@@ -113,7 +180,7 @@ def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
     if args.in_process:
         if cfg.explicit and cfg.interface != "virtual":
             raise RunError("--in-process runs over the 'virtual' interface; drop -i/-c or use -i virtual")
-        return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}"), True
+        return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}", emulate_bitrate=cfg.emulate_bitrate), True
     if cfg.interface == "socketcan":
         ok, why = socketcan_available(cfg.channel)
         if not ok:
@@ -122,7 +189,7 @@ def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
             print(f"note: {why}; running both nodes in this process over python-can's 'virtual' interface "
                   f"(create vcan0 with: sudo ip link add dev vcan0 type vcan && sudo ip link set up vcan0)",
                   file=sys.stderr)
-            return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}"), True
+            return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}", emulate_bitrate=cfg.emulate_bitrate), True
     if cfg.interface == "virtual":
         return cfg, True  # a virtual bus only exists inside one process
     return cfg, False
@@ -222,10 +289,22 @@ def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_S
     return out
 
 
+def fault_section(prep: dict[str, Any], plant: Any, ecu: Any, dt: float) -> list[dict[str, Any]]:
+    """Each injected fault: injected, detected (cycles), fallback, recovered (``plant.faults.fault_outcomes``).
+
+    Each ECU cycle is matched to the plant step it answered: the latest step sent before the command.
+    """
+    from plant.faults import fault_outcomes
+
+    if not prep.get("faults"):
+        return []
+    step = np.searchsorted(plant["send_time_ns"], ecu["time_ns"], side="right") - 1
+    return fault_outcomes(prep["faults"], step, ecu["flags"], ecu["mode"], dt)
+
+
 def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process: bool) -> dict[str, Any]:
     from ecu.laws import make_law
     from plant.actuator import Actuator
-    from plant.params import HALF_CARS
     from plant.road import make_road
 
     from .offline import run_offline
@@ -236,7 +315,7 @@ def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process
     dt = prep["dt"]
     law = make_law(args.law, **ecu_node.parse_gains(args.gain))
     road = make_road(args.road, speed=args.speed, seed=args.seed)
-    off = run_offline(HALF_CARS[args.variant], law, road, prep["steps"] * dt, dt,
+    off = run_offline(plant_node.vehicle_params(args.variant, args.param), law, road, prep["steps"] * dt, dt,
                       Actuator(args.force_limit, args.actuator_tau))
     can_m = prep["metrics"]
     compare = {}
@@ -248,7 +327,7 @@ def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process
     return {
         "scenario": {"mode": args.mode, "law": erep["law"], "vehicle": args.variant, "road": prep["road"],
                      "road_spec": args.road, "seed": args.seed, "duration_s": prep["steps"] * dt, "dt": dt,
-                     "bias_mg": args.bias_mg},
+                     "bias_mg": args.bias_mg, "vehicle_params": args.param or []},
         "transport": {"interface": bus.interface, "channel": bus.channel, "in_process": in_process,
                       "timings_representative": not in_process},
         "offline_stable": off.stable,
@@ -257,9 +336,11 @@ def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process
                       "bias_estimate_mps2": dict(zip(("body_front", "body_rear", "wheel_front", "wheel_rear"),
                                                      erep["estimated_bias_mps2"]))},
         "timing": timing,
+        "rt": {"plant": prep.get("rt"), "ecu": erep.get("rt")},
         "plant": {k: prep[k] for k in ("steps", "commands", "command_timeouts", "rejected", "saturated", "loop")},
         "ecu": {k: erep[k] for k in ("cycles", "updates", "mode", "fallbacks", "accepted", "rejected",
-                                     "overruns", "saturated", "loop")},
+                                     "overruns", "saturated", "loop", "detected", "fallback_reasons")},
+        "faults": fault_section(prep, plant, ecu, dt),
         "log": str(out / "run.log"),
     }
 
@@ -287,6 +368,7 @@ def format_report(rep: dict[str, Any]) -> str:
                      f"{'consistent' if c['nis_mean_consistent'] else 'NOT consistent'}); "
                      f"{100 * c['fraction_inside_single_bounds']:.1f}% of single NIS inside their bounds")
     lines.append("  timing:")
+    lines.extend("    " + line for line in format_rt(rep.get("rt") or {}))
     for summary in rep["timing"].values():
         lines.append("    " + format_summary(summary))
     e, p = rep["ecu"], rep["plant"]
@@ -294,12 +376,24 @@ def format_report(rep: dict[str, Any]) -> str:
                  f"rejected {e['rejected'] or 0}")
     lines.append(f"  plant: {p['steps']} steps, {p['commands']} commands, {p['command_timeouts']} command timeouts, "
                  f"saturated {p['saturated'] or 0}")
+    if "bus_load" in rep:
+        lines.append(f"  {format_bus_load(rep['bus_load'])}")
+    if rep.get("faults"):
+        lines.append(f"  faults injected (ECU detections {e.get('detected') or {}}):")
+        for f in rep["faults"]:
+            det = (f"detected {f['detected_s']:.3f} s after {f['cycles_to_detection']} cycles ({'|'.join(f['flags'])})"
+                   if f["detected_s"] is not None else "not detected")
+            fb = f"fallback at {f['fallback_s']:.3f} s" if f["fallback"] else "no fallback"
+            rec = f", recovered {f['recovered_s']:.3f} s" if f["recovered_s"] is not None else ""
+            lines.append(f"    {f['spec']:34s} at {f['injected_s']:.3f} s: {det}; {fb}{rec}")
     lines.append(f"  log: {rep['log']}")
     return "\n".join(lines)
 
 
-def main(args: argparse.Namespace) -> int:
+def execute(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the scenario of fully resolved ``args``; write ``report.json`` and return the report."""
     bus, in_process = choose_bus(args)
+    bus_load = bus_load_report(Contract.load(args.dbc), bus.emulate_bitrate)  # refuses a schedule that does not fit
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     for f in ("plant.npz", "ecu.npz"):
@@ -311,6 +405,13 @@ def main(args: argparse.Namespace) -> int:
     else:
         run_processes(plant_argv, ecu_argv, bus, log, timeout=max(120.0, 50 * args.duration))
     rep = build_report(args, out, bus, in_process)
+    rep["bus_load"] = bus_load
     (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    return rep
+
+
+def main(args: argparse.Namespace) -> int:
+    args = resolve_args(args)
+    rep = execute(args)
     print(json.dumps(rep, indent=2) if args.json else format_report(rep))
     return 0

@@ -1,0 +1,312 @@
+"""Scenario files: every ``hil run`` flag is a key, sections map onto flags, errors name the key."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tomllib
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+
+from ecu import node as ecu_node
+from plant import node as plant_node
+from plant.params import HALF_CARS, ParameterError
+from tools import run as run_mod
+from tools.cli import build_parser, main
+from tools.paper import PAPER_HALF_CAR_C_GRD, cases
+from tools.scenario import SECTIONS, Scenario, ScenarioError, keys, run_parser, shipped, shipped_dir
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def toml_value(value) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
+    return json.dumps(value)  # a TOML basic string for plain text
+
+
+def write(tmp_path: Path, text: str, name: str = "s.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def given(argv: list[str]) -> dict:
+    """The options ``hil run ARGV`` sets (without the parser's own defaults and ``func``)."""
+    return {k: v for k, v in vars(run_parser().parse_args(argv)).items() if not k.startswith("_") and k != "func"}
+
+
+def sample_for(action: argparse.Action):
+    """A value for ``action`` as a TOML key takes it, and its command-line equivalent."""
+    opt = max(action.option_strings, key=len)
+    if isinstance(action, argparse._StoreTrueAction):
+        return True, [opt]
+    if action.choices:
+        choice = sorted(action.choices)[-1]
+        return choice, [f"{opt}={choice}"]
+    if isinstance(action, argparse._AppendAction):
+        return ["a=1", "b=2"], [f"{opt}=a=1", f"{opt}=b=2"]
+    for candidate in (7, 1.5, "text"):
+        try:
+            run_parser().parse_args([f"{opt}={candidate}"])
+        except argparse.ArgumentError:
+            continue
+        return candidate, [f"{opt}={candidate}"]
+    raise AssertionError(f"no sample value accepted by {opt}")
+
+
+def run_actions() -> list[argparse.Action]:
+    return [a for a in run_parser()._actions if a.option_strings and a.dest != "help"]
+
+
+def test_every_hil_run_flag_is_a_scenario_key(tmp_path):
+    actions = run_actions()
+    cli = build_parser()
+    assert {"speed", "gain", "param", "body_noise", "ecu_road_tau", "height", "in_process", "out"} <= {
+        a.dest for a in actions}
+    for action in actions:
+        value, argv = sample_for(action)
+        path = write(tmp_path, f"{action.dest} = {toml_value(value)}\n")
+        got = Scenario.from_file(path).values
+        expected = given(argv)
+        assert got == expected, f"{action.option_strings}: scenario key {action.dest!r} gave {got}, flag {expected}"
+        # and ``hil run FILE`` (no flags) runs with the file's value
+        resolved = run_mod.resolve_args(cli.parse_args(["run", str(path)]))
+        assert getattr(resolved, action.dest) == expected[action.dest], action.option_strings
+
+
+def test_section_keys_map_onto_flags(tmp_path):
+    path = write(tmp_path, """
+name = "all sections"
+description = "one of each"
+[vehicle]
+variant = "normal"
+ms = 1300
+inertia = 1800.5
+[law]
+name = "groundhook"
+gains = { c_grd = 4000, semi_active = 1 }
+[road]
+spec = "iso:C"
+speed = 15
+seed = 4
+[sensors]
+body_noise = 2e-4
+wheel_noise = 5e-4
+bias_mg = -1.5
+seed = 9
+height = true
+[ecu]
+body_noise = 3e-4
+wheel_noise = 6e-4
+road_std = 0.02
+road_tau = 0.5
+[actuator]
+force_limit = 2500
+tau = 0.004
+[bus]
+interface = "virtual"
+channel = "x"
+bitrate = 500000
+in_process = true
+[run]
+mode = "realtime"
+duration = 2
+out = "runs/a"
+json = true
+""")
+    s = Scenario.from_file(path)
+    assert s.name == "all sections" and s.description == "one of each"
+    assert s.values == {
+        "variant": "normal", "param": ["ms=1300", "inertia=1800.5"],
+        "law": "groundhook", "gain": ["c_grd=4000", "semi_active=1"],
+        "road": "iso:C", "speed": 15.0, "seed": 4,
+        "body_noise": 2e-4, "wheel_noise": 5e-4, "bias_mg": -1.5, "sensor_seed": 9, "height": True,
+        "ecu_body_noise": 3e-4, "ecu_wheel_noise": 6e-4, "ecu_road_std": 0.02, "ecu_road_tau": 0.5,
+        "force_limit": 2500.0, "actuator_tau": 0.004,
+        "interface": "virtual", "channel": "x", "bitrate": 500000, "in_process": True,
+        "mode": "realtime", "duration": 2.0, "out": Path("runs/a"), "json": True,
+    }
+    assert isinstance(s.values["speed"], float) and isinstance(s.values["seed"], int)
+
+
+def test_every_section_key_names_an_existing_flag_or_is_inactive():
+    dests = {a.dest for a in run_actions()}
+    active = {k for k in keys() if "." in k}
+    for section, table in SECTIONS.items():
+        for key, dest in table.items():
+            assert (f"{section}.{key}" in active) == (dest in dests)
+
+
+def test_unknown_keys_are_all_named(tmp_path):
+    path = write(tmp_path, 'speeed = 3\n[law]\nname = "skyhook"\ngainz = 1\n[vehicle]\nmass = 3\n[wheels]\nx = 1\n')
+    with pytest.raises(ScenarioError) as err:
+        Scenario.from_file(path)
+    msg = str(err.value)
+    for key in ("'speeed'", "'law.gainz'", "'vehicle.mass'", "'wheels'"):
+        assert key in msg
+    assert "\n" not in msg and str(path) in msg
+    assert "'ms'" in msg  # [vehicle] lists the HalfCarParams fields
+
+
+@pytest.mark.parametrize("text, where, what", [
+    ('mode = "fast"', "mode", "invalid choice"),
+    ('[road]\nspeed = "fast"', "road.speed", "invalid float"),
+    ("speed = true", "speed", "string or a number"),
+    ("[sensors]\nheight = 1", "sensors.height", "true or false"),
+    ('[law]\ngains = { c = [1] }', "law.gains.c", "string or a number"),
+    ("[bus]\nbitrate = -5", "bus.bitrate", "bit rate > 0"),
+    ('[vehicle]\nms = "heavy"', "vehicle.ms", "finite number"),
+])
+def test_bad_values_say_which_key(tmp_path, text, where, what):
+    with pytest.raises(ScenarioError, match=what) as err:
+        Scenario.from_file(write(tmp_path, text + "\n"))
+    assert where in str(err.value)
+
+
+def test_one_option_set_twice_is_an_error(tmp_path):
+    with pytest.raises(ScenarioError, match=r"speed and road.speed set the same option"):
+        Scenario.from_file(write(tmp_path, "speed = 3\n[road]\nspeed = 4\n"))
+
+
+def test_bad_toml_and_missing_scenario_are_one_line_errors(tmp_path):
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        Scenario.from_file(write(tmp_path, "speed = [\n"))
+    with pytest.raises(ScenarioError, match=r"no shipped scenario of that name; shipped: \['paper-"):
+        Scenario.load("no-such-scenario")
+    with pytest.raises(ScenarioError, match="no scenario file"):
+        Scenario.load(tmp_path / "missing.toml")
+
+
+def test_shipped_scenarios_are_the_papers_half_car_cases():
+    half = [c for c in cases(5000.0, 5000.0, 2500.0)["half"] if c.gains.get("c_grd") != PAPER_HALF_CAR_C_GRD]
+    for case in half:
+        name = f"paper-{case.name.replace('_', '-')}"
+        s = Scenario.load(name)
+        assert s.name == name
+        assert s.values["variant"] == case.variant and s.values["law"] == case.law
+        assert ecu_node.parse_gains(s.values.get("gain")) == case.gains
+        assert (s.values["road"], s.values["speed"], s.values["duration"], s.values["mode"]) == \
+            ("paper", 20.0, 30.0, "lockstep")
+    assert {f"paper-{c.name.replace('_', '-')}" for c in half} <= set(shipped())
+    for name in shipped():  # every shipped file reads
+        Scenario.load(name)
+    # the wheel carries them (package data)
+    assert (shipped_dir() / "paper-iwm-groundhook.toml").is_file()
+
+
+def test_command_line_overrides_the_file_and_repeatable_options_add(tmp_path):
+    path = write(tmp_path, 'speed = 15.0\nlaw = "groundhook"\ngain = ["c_grd=4000", "semi_active=1"]\n'
+                           '[vehicle]\nms = 1300\n[sensors]\nseed = 5\n')
+    args = build_parser().parse_args(["run", str(path), "--speed", "20", "--gain", "c_grd=3000", "--seed", "2"])
+    ns = run_mod.resolve_args(args)
+    assert ns.speed == 20.0  # given on the command line, even though it is the default value
+    assert ns.law == "groundhook" and ns.sensor_seed == 5 and ns.seed == 2
+    assert ns.gain == ["c_grd=4000", "semi_active=1", "c_grd=3000"]
+    assert ecu_node.parse_gains(ns.gain) == {"c_grd": 3000.0, "semi_active": 1.0}
+    assert ns.param == ["ms=1300"]
+    # everything else keeps hil run's defaults
+    plain = run_mod.resolve_args(build_parser().parse_args(["run"]))
+    for dest in ("duration", "mode", "variant", "road", "body_noise", "out", "json", "in_process"):
+        assert getattr(ns, dest) == getattr(plain, dest)
+    assert (plain.duration, plain.mode, plain.out) == (30.0, "lockstep", Path("out/run"))
+
+
+def test_to_argv_gives_the_same_values_back():
+    s = Scenario.from_dict({"law": {"name": "groundhook", "gains": {"c_grd": 4000}}, "vehicle": {"ms": 1300},
+                            "sensors": {"height": True, "bias_mg": -2.0}, "bus": {"in_process": True},
+                            "out": "a/b", "duration": 1.5})
+    assert given(s.to_argv()) == s.values
+
+
+def test_node_argv_passes_sensor_ecu_and_vehicle_options(tmp_path):
+    s = Scenario.from_dict({"sensors": {"body_noise": 2e-4, "wheel_noise": 5e-4, "seed": 9, "height": True},
+                            "ecu": {"body_noise": 3e-4, "wheel_noise": 6e-4, "road_std": 0.02, "road_tau": 0.5},
+                            "vehicle": {"ms": 1300, "lf": 1.2}})
+    ns = s.namespace()
+    bus = run_mod.BusConfig("virtual", "x")
+    plant_argv, ecu_argv = run_mod.node_argv(ns, bus, tmp_path)
+    pcfg = plant_node.config_from_args(run_mod._parse(plant_node, plant_argv))
+    ecfg = ecu_node.config_from_args(run_mod._parse(ecu_node, ecu_argv))
+    assert (pcfg.body_noise, pcfg.wheel_noise, pcfg.sensor_seed, pcfg.height) == (2e-4, 5e-4, 9, True)
+    assert pcfg.param == ["ms=1300", "lf=1.2"]
+    assert (ecfg.body_density, ecfg.wheel_density, ecfg.road_std, ecfg.road_tau) == (3e-4, 6e-4, 0.02, 0.5)
+    # without the keys: the ECU keeps its own assumptions, the plant its defaults
+    plant_argv, ecu_argv = run_mod.node_argv(Scenario().namespace(), bus, tmp_path)
+    default_ecu = ecu_node.EcuConfig()
+    ecfg = ecu_node.config_from_args(run_mod._parse(ecu_node, ecu_argv))
+    assert (ecfg.body_density, ecfg.road_tau) == (default_ecu.body_density, default_ecu.road_tau)
+    pcfg = plant_node.config_from_args(run_mod._parse(plant_node, plant_argv))
+    assert (pcfg.body_noise, pcfg.sensor_seed, pcfg.height, pcfg.param) == (100e-6, 1, False, None)
+
+
+def test_vehicle_params_replace_fields_of_the_variant():
+    got = plant_node.vehicle_params("iwm", ["ms=1300", "inertia=1800", "kt_r=150000"])
+    assert got == replace(HALF_CARS["iwm"], ms=1300.0, inertia=1800.0, kt_r=150000.0)
+    assert plant_node.vehicle_params("normal", None) == HALF_CARS["normal"]
+    with pytest.raises(ParameterError, match=r"NAME one of \['ms'"):
+        plant_node.vehicle_params("iwm", ["mass=3"])
+    with pytest.raises(ParameterError, match="must be a number"):
+        plant_node.vehicle_params("iwm", ["ms=heavy"])
+    with pytest.raises(ParameterError, match="must be > 0"):
+        plant_node.vehicle_params("iwm", ["ms=-1"])
+
+
+def test_faults_map_onto_the_fault_option(tmp_path):
+    if "fault" not in {a.dest for a in run_actions()}:
+        with pytest.raises(ScenarioError, match="no --fault option"):
+            Scenario.from_dict({"faults": [{"kind": "drop"}]})
+        pytest.skip("hil run has no --fault option in this build")
+    faults = pytest.importorskip("plant.faults")
+    path = write(tmp_path, '[[faults]]\nkind = "drop"\nstart = 2.0\nduration = 0.5\npercent = 30\naxle = "rear"\n'
+                           '[[faults]]\nkind = "silent"\nstart = 1.0\n')
+    got = [faults.parse_fault(text) for text in Scenario.from_file(path).values["fault"]]
+    assert got == [faults.fault_from_mapping({"kind": "drop", "start": 2.0, "duration": 0.5, "percent": 30,
+                                              "axle": "rear"}),
+                   faults.fault_from_mapping({"kind": "silent", "start": 1.0})]
+    with pytest.raises(ScenarioError, match=r"faults\[1\]"):
+        Scenario.from_dict({"faults": [{"kind": "silent", "start": 1.0}, {"kind": "no-such-fault", "start": 1.0}]})
+    with pytest.raises(ScenarioError, match="array of tables"):
+        Scenario.from_dict({"faults": {"kind": "silent"}})
+
+
+def test_hil_run_runs_a_scenario_file(tmp_path, capsys):
+    path = write(tmp_path, '[law]\nname = "groundhook"\ngains = { c_grd = 4000 }\n'
+                           '[road]\nspeed = 15.0\n[vehicle]\nvariant = "normal"\nms = 1250\n')
+    out = tmp_path / "out"
+    assert main(["run", str(path), "--in-process", "--duration", "0.5", "--out", str(out), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep == json.loads((out / "report.json").read_text())
+    s = rep["scenario"]
+    assert s["law"]["law"] == "groundhook" and s["law"]["c_grd"] == 4000.0
+    assert s["vehicle"] == "normal" and s["vehicle_params"] == ["ms=1250"] and s["duration_s"] == 0.5
+    assert "15 m/s" in s["road"]
+
+
+def test_hil_run_bad_scenario_is_one_error_line(tmp_path, capsys):
+    path = write(tmp_path, "speeed = 3\n")
+    assert main(["run", str(path), "--in-process", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and "'speeed'" in err[0]
+    assert not (tmp_path / "run.log").exists()
+
+
+def test_shipped_scenario_by_name_from_the_command_line(tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["run", "paper-iwm-skyhook", "--in-process", "--duration", "0.3", "--out", str(out), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["scenario"]["law"] == {"law": "skyhook", "c_sky": 2500.0, "semi_active": False, "f_max": None}
+
+
+def test_the_readme_scenario_reads():
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    block = text.split("```toml\n", 1)[1].split("```", 1)[0]
+    s = Scenario.from_dict(tomllib.loads(block), source="README")
+    assert s.values["param"] == ["ms=1300.0"] and s.values["gain"] == ["c_grd=4000.0"]
+    assert s.values["bias_mg"] == 2.0 and s.values["road"] == "iso:C"

@@ -1,0 +1,145 @@
+"""pytest plugin (registered by the ``pytest11`` entry point, so installing the package is enough).
+
+The fixture ``hil_bench`` runs a scenario and returns its :class:`~tools.api.RunReport`::
+
+    def test_road_holding(hil_bench):
+        report = hil_bench("scenarios/mine.toml", duration=2.0)
+        assert report.tire_deflection_rms_front < 0.008
+
+A relative scenario path is looked up beside the test file first.  Options:
+
+* ``--hil-bus inprocess|vcan|vm``: both nodes in the test's process over python-can's
+  ``virtual`` bus (default), separate processes on socketcan ``vcan0``, or ``hil run``
+  inside ``hil vm``;
+* ``--hil-artifacts DIR`` (default ``hil-artifacts``): when a test that ran scenarios
+  fails, each run's log, report and plots go to ``DIR/<test node id>/run-<n>/``.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+BUSES = ("inprocess", "vcan", "vm")
+
+#: per test item: the output folders of the runs it made
+_RUNS = pytest.StashKey[list[Path]]()
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("hil", "hardware-in-the-loop bench (hil-suspension)")
+    group.addoption("--hil-bus", choices=BUSES, default="inprocess",
+                    help="where hil_bench runs scenarios: inprocess (virtual bus, default), vcan (socketcan "
+                         "vcan0, separate processes) or vm (hil run inside hil vm)")
+    group.addoption("--hil-artifacts", default="hil-artifacts", metavar="DIR",
+                    help="where a failed test's runs leave their log, report and plots (default hil-artifacts)")
+
+
+def _scenario_arg(scenario: Any, test_dir: Path) -> Any:
+    if isinstance(scenario, (str, Path)):
+        beside = test_dir / scenario
+        if not Path(scenario).is_absolute() and beside.is_file():
+            return beside
+    return scenario
+
+
+@pytest.fixture
+def hil_bench(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callable[..., Any]]:
+    """``hil_bench(scenario=None, **keys) -> RunReport``: run a scenario on the bus chosen by ``--hil-bus``."""
+    from tools.api import Bench
+
+    bus = request.config.getoption("hil_bus")
+    runs = request.node.stash.setdefault(_RUNS, [])
+    test_dir = Path(request.path).parent
+
+    def run(scenario: Any = None, **keys: Any) -> Any:
+        out = tmp_path / f"hil-run-{len(runs)}"
+        runs.append(out)
+        return Bench(_scenario_arg(scenario, test_dir), bus=bus, out=out, **keys).run()
+
+    yield run
+
+
+def _folder_name(nodeid: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", nodeid).strip("_") or "test"
+
+
+def plot_run(out: Path, png: Path) -> Path | None:
+    """Vehicle response of a run folder (``plant.npz``: ``out_*`` records and ``force``) as a PNG."""
+    import numpy as np
+
+    npz = out / "plant.npz"
+    if not npz.is_file():
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with np.load(npz) as data:
+        force = data["force"]
+        rows = [("body m/s^2, pitch rad/s^2", ["out_body_accel", "out_pitch_accel"]),
+                ("tyre deflection, m", ["out_tire_deflection_front", "out_tire_deflection_rear"]),
+                ("suspension deflection, m", ["out_susp_deflection_front", "out_susp_deflection_rear"])]
+        series = [(title, [(n[4:], data[n]) for n in names if n in data.files]) for title, names in rows]
+    dt = 1e-3
+    if (out / "report.json").is_file():
+        import json
+
+        dt = float(json.loads((out / "report.json").read_text())["scenario"]["dt"])
+    t = np.arange(force.shape[1]) * dt
+    fig, axes = plt.subplots(len(series) + 1, 1, sharex=True, figsize=(10, 9))
+    for ax, (title, lines) in zip(axes, series):
+        for label, y in lines:
+            ax.plot(t[:len(y)], y, lw=0.7, label=label)
+        ax.set_ylabel(title, fontsize=8)
+        if lines:
+            ax.legend(fontsize=7, loc="upper right")
+    for i, label in enumerate(("front", "rear")):
+        axes[-1].plot(t, force[i], lw=0.7, label=f"force {label}")
+    axes[-1].set_ylabel("actuator force, N", fontsize=8)
+    axes[-1].set_xlabel("time, s")
+    axes[-1].legend(fontsize=7, loc="upper right")
+    fig.suptitle(out.name)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    return png
+
+
+def save_artifacts(runs: list[Path], dest: Path) -> list[Path]:
+    """Copy each run's log and report to ``dest/run-<n>/`` and plot it there."""
+    saved = []
+    for i, out in enumerate(runs):
+        if not out.is_dir():
+            continue
+        target = dest / f"run-{i}"
+        target.mkdir(parents=True, exist_ok=True)
+        for name in ("run.log", "report.json"):
+            if (out / name).is_file():
+                shutil.copy2(out / name, target / name)
+        plot_run(out, target / "response.png")
+        saved.append(target)
+    return saved
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    outcome = yield
+    report = outcome.get_result()
+    runs = item.stash.get(_RUNS, None)
+    if not (report.failed and runs):
+        return
+    dest = Path(item.config.getoption("hil_artifacts")) / _folder_name(item.nodeid)
+    try:
+        saved = save_artifacts(runs, dest)
+    except Exception as exc:  # an artifact problem must not hide the test's own failure
+        report.sections.append(("hil artifacts", f"could not save the runs' artifacts: {exc}"))
+        return
+    if saved:
+        report.sections.append(("hil artifacts", "\n".join(str(p) for p in saved)))
