@@ -12,7 +12,6 @@ import ctypes
 import json
 import shutil
 import subprocess
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -46,18 +45,11 @@ from ecu.laws import (
 )
 from tools.cli import main
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.timeout(120), pytest.mark.usefixtures("no_leaked_threads")]
 
 CLIPPED, SATURATED = 0x1, 0x2  # HIL_CTRL_STATUS_*
 
 
-@pytest.fixture(autouse=True)
-def no_leaked_threads():
-    """Fail a test that leaves a node, notifier or bus thread running behind it."""
-    before = set(threading.enumerate())
-    yield
-    leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
-    assert not leaked, f"test leaked threads: {leaked}"
 
 
 def _build(source: Path, out_dir: Path) -> Path:

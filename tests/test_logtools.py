@@ -32,19 +32,12 @@ from tools.logio import load_database, read_log
 from tools.plot import log_series, run_series
 from tools.replay import play, schedule
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.timeout(60), pytest.mark.usefixtures("no_leaked_threads")]
 
 ROOT = Path(__file__).resolve().parents[1]
 MS = 1_000_000
 
 
-@pytest.fixture(autouse=True)
-def no_leaked_threads():
-    """Fail a test that leaves a thread running behind it."""
-    before = set(threading.enumerate())
-    yield
-    leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
-    assert not leaked, f"test leaked threads: {leaked}"
 
 
 @pytest.fixture(scope="module")

@@ -19,7 +19,7 @@ from dbc import Codec, CommandFrame, SensorFrame
 from runtime import socketcan_available
 from tools.cli import main
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.timeout(90), pytest.mark.usefixtures("no_leaked_threads")]
 
 DURATION = 3.0
 STEPS = 3000
@@ -27,13 +27,6 @@ TOLERANCE = 0.10  # CAN loop against the offline ideal-state twin
 COMPARED = ("body_accel_rms", "tire_deflection_rms_front", "tire_deflection_rms_rear")
 
 
-@pytest.fixture(autouse=True)
-def no_leaked_threads():
-    """Fail a test that leaves a node, notifier or bus thread running behind it."""
-    before = set(threading.enumerate())
-    yield
-    leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
-    assert not leaked, f"test leaked threads: {leaked}"
 
 
 def hil_run(out: Path, *argv: str) -> dict:

@@ -40,19 +40,12 @@ from runtime import (
 )
 from runtime.timing import HISTOGRAM_EDGES_NS
 
-pytestmark = pytest.mark.timeout(20)
+pytestmark = [pytest.mark.timeout(20), pytest.mark.usefixtures("no_leaked_threads")]
 
 RUNTIME_DIR = Path(__file__).resolve().parent.parent / "runtime"
 MS = 1_000_000
 
 
-@pytest.fixture(autouse=True)
-def no_leaked_threads():
-    """Fail a test that leaves a thread running behind it."""
-    before = set(threading.enumerate())
-    yield
-    leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
-    assert not leaked, f"test leaked threads: {leaked}"
 
 
 @pytest.fixture

@@ -341,7 +341,9 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-if __name__ == "__main__":  # pragma: no cover - ``python -m tools.log log OUT ...``, as ``hil log OUT ...``
-    from .logio import run_alone
+if __name__ == "__main__":  # pragma: no cover - ``python -m tools.log log ...``, as ``hil log ...``
+    import sys
 
-    sys.exit(run_alone(add_parser))
+    from .cli import main
+
+    sys.exit(main())  # imports only this subcommand (see tools.cli._chosen)

@@ -39,7 +39,6 @@ __all__ = [
     "parse_ids",
     "id_filters",
     "select",
-    "run_alone",
 ]
 
 #: formats ``hil log`` writes (python-can writers); ``.log`` is candump ``-L``
@@ -290,30 +289,3 @@ class Decoder:
         return DecodedFrame(msg, m.name, {k: v if isinstance(v, (int, float)) else str(v)
                                           for k, v in values.items()}, e2e)
 
-
-def run_alone(add_parser: Any, argv: list[str] | None = None) -> int:
-    """One subcommand as its own program (``python -m tools.log ...``), with ``hil``'s error rule.
-
-    The same parser and ``main`` as ``hil <name>``, without importing every other subcommand
-    (numpy, scipy, the plant and the ECU): start-up in an emulated VM drops from minutes to
-    seconds. Errors of ours print one ``error: ...`` line and exit 2; ``--debug`` raises.
-    """
-    import argparse
-    import sys
-
-    parser = argparse.ArgumentParser(prog="hil")
-    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    sub.required = True
-    add_parser(sub)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
-    except (HilError, OSError, ValueError) as exc:
-        if args.debug:
-            raise
-        print(f"error: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", file=sys.stderr)
-        return 2

@@ -140,9 +140,9 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-if __name__ == "__main__":  # pragma: no cover - ``python -m tools.replay replay LOG ...``, as ``hil replay LOG ...``
+if __name__ == "__main__":  # pragma: no cover - ``python -m tools.replay replay ...``, as ``hil replay ...``
     import sys
 
-    from .logio import run_alone
+    from .cli import main
 
-    sys.exit(run_alone(add_parser))
+    sys.exit(main())  # imports only this subcommand (see tools.cli._chosen)

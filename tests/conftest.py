@@ -1,0 +1,20 @@
+"""Fixtures shared by the test files."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+
+@pytest.fixture
+def no_leaked_threads():
+    """Fail a test that leaves a thread (a node, notifier or bus thread) running behind it.
+
+    Test files that start threads use it for every test: ``pytestmark = [pytest.mark.usefixtures(
+    "no_leaked_threads"), ...]``.
+    """
+    before = set(threading.enumerate())
+    yield
+    leaked = [t for t in threading.enumerate() if t not in before and t.is_alive()]
+    assert not leaked, f"test leaked threads: {leaked}"
