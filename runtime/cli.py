@@ -10,16 +10,24 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NoReturn
 
 from dbc.errors import HilError
 
 from .node import StopFlag, install_signal_handlers
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, ``error: PROG: MESSAGE (see PROG --help)``,
+    and exit status 2 (argparse's own prints the usage first). Subcommand parsers inherit it."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"error: {self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def node_main(prog: str, add_arguments: Callable[[argparse.ArgumentParser], None],
               build: Callable[[argparse.Namespace], Any], argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog=prog)
+    parser = OneLineParser(prog=prog)
     add_arguments(parser)
     parser.add_argument("--ready-file", default=None, help="touch this file once the node listens on the bus")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")

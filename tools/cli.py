@@ -12,6 +12,7 @@ import logging
 import sys
 
 from dbc.errors import HilError
+from runtime.cli import OneLineParser
 
 #: subcommand modules, in the order ``hil --help`` lists them
 SUBCOMMANDS = ["run", "plant", "ecu", "log", "decode", "plot", "replay", "paper", "sweep", "bench", "jitter", "vcan", "vm"]
@@ -28,7 +29,7 @@ def _chosen(argv: list[str]) -> str | None:
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The ``hil`` parser; with ``only``, just that subcommand's module is imported (fast start-up:
     ``hil log`` need not import the estimator, matplotlib or scipy.stats)."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="hil",
         description="Hardware-in-the-loop CAN emulator for active vehicle suspension.",
     )

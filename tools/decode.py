@@ -12,6 +12,7 @@ them with their raw bytes). A summary goes to stderr.
 from __future__ import annotations
 
 import argparse
+import itertools
 import csv
 import os
 import sys
@@ -128,6 +129,9 @@ def main(args: argparse.Namespace) -> int:
     decoder = Decoder(database)
     summary = Summary()
     rows = frames(args.log, decoder, selection, args.unknown == "raw", summary)
+    # read the first row before writing anything: an unreadable log is one error line, no table header
+    first = next(rows, None)
+    rows = itertools.chain([] if first is None else [first], rows)
     try:
         (write_csv if args.csv else write_table)(rows, selection, sys.stdout)
         sys.stdout.flush()
