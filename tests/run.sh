@@ -21,6 +21,14 @@ if [ ! -x .venv/bin/python ] || ! .venv/bin/python -c "import tools.cli, pytest,
 fi
 export MPLBACKEND=Agg
 
+# the C firmware example is built and run by the unit suite (tests/test_firmware.py)
+if ! command -v cc >/dev/null || ! command -v make >/dev/null; then
+    echo "tests/run.sh: installing gcc and make (apt-get) for the C firmware example"
+    if [ "$(id -u)" != 0 ]; then echo "tests/run.sh: need root for apt-get install gcc make" >&2; exit 1; fi
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends gcc make libc6-dev >/dev/null
+fi
+
 if [ "$what" != vcan ]; then
     .venv/bin/python -m pytest -q "$@"
 fi
