@@ -98,6 +98,16 @@ def echo_main(argv: list[str]) -> int:
         bus.shutdown()
 
 
+def ecu_steady_from(result: Path) -> int | None:
+    """The update from which the ECU ran the steady-state Kalman gain (from its result file)."""
+    try:
+        with np.load(result) as npz:
+            rep = json.loads(str(npz["report"]))
+    except (OSError, KeyError, ValueError):
+        return None
+    return rep.get("estimator_consistency", {}).get("steady_state_from_update")
+
+
 def _start(cmd: list[str], ready: Path) -> subprocess.Popen:
     proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
     t0 = time.monotonic()
@@ -132,6 +142,9 @@ def _stats(ns: np.ndarray) -> dict[str, Any]:
 def _args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--samples", type=int, default=2000, help="requests per round (default 2000)")
     p.add_argument("--warmup", type=int, default=200, help="requests per round left out at the start (default 200)")
+    p.add_argument("--ecu-requests", type=int, default=14000,
+                   help="requests in the ECU round (default 14000: its Kalman gain reaches the steady DARE gain "
+                        "after ~10000 updates; the steady part is what is compared)")
     p.add_argument("--period-us", type=int, default=1000, help="request grid, us (default 1000)")
     p.add_argument("-c", "--channel", default="vcan0", help="SocketCAN channel (default vcan0)")
     p.add_argument("--dbc", default=None, help="DBC file (default: the packaged one)")
@@ -147,6 +160,7 @@ def _rerun_in_vm(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     result = (out / "latency.json").resolve()
     result.unlink(missing_ok=True)
     cmd = [sys.executable, "-m", "tools.cli", "bench", "latency", "--samples", str(args.samples),
+           "--ecu-requests", str(args.ecu_requests),
            "--warmup", str(args.warmup), "--period-us", str(args.period_us), "-c", args.channel,
            "--json-out", str(result)]
     if args.dbc:
@@ -168,6 +182,9 @@ def bench_latency(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     codec = Codec(contract)
     trigger, answer = contract.frame_id("SENS_REAR"), contract.frame_id("ACT_CMD")
     pairs = sensor_frames(codec, args.samples + args.warmup)
+    ecu_pairs = sensor_frames(codec, max(args.ecu_requests, args.samples + args.warmup), seed=1)
+    steady_at: int | None = None
+    window_steady = False
     period = args.period_us * 1000
     bus = can.Bus(interface="socketcan", channel=args.channel, can_filters=[{"can_id": answer, "can_mask": 0x7FF}])
     rounds: list[tuple[str, np.ndarray, int]] = []
@@ -179,14 +196,22 @@ def bench_latency(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
                     cmd = [sys.executable, "-m", "tools.latency_bench", "echo", args.channel, hex(trigger),
                            hex(answer), str(contract.dlc("ACT_CMD")), str(ready)]
                 else:
+                    result = Path(tmp) / "ecu.npz"
                     cmd = [sys.executable, "-m", "ecu", "-i", "socketcan", "-c", args.channel, "--mode", "lockstep",
-                           "--ready-file", str(ready)] + (["--dbc", str(args.dbc)] if args.dbc else [])
+                           "--ready-file", str(ready), "--result", str(result)] + (
+                               ["--dbc", str(args.dbc)] if args.dbc else [])
                 proc = _start(cmd, ready)
                 try:
-                    ns, lost = measure(bus, pairs, answer, period)
+                    ns, lost = measure(bus, pairs if kind == "echo" else ecu_pairs, answer, period)
                 finally:
                     _stop(proc)
-                rounds.append((kind, ns[args.warmup:], lost))
+                if kind == "ecu":  # compare its last requests: on the steady Kalman gain if it got there
+                    steady_at = ecu_steady_from(result)
+                    window_steady = steady_at is not None and steady_at <= len(ns) - args.samples
+                    ns = ns[-args.samples:]
+                else:
+                    ns = ns[args.warmup:]
+                rounds.append((kind, ns, lost))
     finally:
         bus.shutdown()
     echo = np.concatenate([ns for kind, ns, _ in rounds if kind == "echo"])
@@ -195,12 +220,16 @@ def bench_latency(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     ratio50, ratio99 = cs["p50_us"] / es["p50_us"], cs["p99_us"] / es["p99_us"]
     passed = ratio99 <= TARGET_RATIO
     report = {"where": where(), "channel": args.channel, "samples_per_round": args.samples, "warmup": args.warmup,
+              "ecu_requests": args.ecu_requests, "ecu_steady_gain_from_update": steady_at,
+              "ecu_window_on_steady_gain": window_steady,
               "period_us": args.period_us, "echo": es, "ecu": cs,
               "echo_rounds": [_stats(ns) for kind, ns, _ in rounds if kind == "echo"],
               "lost": {f"{kind}{i}": lost for i, (kind, _, lost) in enumerate(rounds)},
               "p50_ratio": ratio50, "p99_ratio": ratio99, "target_ratio": TARGET_RATIO, "pass": passed}
     lines = [f"bench latency ({report['where']}, {args.channel}): SENS_REAR sent -> answer received, "
-             f"{args.samples} requests per round after {args.warmup} warm-up",
+             f"{args.samples} requests per round (echo: after {args.warmup} warm-up; ECU: the last of "
+             f"{args.ecu_requests}, steady Kalman gain from update {steady_at}: "
+             f"{'all' if window_steady else 'NOT all'} of them on it)",
              f"  {'':22s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} {'max':>8s}  (us)"]
     for name, st in (("bare python-can echo", es), ("ECU pipeline", cs)):
         lines.append(f"  {name:22s} {st['p50_us']:8.0f} {st['p99_us']:8.0f} {st['p99_9_us']:8.0f} {st['max_us']:8.0f}")
