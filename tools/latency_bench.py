@@ -169,7 +169,8 @@ def _rerun_in_vm(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     if status != 0 or not result.exists():
         raise LatencyBenchError(f"the benchmark failed inside the VM (status {status})")
     report = json.loads(result.read_text())
-    return report, report.pop("lines")
+    report.pop("lines")  # the run inside the VM printed them already
+    return report, [f"(measured inside the VM, printed above; the report is in {result})"]
 
 
 def bench_latency(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
