@@ -233,3 +233,45 @@ def test_realtime_mode_reports_timing_structure(tmp_path):
         assert summary["count"] > 0
         assert summary["min_us"] <= summary["p50_us"] <= summary["max_us"]
     assert rep["ecu"]["cycles"] > 0
+
+
+def test_kernel_time_stamp_latencies_use_the_realtime_clock_on_both_ends():
+    # Nodes configured for socketcan record a second latency against the received frame's time stamp
+    # (python-can's socketcan stamps are CLOCK_REALTIME), so their send time is taken from time.time_ns(),
+    # never from the monotonic clock. Here the nodes get lent virtual buses, whose messages carry
+    # time.time() of the send: the "kernel" figures are then sender-to-receiver on the realtime clock,
+    # which must be positive and no longer than the same interval measured on the monotonic clock.
+    import uuid
+
+    from ecu.node import EcuConfig, EcuNode
+    from plant.node import PlantConfig, PlantNode
+    from runtime import BusConfig, StopFlag
+
+    channel = f"kts-{uuid.uuid4().hex[:8]}"
+    socketcan = BusConfig("socketcan", "vcan0")
+    ecu_bus = can.Bus(interface="virtual", channel=channel)
+    plant_bus = can.Bus(interface="virtual", channel=channel)
+    ecu = EcuNode(EcuConfig(), socketcan, bus=ecu_bus)
+    plant = PlantNode(PlantConfig(duration=0.3), socketcan, bus=plant_bus)
+    stop, ready = StopFlag(), threading.Event()
+    t = threading.Thread(target=lambda: ecu.run(stop, ready=ready.set))
+    try:
+        with ecu:
+            t.start()
+            assert ready.wait(30)
+            with plant:
+                plant.run(StopFlag())
+            stop.set()
+            t.join(10)
+    finally:
+        ecu_bus.shutdown()
+        plant_bus.shutdown()
+    n = plant.core.k
+    assert n == 300
+    kernel, mono = plant.kernel_latency.samples(), plant.latency.samples()
+    assert len(kernel) == len(mono) == n
+    # the command's stamp is its send time, before the plant's monotonic receive time
+    assert (kernel > 0).all() and np.median(kernel) <= np.median(mono)
+    assert ecu.kernel_rx_to_tx.count == n and (ecu.kernel_rx_to_tx.samples() > 0).all()
+    assert "plant_sensor_to_command_kernel" in plant.report()["timing"]
+    assert "ecu_kernel_rx_to_tx" in ecu.report()["timing"]
