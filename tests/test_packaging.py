@@ -19,7 +19,11 @@ def test_wheel_contains_dbc_and_not_tests(tmp_path):
     for pkg in ("plant", "ecu", "dbc", "runtime", "tools"):
         assert f"{pkg}/__init__.py" in names
     assert not any(n.startswith("tests/") for n in names)
-    assert any(n.endswith("entry_points.txt") for n in names)
+    assert "tools/scenarios/paper-iwm-groundhook.toml" in names  # hil run paper-iwm-groundhook when installed
+    assert "tools/pytest_plugin.py" in names
+    (entry_points,) = [n for n in names if n.endswith("entry_points.txt")]
+    text = zipfile.ZipFile(wheel).read(entry_points).decode()
+    assert "[pytest11]" in text and "tools.pytest_plugin" in text and "hil = tools.cli:main" in text
 
 
 def test_plant_and_ecu_never_import_each_other_nor_tools():
