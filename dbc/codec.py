@@ -76,6 +76,20 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split()) or type(exc).__name__
 
 
+def read_dbc(path: Path, source: str | None = None) -> cantools.database.can.Database:
+    """Any DBC file through cantools (strict), or one :class:`DbcError` line saying what is wrong."""
+    source = source or str(path)
+    if not path.is_file():
+        raise DbcError(f"cannot read DBC {source}: no such file")
+    try:
+        db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
+    except Exception as exc:  # cantools raises many types for bad syntax or layout
+        raise DbcError(f"malformed DBC {source}: {_one_line(exc)}") from exc
+    if not isinstance(db, cantools.database.can.Database):
+        raise DbcError(f"malformed DBC {source}: not a CAN database")
+    return db
+
+
 class Contract:
     """What ``suspension.dbc`` says: IDs, DLCs, cycle times, receivers, E2E DataIDs.
 
@@ -122,15 +136,7 @@ class Contract:
 
     @classmethod
     def _load_path(cls, path: Path, source: str) -> Contract:
-        if not path.is_file():
-            raise DbcError(f"cannot read DBC {source}: no such file")
-        try:
-            db = cantools.database.load_file(str(path), database_format="dbc", strict=True)
-        except Exception as exc:  # cantools raises many types for bad syntax or layout
-            raise DbcError(f"malformed DBC {source}: {_one_line(exc)}") from exc
-        if not isinstance(db, cantools.database.can.Database):
-            raise DbcError(f"malformed DBC {source}: not a CAN database")
-        return cls(db, source)
+        return cls(read_dbc(path, source), source)
 
     # --------------------------------------------------------------- validation
     @property

@@ -23,7 +23,7 @@ import can.io.player
 import cantools
 
 from dbc import Codec, Contract, E2EReceiver, E2EStatus
-from dbc.codec import PACKAGED_DBC
+from dbc.codec import PACKAGED_DBC, read_dbc
 from dbc.errors import DbcError, FrameError, HilError
 
 __all__ = [
@@ -148,13 +148,7 @@ def load_database(path: str | Path | None = None) -> Database:
     if path is None:
         contract = Contract.load()
         return Database(contract.database, Codec(contract), f"packaged {PACKAGED_DBC}")
-    p = Path(path)
-    if not p.is_file():
-        raise DbcError(f"cannot read DBC {path}: no such file")
-    try:
-        db = cantools.database.load_file(str(p), database_format="dbc", strict=True)
-    except Exception as exc:  # cantools raises many types for bad syntax or layout
-        raise DbcError(f"malformed DBC {path}: {_one_line(exc)}") from exc
+    db = read_dbc(Path(path))
     if not db.messages:
         raise DbcError(f"malformed DBC {path}: no message (BO_) in it")
     try:
