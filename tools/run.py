@@ -161,15 +161,23 @@ def _parse(module: Any, argv: list[str]) -> argparse.Namespace:
 
 
 class Recorder:
-    """Records every frame on the bus to a candump ``.log`` through python-can's writer."""
+    """Records every frame on the bus to a candump ``.log`` (python-can's writer), in a thread, with
+    ``hil log``'s recorder: flushed after every batch, so even a killed run keeps its log up to the
+    last complete line."""
 
     def __init__(self, bus_config: BusConfig, path: Path) -> None:
+        from .log import Recorder as BatchRecorder
+
         self.bus = open_bus(BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate))  # no emulation
         self.writer = can.Logger(str(path))
-        self.notifier = can.Notifier(self.bus, [self.writer], timeout=0.05)
+        self._stop = StopFlag()
+        self._recorder = BatchRecorder(self.bus, self.writer)
+        self._thread = threading.Thread(target=self._recorder.run, args=(self._stop,), name="recorder", daemon=True)
+        self._thread.start()
 
     def close(self) -> None:
-        self.notifier.stop()
+        self._stop.set()  # the recorder writes what is still queued, then returns
+        self._thread.join(10.0)
         self.writer.stop()
         self.bus.shutdown()
 
