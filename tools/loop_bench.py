@@ -14,6 +14,7 @@ Target: our p99 <= 2x cyclictest's p99.
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import shutil
 import subprocess
@@ -121,12 +122,14 @@ def run_ours(loops: int, period_us: int, rt: RtConfig, spin_us: int = 0) -> tupl
     def body() -> None:
         before = os.sched_getaffinity(0)
         out["rt"] = apply_rt(rt)
+        gc.freeze()  # as the nodes run their loops (runtime.node.BusNode.run)
         try:
             loop = PeriodicLoop(period_us * 1000, MonotonicClock(spin_us * 1000), lateness_recorder=rec)
             for _ in range(loops):
                 loop.wait()
             out["missed"] = loop.missed
         finally:
+            gc.unfreeze()
             restore_scheduling(before)
 
     t = threading.Thread(target=body, name="bench-loop")
