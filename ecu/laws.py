@@ -227,6 +227,11 @@ def _import_law(path: str) -> type:
         raise LawError(f"module {module_name!r} has no control law {attr!r}") from None
 
 
+def is_firmware(name: str) -> bool:
+    """Whether ``name`` names C firmware (``firmware:PATH`` or a path ending in ``.so``)."""
+    return name.startswith("firmware:") or name.endswith(".so")
+
+
 def make_law(name: str, **gains: Any) -> Law:
     """Build a control law by registry name, import path ``package.module:Name``, or C
     firmware ``firmware:PATH`` / ``PATH.so`` (:class:`ecu.firmware.FirmwareLaw`).
@@ -236,7 +241,7 @@ def make_law(name: str, **gains: Any) -> Law:
     LawError
         For an unknown name, an unknown gain or a bad value, in one line.
     """
-    if name.startswith("firmware:") or name.endswith(".so"):
+    if is_firmware(name):
         from .firmware import FirmwareLaw  # ctypes only when firmware is asked for
 
         return FirmwareLaw(name.removeprefix("firmware:"), **gains)

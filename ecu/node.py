@@ -32,7 +32,7 @@ from runtime.rt import RtConfig, add_rt_arguments
 
 from .core import EcuCore, stuck_counts
 from .estimator import Estimator, SensorNoise
-from .laws import describe_law, make_law
+from .laws import describe_law, is_firmware, make_law
 
 MODES = ("lockstep", "realtime")
 
@@ -119,7 +119,10 @@ class EcuNode(BusNode):
         self.codec = Codec(self.contract)
         self.period_s = self.contract.cycle_time_s("SENS_FRONT")
         self.status_every = max(1, round(self.contract.cycle_time_s("ECU_STATUS") / self.period_s))
-        law = make_law(config.law, **config.gains)
+        gains = dict(config.gains)
+        if is_firmware(config.law):
+            gains.setdefault("dt", self.period_s)  # the firmware's dt is this DBC's cycle time
+        law = make_law(config.law, **gains)
         noise = SensorNoise(body_density=config.body_density, wheel_density=config.wheel_density)
         stuck = stuck_counts(noise, self.period_s) if config.stuck_count is None else config.stuck_count or None
         self.core = EcuCore(self.codec, law, Estimator(dt=self.period_s, noise=noise, road_std=config.road_std, road_tau=config.road_tau),

@@ -81,6 +81,12 @@ class FaultSpecError(HilError, ValueError):
     """A fault specification that cannot be understood."""
 
 
+def _exact(value: float) -> str:
+    """The shortest positional text that reads back as exactly ``value`` (no exponent: a ``+`` in
+    ``1e+06`` would split a ``--fault`` spec)."""
+    return np.format_float_positional(float(value), trim="-")
+
+
 @dataclass(frozen=True)
 class Fault:
     """One fault: its kind, when (s), for how long (s, None = to the end) and its parameters."""
@@ -97,8 +103,8 @@ class Fault:
 
     def to_text(self) -> str:
         """The ``--fault`` form; ``parse_fault(f.to_text()) == f``."""
-        text = f"{self.kind}@{self.start:g}" + ("" if self.duration is None else f"+{self.duration:g}")
-        params = ",".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}"
+        text = f"{self.kind}@{_exact(self.start)}" + ("" if self.duration is None else f"+{_exact(self.duration)}")
+        params = ",".join(f"{k}={_exact(v)}" if isinstance(v, float) else f"{k}={v}"
                           for k, v in self.params.items() if v is not None)
         return f"{text}:{params}" if params else text
 

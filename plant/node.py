@@ -176,10 +176,12 @@ class PlantNode(BusNode):
         frames = self.faults.step(k, core.sense())
         if self.config.mode == "lockstep":
             frames = lockstep_marker(frames, self._rear_id)
-        for msg in frames:
-            bus.send(msg)
+        # stamped before sending: a command answering this step (the ECU may run before this thread
+        # resumes) is always later than its step's stamp, so commands match their steps by time
         self.send_time[k] = time.monotonic_ns()
         self.send_time_real[k] = time.time_ns()
+        for msg in frames:
+            bus.send(msg)
         truth_due = k % self.truth_every == 0
         height_due = self.config.height and k % self.height_every == 0 and not self.faults.silent(k)
         t = core.truth() if truth_due or height_due else None

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import contextlib
 import gc
-import os
 import signal
 import threading
 from collections.abc import Iterable, Iterator
@@ -26,7 +25,7 @@ from typing import Any
 
 from .bus import open_bus
 from .errors import NodeStateError
-from .rt import RtConfig, apply_rt, restore_scheduling
+from .rt import RtConfig, apply_rt, restore_scheduling, saved_scheduling
 
 __all__ = ["StopFlag", "install_signal_handlers", "Node"]
 
@@ -206,6 +205,28 @@ class Node:
         return f"<{type(self).__name__} {self.name!r} {self._state}>"
 
 
+_gc_lock = threading.Lock()
+_gc_users = 0
+
+
+def _gc_freeze() -> int:
+    """Freeze the collector's objects for a node loop; nodes in one process share the freeze
+    (counted), so the first to finish does not unfreeze under the other. Returns the frozen count."""
+    global _gc_users
+    with _gc_lock:
+        _gc_users += 1
+        gc.freeze()
+        return gc.get_freeze_count()
+
+
+def _gc_unfreeze() -> None:
+    global _gc_users
+    with _gc_lock:
+        _gc_users -= 1
+        if _gc_users == 0:
+            gc.unfreeze()
+
+
 class BusNode(Node):
     """A node on one CAN bus: opens it at start (with its kernel filters) unless one was
     lent to it, closes what it opened at shutdown, then writes its result file.
@@ -244,18 +265,16 @@ class BusNode(Node):
         the thread goes back to normal scheduling afterwards."""
         if not self.running:
             self.start()
-        before = os.sched_getaffinity(0)
+        before = saved_scheduling()
         self.rt_report = apply_rt(self.rt)
         if ready is not None:
             ready()
-        gc.freeze()
-        self.rt_report["gc_frozen_objects"] = gc.get_freeze_count()
+        self.rt_report["gc_frozen_objects"] = _gc_freeze()
         try:
             self._serve(self._bus, stop)
         finally:
-            gc.unfreeze()
-            if self.rt.priority is not None or self.rt.cpus:
-                restore_scheduling(before if self.rt.cpus else None)
+            _gc_unfreeze()
+            restore_scheduling(before)
 
     def _serve(self, bus: Any, stop: StopFlag) -> None:
         raise NotImplementedError

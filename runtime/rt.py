@@ -29,7 +29,7 @@ from typing import Any
 
 from .errors import RuntimeConfigError
 
-__all__ = ["RtConfig", "add_rt_arguments", "apply_rt", "parse_cpus", "granted_state", "restore_scheduling", "format_rt"]
+__all__ = ["RtConfig", "add_rt_arguments", "apply_rt", "parse_cpus", "granted_state", "saved_scheduling", "restore_scheduling", "format_rt"]
 
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
 _POLICIES = {getattr(os, n): n.removeprefix("SCHED_") for n in
@@ -169,12 +169,19 @@ def notes_mention(notes: list[str], what: str) -> bool:
     return any(n.startswith(what) for n in notes)
 
 
-def restore_scheduling(cpus: frozenset[int] | set[int] | None = None) -> None:
-    """Back to SCHED_OTHER (and to ``cpus`` if given) for the calling thread, after a loop."""
+def saved_scheduling() -> tuple[int, int, set[int]]:
+    """The calling thread's policy, priority and CPUs, for :func:`restore_scheduling`."""
+    return os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0)
+
+
+def restore_scheduling(saved: tuple[int, int, set[int]]) -> None:
+    """Give the calling thread back what :func:`saved_scheduling` saw (e.g. a node started under
+    ``chrt`` keeps its policy), after a loop that ran under other real-time options."""
+    policy, priority, cpus = saved
     try:
-        if os.sched_getscheduler(0) != os.SCHED_OTHER:
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        if cpus:
+        if (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) != (policy, priority):
+            os.sched_setscheduler(0, policy, os.sched_param(priority))
+        if os.sched_getaffinity(0) != cpus:
             os.sched_setaffinity(0, cpus)
     except OSError:
         pass

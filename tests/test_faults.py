@@ -97,7 +97,8 @@ def test_bad_tables_raise():
             fault_from_mapping(table)
 
 
-_NUMBERS = st.floats(min_value=0, max_value=100, allow_nan=False).map(lambda x: round(x, 3))
+# full precision, tiny and huge too: the text form must carry every digit and never an exponent
+_NUMBERS = st.floats(min_value=0, max_value=1e7, allow_nan=False, allow_subnormal=False)
 
 
 @st.composite
@@ -109,7 +110,7 @@ def faults(draw):
     if kind in ("drop", "delay", "repeat", "crc", "counter", "dlc"):
         table["axle"] = draw(st.sampled_from(["front", "rear", "both"]))
     if kind == "drop":
-        table["percent"] = draw(_NUMBERS)
+        table["percent"] = draw(st.floats(min_value=0, max_value=100, allow_nan=False, allow_subnormal=False))
     if kind == "delay":
         table["steps"] = draw(st.integers(1, 20))
     if kind == "dlc":
@@ -121,7 +122,7 @@ def faults(draw):
     return fault_from_mapping(table)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(faults())
 def test_text_and_table_forms_round_trip(fault):
     assert parse_fault(format_fault(fault)) == fault

@@ -445,3 +445,18 @@ def test_lockstep_run_with_firmware_equals_the_python_law(example, tmp_path, cap
         f_py = np.load(tmp_path / "py" / f"{node}.npz")["force"]
         assert f_fw.size == 4000 and np.count_nonzero(f_fw) > 1000
         np.testing.assert_array_equal(f_fw, f_py)
+
+
+def test_the_ecu_gives_the_firmware_its_own_dbc_cycle_time(example, tmp_path):
+    import re
+
+    from ecu.node import EcuConfig, EcuNode
+    from runtime import BusConfig
+
+    text = (Path(__file__).resolve().parents[1] / "dbc" / "suspension.dbc").read_text()
+    text, n = re.subn(r'BA_ "GenMsgCycleTime" BO_ 256 \d+;', 'BA_ "GenMsgCycleTime" BO_ 256 2;', text)
+    assert n == 1
+    dbc = tmp_path / "slow.dbc"
+    dbc.write_text(text)
+    node = EcuNode(EcuConfig(law=f"firmware:{example}", gains={"mode": 0.0}, dbc=str(dbc)), BusConfig("virtual", "x"))
+    assert node.period_s == 0.002 and node.core.law.dt == 0.002

@@ -162,7 +162,7 @@ def test_png_of_the_histograms(tmp_path, capsys):
 @pytest.mark.parametrize("content, name, needle", [
     (None, "missing.log", "no such file"),
     ("", "empty.log", "no CAN data frames"),
-    ("hello", "x.unknownformat", "cannot read log"),
+    ("hello", "x.unknownformat", "unknown log suffix"),
 ])
 def test_bad_logs_give_one_error_line(tmp_path, capsys, content, name, needle):
     path = tmp_path / name
@@ -171,6 +171,13 @@ def test_bad_logs_give_one_error_line(tmp_path, capsys, content, name, needle):
     assert cli.main(["jitter", str(path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and needle in err[0]
+
+
+def test_a_log_cut_by_a_kill_is_analysed_up_to_its_last_complete_line(tmp_path, capsys):
+    log = tmp_path / "killed.log"
+    log.write_text("(0.000000) vcan0 100#00\n(0.001000) vcan0 100#01\n(0.002000) vcan0 100#02\n(0.0030")
+    assert cli.main(["jitter", str(log), "--json"]) == 0
+    assert '"frames": 3' in capsys.readouterr().out.replace("  ", " ")
 
 
 def test_bad_bitrate_and_bad_dbc(tmp_path, capsys):

@@ -517,8 +517,9 @@ def test_replay_schedule_is_absolute_so_lateness_does_not_accumulate():
 def test_replay_id_filter_and_loops():
     clock = FakeClock()
     got = sent_at(schedule(logged(TIMES, IDS), ids=[0x101], loops=2), clock)
-    # kept: 0x101 at 100.001 and 101.25 -> offsets 0 and 1.249 s; pass 2 starts at 1.249 s
-    assert got == [(0, 0x101, 1), (1_249_000_000, 0x101, 4), (1_249_000_000, 0x101, 1), (2_498_000_000, 0x101, 4)]
+    # kept: 0x101 at 100.001 and 101.25 -> offsets 0 and 1.249 s; one pass lasts its span plus its
+    # mean interval (1.249 s), so pass 2 starts at 2.498 s: no two frames at the seam
+    assert got == [(0, 0x101, 1), (1_249_000_000, 0x101, 4), (2_498_000_000, 0x101, 1), (3_747_000_000, 0x101, 4)]
 
 
 def test_replay_fast_never_sleeps_and_stop_is_honoured():
@@ -664,3 +665,16 @@ def test_live_view_shows_the_latest_value_of_each_selected_message(codec):
     assert lines[0].split() == ["0.250", "SENS_REAR", "SENS_REAR_CRC=" + str(rear.data[0]), "SENS_REAR_CNT=0",
                                 "BODY_ACC_R=1.25", "WHEEL_ACC_R=-2.5"]
     assert lines[1].split() == ["0.500", "ACT_CMD", "FORCE_F=-250.5"]
+
+
+def test_blf_takes_frames_of_a_channel_whose_number_does_not_fit_16_bits(tmp_path):
+    from tools.logio import open_writer
+
+    path = tmp_path / "big.blf"
+    writer = open_writer(path)
+    writer.on_message_received(can.Message(timestamp=1.0, arbitration_id=0x100, data=b"\x01", channel="hil-91827364",
+                                           is_extended_id=False))
+    writer.on_message_received(can.Message(timestamp=1.1, arbitration_id=0x101, data=b"\x02", channel="vcan0",
+                                           is_extended_id=False))
+    writer.stop()
+    assert [(m.arbitration_id, bytes(m.data)) for m in read_log(path)] == [(0x100, b"\x01"), (0x101, b"\x02")]

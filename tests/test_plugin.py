@@ -84,9 +84,10 @@ def test_hil_bus_option_is_checked(tmp_path):
 def test_plot_run_draws_the_recorded_outputs(tmp_path):
     n = 50
     rng = np.random.default_rng(0)
-    arrays = {f"out_{k}": rng.normal(size=n) for k in ("body_accel", "pitch_accel", "tire_deflection_front",
-                                                         "tire_deflection_rear")}
-    np.savez(tmp_path / "plant.npz", force=rng.normal(size=(2, n)), **arrays)
+    arrays = {f"out_{k}": rng.normal(size=n) for k in (
+        "body_accel", "body_accel_front", "body_accel_rear", "pitch_accel", "tire_deflection_front",
+        "tire_deflection_rear", "susp_deflection_front", "susp_deflection_rear")}
+    np.savez(tmp_path / "plant.npz", force=rng.normal(size=(2, n)), report='{"dt": 0.001}', **arrays)
     png = pytest_plugin.plot_run(tmp_path, tmp_path / "r.png")
     assert png is not None and png.read_bytes()[:4] == b"\x89PNG"
     assert pytest_plugin.plot_run(tmp_path / "empty", tmp_path / "x.png") is None

@@ -91,3 +91,33 @@ def test_affinity_is_applied_to_the_calling_thread_only():
     assert out["rep"]["notes"] == [] and out["rep"]["granted"]["cpus"] == [cpu]
     assert out["inside"] == {cpu}
     assert os.sched_getaffinity(0) == main_before
+
+
+def test_restore_gives_back_the_threads_own_policy_and_cpus():
+    # a thread started under SCHED_RR 5 (as under chrt) runs a loop at FIFO 20 on one CPU; afterwards
+    # it is RR 5 on all its CPUs again, not SCHED_OTHER
+    from runtime.rt import restore_scheduling, saved_scheduling
+
+    out = {}
+
+    def worker():
+        try:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(5))
+        except PermissionError:
+            out["skip"] = True
+            return
+        saved = saved_scheduling()
+        cpus = set(os.sched_getaffinity(0))
+        apply_rt(RtConfig(20, frozenset({min(cpus)})))
+        out["during"] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0))
+        restore_scheduling(saved)
+        out["after"] = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority, os.sched_getaffinity(0))
+        out["cpus"] = cpus
+
+    t = threading.Thread(target=worker)
+    t.start()
+    t.join()
+    if out.get("skip"):
+        pytest.skip("no permission for real-time policies here")
+    assert out["during"] == (os.SCHED_FIFO, 20, {min(out["cpus"])})
+    assert out["after"] == (os.SCHED_RR, 5, out["cpus"])

@@ -162,14 +162,9 @@ class LogFrames:
 
 def read_log(path: Path) -> LogFrames:
     """Every frame of the log at ``path`` through ``can.LogReader``; one-line errors."""
-    path = Path(path)
-    if not path.is_file():
-        raise JitterError(f"cannot read log {path}: no such file")
-    try:
-        with can.LogReader(str(path)) as reader:
-            frames = LogFrames.from_messages(reader)
-    except (ValueError, OSError, EOFError, can.CanError) as exc:
-        raise JitterError(f"cannot read log {path}: {' '.join(str(exc).split()) or type(exc).__name__}") from exc
+    from .logio import read_log as read_messages  # one reader for every tool (a killed .log up to its last line)
+
+    frames = LogFrames.from_messages(read_messages(path))
     if frames.t.size == 0:
         raise JitterError(f"log {path} holds no CAN data frames")
     return frames

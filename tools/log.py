@@ -312,14 +312,15 @@ def main(args: argparse.Namespace) -> int:
     if out.suffix.lower() not in WRITE_SUFFIXES:
         raise LogFileError(f"cannot write {str(out)!r}: unknown log suffix {out.suffix!r}; choose from {list(WRITE_SUFFIXES)}")
     config = BusConfig.from_args(args)
-    bus = open_bus(config, filters=id_filters(ids))
-    try:
-        before = Drops.read(bus, config)
-        writer = open_writer(out)
-        view = LiveView(database, selection, args.view_interval) if selection is not None else None
-        recorder = Recorder(bus, writer, view=view)
+    # SIGINT/SIGTERM from here on stop the recording cleanly, also one that comes while it starts
+    with install_signal_handlers(StopFlag()) as stop:
+        bus = open_bus(config, filters=id_filters(ids))
         try:
-            with install_signal_handlers(StopFlag()) as stop:
+            before = Drops.read(bus, config)
+            writer = open_writer(out)
+            view = LiveView(database, selection, args.view_interval) if selection is not None else None
+            recorder = Recorder(bus, writer, view=view)
+            try:
                 if view is not None:
                     view.start()
                 try:
@@ -327,13 +328,13 @@ def main(args: argparse.Namespace) -> int:
                 except can.CanError as exc:
                     raise RecordError(f"recording stopped by a bus error after {recorder.frames} frames "
                                       f"(kept in {out}): {' '.join(str(exc).split())}") from exc
+            finally:
+                if view is not None:
+                    view.shutdown()
+                writer.stop()
+            drops = Drops.read(bus, config).since(before)
         finally:
-            if view is not None:
-                view.shutdown()
-            writer.stop()
-        drops = Drops.read(bus, config).since(before)
-    finally:
-        bus.shutdown()
+            bus.shutdown()
     if view is not None:
         view.check()
     print(f"hil log: {stats.frames} frames in {stats.duration_s:.3f} s to {out} from {config.describe()} "

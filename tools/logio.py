@@ -67,9 +67,23 @@ def open_writer(path: str | Path) -> can.io.generic.MessageWriter:
     if suffix not in WRITE_SUFFIXES:
         raise LogFileError(f"cannot write {str(path)!r}: unknown log suffix {suffix!r}; choose from {list(WRITE_SUFFIXES)}")
     try:
+        if suffix == ".blf":
+            return _BLFWriter(str(path))
         return can.Logger(str(path))
     except OSError as exc:
         raise LogFileError(f"cannot write {path}: {exc.strerror or _one_line(exc)}") from exc
+
+
+class _BLFWriter(can.BLFWriter):
+    """BLF stores the channel as a 16-bit number taken from the name's trailing digits
+    (``can.util.channel2int``); a name such as ``hil-91827364`` would not fit and crash the writer,
+    so such frames are written on the file's default channel instead."""
+
+    def on_message_received(self, msg: can.Message) -> None:
+        number = can.util.channel2int(msg.channel)
+        if number is not None and not 0 <= number <= 0xFFFF:
+            msg.channel = None
+        super().on_message_received(msg)
 
 
 class _CompleteLines:

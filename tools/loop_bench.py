@@ -26,7 +26,7 @@ import numpy as np
 
 from runtime import MonotonicClock, PeriodicLoop, TimingRecorder
 from runtime.errors import RuntimeConfigError
-from runtime.rt import RtConfig, apply_rt, restore_scheduling
+from runtime.rt import RtConfig, apply_rt, restore_scheduling, saved_scheduling
 
 TARGET_RATIO = 2.0
 QUANTILES = (0.5, 0.99, 0.999)
@@ -120,7 +120,7 @@ def run_ours(loops: int, period_us: int, rt: RtConfig, spin_us: int = 0) -> tupl
     out: dict[str, Any] = {}
 
     def body() -> None:
-        before = os.sched_getaffinity(0)
+        before = saved_scheduling()
         out["rt"] = apply_rt(rt)
         gc.freeze()  # as the nodes run their loops (runtime.node.BusNode.run)
         try:

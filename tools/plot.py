@@ -75,7 +75,8 @@ def run_series(folder: Path) -> tuple[list[tuple[str, str, list[tuple[str, np.nd
     if not npz.is_file():
         raise PlotError(f"{folder} is not a 'hil run' output folder: no plant.npz")
     try:
-        plant = np.load(npz)
+        with np.load(npz) as data:
+            plant = {name: data[name] for name in data.files}
         report = json.loads(str(plant["report"]))
         dt = float(report["dt"])
     except (OSError, ValueError, KeyError) as exc:
@@ -85,7 +86,7 @@ def run_series(folder: Path) -> tuple[list[tuple[str, str, list[tuple[str, np.nd
         got = []
         for key, label in lines:
             name, _, row = key.partition(":")
-            if name not in plant.files:
+            if name not in plant:
                 raise PlotError(f"{npz} lacks array {name!r}")
             y = plant[name][int(row)] if row else plant[name]
             got.append((label, dt * np.arange(y.shape[-1]), y))

@@ -70,45 +70,13 @@ def _folder_name(nodeid: str) -> str:
 
 
 def plot_run(out: Path, png: Path) -> Path | None:
-    """Vehicle response of a run folder (``plant.npz``: ``out_*`` records and ``force``) as a PNG."""
-    import numpy as np
-
-    npz = out / "plant.npz"
-    if not npz.is_file():
+    """The vehicle response of a run folder as a PNG (``hil plot --run``), or ``None`` when the run
+    left no plant record."""
+    if not (out / "plant.npz").is_file():
         return None
-    import matplotlib
+    from .plot import plot_run as plot_run_folder
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    with np.load(npz) as data:
-        force = data["force"]
-        rows = [("body m/s^2, pitch rad/s^2", ["out_body_accel", "out_pitch_accel"]),
-                ("tyre deflection, m", ["out_tire_deflection_front", "out_tire_deflection_rear"]),
-                ("suspension deflection, m", ["out_susp_deflection_front", "out_susp_deflection_rear"])]
-        series = [(title, [(n[4:], data[n]) for n in names if n in data.files]) for title, names in rows]
-    dt = 1e-3
-    if (out / "report.json").is_file():
-        import json
-
-        dt = float(json.loads((out / "report.json").read_text())["scenario"]["dt"])
-    t = np.arange(force.shape[1]) * dt
-    fig, axes = plt.subplots(len(series) + 1, 1, sharex=True, figsize=(10, 9))
-    for ax, (title, lines) in zip(axes, series):
-        for label, y in lines:
-            ax.plot(t[:len(y)], y, lw=0.7, label=label)
-        ax.set_ylabel(title, fontsize=8)
-        if lines:
-            ax.legend(fontsize=7, loc="upper right")
-    for i, label in enumerate(("front", "rear")):
-        axes[-1].plot(t, force[i], lw=0.7, label=f"force {label}")
-    axes[-1].set_ylabel("actuator force, N", fontsize=8)
-    axes[-1].set_xlabel("time, s")
-    axes[-1].legend(fontsize=7, loc="upper right")
-    fig.suptitle(out.name)
-    fig.tight_layout()
-    fig.savefig(png, dpi=90)
-    plt.close(fig)
+    plot_run_folder(out, png)
     return png
 
 

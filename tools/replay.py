@@ -49,12 +49,14 @@ def schedule(messages: Sequence[can.Message], speed: float = 1.0, loops: int = 1
              ids: Iterable[int] | None = None) -> Iterator[tuple[int, can.Message]]:
     """``(offset_ns, frame)`` for every frame to play, offsets from the start of the replay.
 
-    ``offset = round((t - t0) / speed * 1e9)`` plus, on pass ``k``, ``k`` times the span of
-    one pass (``(t_last - t0) / speed``). Error frames and IDs not in ``ids`` are left out.
+    ``offset = round((t - t0) / speed * 1e9)`` plus, on pass ``k``, ``k`` times the period of
+    one pass: its span ``t_last - t0`` plus the mean interval between its frames (so the seam
+    between passes keeps the log's rhythm; a one-frame log repeats every second), over ``speed``.
+    Error frames and IDs not in ``ids`` are left out.
 
     >>> msgs = [can.Message(timestamp=t, arbitration_id=0x100) for t in (5.0, 5.5, 6.0)]
     >>> [off for off, _ in schedule(msgs, speed=2.0, loops=2)]
-    [0, 250000000, 500000000, 500000000, 750000000, 1000000000]
+    [0, 250000000, 500000000, 750000000, 1000000000, 1250000000]
     """
     if not speed > 0:
         raise ValueError(f"replay speed must be > 0; got {speed}")
@@ -66,9 +68,10 @@ def schedule(messages: Sequence[can.Message], speed: float = 1.0, loops: int = 1
         return
     t0 = frames[0].timestamp
     span = frames[-1].timestamp - t0
+    period = span + (span / (len(frames) - 1) if len(frames) > 1 else 1.0)
     for k in range(loops):
         for m in frames:
-            yield round((k * span + (m.timestamp - t0)) / speed * 1e9), m
+            yield round((k * period + (m.timestamp - t0)) / speed * 1e9), m
 
 
 @dataclass(frozen=True, slots=True)

@@ -22,7 +22,6 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 import uuid
@@ -172,14 +171,26 @@ class Recorder:
         self.writer = can.Logger(str(path))
         self._stop = StopFlag()
         self._recorder = BatchRecorder(self.bus, self.writer)
-        self._thread = threading.Thread(target=self._recorder.run, args=(self._stop,), name="recorder", daemon=True)
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._record, name="recorder", daemon=True)
         self._thread.start()
 
+    def _record(self) -> None:
+        try:
+            self._recorder.run(self._stop)
+        except BaseException as exc:  # re-raised by close(): a truncated log is never silent
+            self._error = exc
+
     def close(self) -> None:
-        self._stop.set()  # the recorder writes what is still queued, then returns
-        self._thread.join(10.0)
+        """Write what is still queued, close the log and the bus; raise what the recorder hit."""
+        self._stop.set()
+        self._thread.join(30.0)
+        if self._thread.is_alive():
+            raise RunError("the CAN recorder did not stop within 30 s; run.log may be incomplete")
         self.writer.stop()
         self.bus.shutdown()
+        if self._error is not None:
+            raise RunError(f"recording run.log failed: {self._error}") from self._error
 
 
 def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
