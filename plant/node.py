@@ -209,6 +209,16 @@ class PlantNode(BusNode):
             return None
         return frame
 
+    def _answered_step(self, k: int, counter: int, rx_stamp: float) -> int:
+        """The step a command echoing ``counter`` answers: the latest step with that counter that
+        was sent (skipped real-time periods send nothing) and, with a kernel time stamp, sent before
+        the command arrived (a slow answer can be 16 or more steps old: the counter wraps)."""
+        j = k - ((k - counter) & 0xF)
+        arrived = int(rx_stamp * 1e9) if self._kernel_ts and rx_stamp else None
+        while j >= 0 and (self.send_time[j] == 0 or (arrived is not None and self.send_time_real[j] > arrived)):
+            j -= 16
+        return j
+
     def _apply(self, cmd: CommandFrame | None, k: int, t_rx: int, rx_stamp: float = 0.0) -> None:
         if cmd is not None:
             self.commands += 1
@@ -216,7 +226,7 @@ class PlantNode(BusNode):
             self._u = np.array([cmd.force_front, cmd.force_rear])
             # latency: the step whose counter the command echoes (the latest such step)
             # (in lock-step only an answer to this very step: after a fault the echo can be stale)
-            j = k - ((k - cmd.sensor_counter) & 0xF)
+            j = self._answered_step(k, cmd.sensor_counter, rx_stamp)
             if 0 <= j <= k and (j == k or self.config.mode != "lockstep"):
                 self.latency.record(t_rx - self.send_time[j])
                 if self._kernel_ts and rx_stamp:

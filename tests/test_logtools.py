@@ -405,14 +405,17 @@ channel = f"kill-{os.getpid()}"
 def frame(i):
     return can.Message(arbitration_id=0x100 + i % 3, data=i.to_bytes(4, "little"), is_extended_id=False)
 
+def size():  # the recorder opens its file after the bus: under load the feeder can be first
+    return os.path.getsize(path) if os.path.exists(path) else 0
+
 def feed():
     with can.Bus(interface="virtual", channel=channel, ignore_config=True) as tx:
         for i in range(total):
             tx.send(frame(i))
-            if mode == "kill" and i >= kill_after and os.path.getsize(path) > 0:
+            if mode == "kill" and i >= kill_after and size() > 0:
                 os.kill(os.getpid(), signal.SIGKILL)  # frames still flowing, the recorder mid-write
         if mode == "kill":  # a slow recorder had written nothing yet: kill as soon as it has
-            while os.path.getsize(path) == 0:
+            while size() == 0:
                 threading.Event().wait(0.01)
             os.kill(os.getpid(), signal.SIGKILL)
         print(f"sent {total}", flush=True)
@@ -678,3 +681,25 @@ def test_blf_takes_frames_of_a_channel_whose_number_does_not_fit_16_bits(tmp_pat
                                            is_extended_id=False))
     writer.stop()
     assert [(m.arbitration_id, bytes(m.data)) for m in read_log(path)] == [(0x100, b"\x01"), (0x101, b"\x02")]
+
+
+def test_stop_on_a_bus_that_never_goes_quiet_still_returns():
+    # the drain after a stop takes what was queued before it, not "until the queue is empty"
+    import time as _time
+
+    from tools.log import Recorder
+
+    class Flood:
+        def recv(self, timeout=None):
+            return can.Message(timestamp=_time.time(), arbitration_id=0x7A0, data=b"\x00" * 8, is_extended_id=False)
+
+    written = []
+
+    class Sink:
+        def on_message_received(self, msg):
+            written.append(msg)
+
+    stop = StopFlag()
+    stop.set("SIGINT")
+    stats = Recorder(Flood(), Sink()).run(stop)
+    assert stats.reason == "SIGINT" and len(written) == 0

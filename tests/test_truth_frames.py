@@ -23,3 +23,31 @@ def test_truth_frames_match_the_recorded_plant_states(tmp_path):
         assert abs(frame.wheel_vel - plant[f"out_wheel_vel_{c}"][k]) <= 0.5e-4 + 1e-12
         assert abs(frame.susp_defl - plant[f"out_susp_deflection_{c}"][k]) <= 0.5e-5 + 1e-12
         assert abs(frame.tire_defl - plant[f"out_tire_deflection_{c}"][k]) <= 0.5e-5 + 1e-12
+
+
+def test_a_command_is_matched_to_the_step_it_answers_across_counter_wraps_and_skipped_steps():
+    # real time on a slow machine: steps skipped (nothing sent) and answers 16+ steps old; with the
+    # kernel time stamp the plant walks back to the latest sent step before the command arrived
+    import can as _can
+
+    from plant.node import PlantConfig, PlantNode
+    from runtime import BusConfig
+
+    bus = _can.Bus(interface="virtual", channel="match-steps")
+    try:
+        node = PlantNode(PlantConfig(duration=0.1, mode="realtime"), BusConfig("socketcan", "vcan0"), bus=bus)
+        ms = 1_000_000
+        for k in range(40):
+            if k not in (21, 37):  # two skipped periods: never sent
+                node.send_time[k] = (k + 1) * ms
+                node.send_time_real[k] = 10**18 + (k + 1) * ms
+        # counter 5 at step 37: step 37 was skipped, step 21 too: the answer is to step 5
+        assert node._answered_step(37, 37 & 0xF, 0.0) == 5
+        # counter 4 at step 36, arrived (kernel stamp) at 15.5 ms: steps 36 and 20 (37 and 21 ms) were
+        # sent after it, step 4 (5 ms) before
+        assert node._answered_step(36, 4, (10**18 + 15_500_000) / 1e9) == 4
+        assert node._answered_step(36, 4, (10**18 + 25_500_000) / 1e9) == 20
+        # an answer to this very step
+        assert node._answered_step(30, 30 & 0xF, (10**18 + 31_200_000) / 1e9) == 30
+    finally:
+        bus.shutdown()

@@ -23,6 +23,7 @@ import socket
 import struct
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
@@ -251,7 +252,10 @@ class Recorder:
                 reason = "count"
                 break
         if reason not in ("count", "duration"):
-            while left != 0 and (msg := recv(0.0)) is not None:  # what the kernel queued before the stop
+            # what was queued before the stop (frames are stamped on the wall clock as they arrive):
+            # on a bus that never goes quiet, draining "until empty" would never end
+            stopped_at = time.time()
+            while left != 0 and (msg := recv(0.0)) is not None and msg.timestamp <= stopped_at:
                 write(msg)
                 left -= 1
         self.flush()
