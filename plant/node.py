@@ -209,13 +209,12 @@ class PlantNode(BusNode):
             return None
         return frame
 
-    def _answered_step(self, k: int, counter: int, rx_stamp: float) -> int:
+    def _answered_step(self, k: int, counter: int, t_rx: int) -> int:
         """The step a command echoing ``counter`` answers: the latest step with that counter that
-        was sent (skipped real-time periods send nothing) and, with a kernel time stamp, sent before
-        the command arrived (a slow answer can be 16 or more steps old: the counter wraps)."""
+        was sent (skipped real-time periods send nothing) before the command was read at ``t_rx``
+        (monotonic, the clock of ``send_time``)."""
         j = k - ((k - counter) & 0xF)
-        arrived = int(rx_stamp * 1e9) if self._kernel_ts and rx_stamp else None
-        while j >= 0 and (self.send_time[j] == 0 or (arrived is not None and self.send_time_real[j] > arrived)):
+        while j >= 0 and (self.send_time[j] == 0 or self.send_time[j] > t_rx):
             j -= 16
         return j
 
@@ -226,11 +225,12 @@ class PlantNode(BusNode):
             self._u = np.array([cmd.force_front, cmd.force_rear])
             # latency: the step whose counter the command echoes (the latest such step)
             # (in lock-step only an answer to this very step: after a fault the echo can be stale)
-            j = self._answered_step(k, cmd.sensor_counter, rx_stamp)
+            j = self._answered_step(k, cmd.sensor_counter, t_rx)
             if 0 <= j <= k and (j == k or self.config.mode != "lockstep"):
                 self.latency.record(t_rx - self.send_time[j])
-                if self._kernel_ts and rx_stamp:
-                    self.kernel_latency.record(int(rx_stamp * 1e9) - self.send_time_real[j])
+                arrived = int(rx_stamp * 1e9) if self._kernel_ts and rx_stamp else 0
+                if arrived >= self.send_time_real[j] > 0:  # an answer older than 16 steps aliases: left out
+                    self.kernel_latency.record(arrived - self.send_time_real[j])
         else:
             self._since_command += 1
             if self._since_command >= self.config.command_timeout:

@@ -26,8 +26,8 @@ def test_truth_frames_match_the_recorded_plant_states(tmp_path):
 
 
 def test_a_command_is_matched_to_the_step_it_answers_across_counter_wraps_and_skipped_steps():
-    # real time on a slow machine: steps skipped (nothing sent) and answers 16+ steps old; with the
-    # kernel time stamp the plant walks back to the latest sent step before the command arrived
+    # real time on a slow machine: steps skipped (nothing sent) and stale answers; the plant walks
+    # back to the latest step with the echoed counter that was sent before it read the command
     import can as _can
 
     from plant.node import PlantConfig, PlantNode
@@ -42,12 +42,14 @@ def test_a_command_is_matched_to_the_step_it_answers_across_counter_wraps_and_sk
                 node.send_time[k] = (k + 1) * ms
                 node.send_time_real[k] = 10**18 + (k + 1) * ms
         # counter 5 at step 37: step 37 was skipped, step 21 too: the answer is to step 5
-        assert node._answered_step(37, 37 & 0xF, 0.0) == 5
-        # counter 4 at step 36, arrived (kernel stamp) at 15.5 ms: steps 36 and 20 (37 and 21 ms) were
-        # sent after it, step 4 (5 ms) before
-        assert node._answered_step(36, 4, (10**18 + 15_500_000) / 1e9) == 4
-        assert node._answered_step(36, 4, (10**18 + 25_500_000) / 1e9) == 20
+        assert node._answered_step(37, 37 & 0xF, 40 * ms) == 5
+        # counter 4 at step 36, read at 15.5 ms (a stale answer): steps 36 and 20 (37 and 21 ms)
+        # were sent after that, step 4 (5 ms) before
+        assert node._answered_step(36, 4, 15_500_000) == 4
+        assert node._answered_step(36, 4, 25_500_000) == 20
         # an answer to this very step
-        assert node._answered_step(30, 30 & 0xF, (10**18 + 31_200_000) / 1e9) == 30
+        assert node._answered_step(30, 30 & 0xF, 31_200_000) == 30
+        # nothing sent with that counter before it was read: not matched
+        assert node._answered_step(3, 3, 2 * ms) < 0
     finally:
         bus.shutdown()
