@@ -130,7 +130,9 @@ class EcuNode(BusNode):
                             nis_limit=config.nis_limit, nis_cycles=config.nis_cycles)
         self._rear_id = self.contract.frame_id("SENS_REAR")
         n = config.capacity
-        self.rec_time = np.zeros(n, dtype=np.int64)  # monotonic ns when the command was sent
+        # monotonic ns when the command was ready, just before it was sent: in lock-step the plant
+        # cannot have sent the next step yet, so matching cycles to steps by time is exact
+        self.rec_time = np.zeros(n, dtype=np.int64)
         self.rec_counter = np.zeros(n, dtype=np.int8)  # sensor counter used (-1: none)
         self.rec_est = np.zeros((n, 4))  # body_vel f/r, wheel_vel f/r
         self.rec_force = np.zeros((n, 2))
@@ -145,10 +147,10 @@ class EcuNode(BusNode):
         self._kernel_ts = bus_config.interface == "socketcan"
         self.loop: PeriodicLoop | None = None
 
-    def _record(self, res: Any, t_tx: int) -> None:
+    def _record(self, res: Any, t_ready: int) -> None:
         i = self.n
         if i < len(self.rec_time):
-            self.rec_time[i] = t_tx
+            self.rec_time[i] = t_ready
             self.rec_counter[i] = -1 if res.sensor_counter is None else res.sensor_counter
             est = self.core.estimator.last_corner
             self.rec_est[i, 0:2] = est.body_vel
@@ -171,7 +173,7 @@ class EcuNode(BusNode):
             self.rx_to_tx.record(t_tx - t_rx)
             if self._kernel_ts and rx_stamp:
                 self.kernel_rx_to_tx.record(time.time_ns() - int(rx_stamp * 1e9))
-        self._record(res, t_tx)
+        self._record(res, t1)
         if self.core.cycles % self.status_every == 0:
             bus.send(self.codec.encode(self.core.status_frame()))
 

@@ -156,6 +156,8 @@ class PlantNode(BusNode):
         self.height_every = max(1, round(self.contract.cycle_time_s("SENS_HEIGHT") / dt))
         self._rx = E2EReceiver(sync_counter_init=1)
         self.send_time = np.zeros(n, dtype=np.int64)
+        #: per step: whether a valid command arrived for it (read in that step's period)
+        self.command_fresh = np.zeros(n, dtype=bool)
         self.latency = TimingRecorder("plant_sensor_to_command", max(n, 1))
         self.lateness = TimingRecorder("plant_lateness", max(n, 1))
         self.compute = TimingRecorder("plant_compute", max(n, 1))
@@ -165,6 +167,7 @@ class PlantNode(BusNode):
         self._kernel_ts = bus_config.interface == "socketcan"
         self.command_timeouts = 0
         self.commands = 0
+        self.superseded = 0
         self.rejected: dict[str, int] = {}
         self._u = np.zeros(2)
         self._since_command = 0
@@ -221,6 +224,7 @@ class PlantNode(BusNode):
     def _apply(self, cmd: CommandFrame | None, k: int, t_rx: int, rx_stamp: float = 0.0) -> None:
         if cmd is not None:
             self.commands += 1
+            self.command_fresh[k] = True
             self._since_command = 0
             self._u = np.array([cmd.force_front, cmd.force_rear])
             # latency: the step whose counter the command echoes (the latest such step)
@@ -285,6 +289,8 @@ class PlantNode(BusNode):
             while (msg := bus.recv(timeout=0.0)) is not None:
                 cmd = self._command(msg)
                 if cmd is not None:
+                    if latest is not None:
+                        self.superseded += 1  # two commands in one period: the newer one is applied
                     latest, t_rx, stamp = cmd, time.monotonic_ns(), msg.timestamp
             self._apply(latest, k, t_rx, stamp)
             # the missed periods are steps too: the vehicle keeps moving
@@ -301,6 +307,7 @@ class PlantNode(BusNode):
             "steps": self.core.k, "dt": self.dt, "mode": self.config.mode,
             "vehicle": self.config.variant, "road": self.road.label, "road_spec": self.config.road,
             "seed": self.config.seed, "commands": self.commands, "command_timeouts": self.command_timeouts,
+            "superseded": self.superseded,
             "rejected": self.rejected, "saturated": dict(self.codec.saturated),
             "faults": self.faults.describe(), "fault_seed": self.config.fault_seed,
             "metrics": self.core.metrics(),
@@ -315,4 +322,5 @@ class PlantNode(BusNode):
         out = self.core.outputs()
         np.savez(path, report=json.dumps(self.report()), send_time_ns=self.send_time[:k],
                  truth=np.vstack([out[n] for n in ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear")]),
-                 **{f"out_{name}": v for name, v in out.items()}, force=self.core.forces[:, :k])
+                 **{f"out_{name}": v for name, v in out.items()}, force=self.core.forces[:, :k],
+                 command_fresh=self.command_fresh[:k])

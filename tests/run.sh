@@ -42,35 +42,40 @@ sys.exit(0 if socketcan_available("vcan0")[0] else 1)
 PY
 }
 
-need_tools() {
-    local missing=()
-    command -v candump >/dev/null || missing+=(can-utils)
-    if [ "${1:-}" = vm ]; then
-        command -v qemu-system-x86_64 >/dev/null || missing+=(qemu-system-x86)
-        ls /lib/modules/*/kernel/drivers/net/can/vcan.ko* >/dev/null 2>&1 && ls /boot/vmlinuz-* >/dev/null 2>&1 \
-            || missing+=(linux-image-amd64)
-    fi
-    if [ ${#missing[@]} -gt 0 ]; then
-        echo "tests/run.sh: installing ${missing[*]} (apt-get) for the vcan suite"
-        if [ "$(id -u)" != 0 ]; then echo "tests/run.sh: need root for apt-get install ${missing[*]}" >&2; exit 1; fi
+# what the vcan suite needs comes from the one list in tools/vm.py (PREREQUISITES), so this script and
+# `hil vm --check` cannot disagree: scope vcan is can-utils, scope vm everything the VM path needs
+install_prerequisites() {
+    local scope=$1 out apt=() pip=()
+    out=$(.venv/bin/hil vm --missing apt --scope "$scope")
+    [ -z "$out" ] || mapfile -t apt <<<"$out"
+    if [ ${#apt[@]} -gt 0 ]; then
+        echo "tests/run.sh: installing ${apt[*]} (apt-get) for the vcan suite"
+        if [ "$(id -u)" != 0 ]; then echo "tests/run.sh: need root for apt-get install ${apt[*]}" >&2; exit 1; fi
         apt-get update -qq
-        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${apt[@]}" >/dev/null
     fi
-    if [ "${1:-}" = vm ] && [ ! -x .venv/bin/vng ]; then
-        echo "tests/run.sh: installing virtme-ng (pip) for the vcan VM"
-        .venv/bin/python -m pip install --quiet virtme-ng
+    out=$(.venv/bin/hil vm --missing pip --scope "$scope")
+    [ -z "$out" ] || mapfile -t pip <<<"$out"
+    if [ ${#pip[@]} -gt 0 ]; then
+        echo "tests/run.sh: installing ${pip[*]} (pip) for the vcan suite"
+        .venv/bin/python -m pip install --quiet "${pip[@]}"
     fi
+    # anything still missing (say, a kernel without vcan.ko): one line each with its install line, exit 2
+    .venv/bin/hil vm --check --scope "$scope" >/dev/null
 }
 
 if vcan_native || .venv/bin/hil vcan up vcan0 >/dev/null 2>&1; then
-    need_tools
+    install_prerequisites vcan
     echo "tests/run.sh: vcan suite natively on vcan0"
-    .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider "$@"
+    .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider tests/test_vcan*.py "$@"
 else
-    need_tools vm
+    install_prerequisites vm
     echo "tests/run.sh: no SocketCAN on this kernel; vcan suite inside 'hil vm' (qemu, software emulation)"
+    # byte-compile our own packages once here: the slow guest would otherwise compile them at every Python
+    # start (PYTHONDONTWRITEBYTECODE keeps it from caching them; site-packages were compiled by pip)
+    .venv/bin/python -m compileall -q dbc plant ecu runtime tools tests
     start=$(date +%s)
     # stdout and stderr through a pipe: the VM's console handling truncates a log file they point to
-    .venv/bin/hil vm -- .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider "$@" </dev/null 2>&1 | cat
+    .venv/bin/hil vm -- .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider tests/test_vcan*.py "$@" </dev/null 2>&1 | cat
     echo "tests/run.sh: vcan suite in the VM took $(( $(date +%s) - start )) s"
 fi

@@ -3,18 +3,23 @@
 Marked ``vcan``: run with ``pytest -m vcan`` where ``vcan0`` is up (natively, or
 inside ``hil vm``; ``tests/run.sh`` picks).  Peers: can-utils' ``candump``,
 ``cansend``, ``cangen`` and ``canplayer``, and cantools' own ``decode`` command.
-Lock-step runs keep every vehicle result independent of the (slow, noisy) VM.
+
+Nothing here depends on how fast the machine is: lock-step runs keep every vehicle
+result independent of the (slow, noisy) VM, every wait is for progress (a file that
+grows, a process that uses CPU) rather than a fixed guess, and the real-time test
+asserts what real time promises (truthful counts, safe degradation), not how much of
+the work a busy machine got done.
 """
 
 from __future__ import annotations
 
+from vcan_support import CHANNEL, Candump, by_sender, frames, node  # noqa: I001  first: starts the fork server
+
 import json
+import os
 import re
-import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import can
@@ -22,14 +27,16 @@ import numpy as np
 import pytest
 
 from dbc import Axle, Codec, CommandFrame, SensorFrame
+from dbc.frames import EcuMode
 from runtime import socketcan_available
+from runtime.process import NodeProcess
 from tools.cli import main as hil
 
-pytestmark = [pytest.mark.vcan, pytest.mark.timeout(900)]
+pytestmark = [pytest.mark.vcan, pytest.mark.timeout(1800)]
+pytest_plugins = ["pytester"]
 
 ROOT = Path(__file__).resolve().parents[1]
 DBC = ROOT / "dbc" / "suspension.dbc"
-CHANNEL = "vcan0"
 DURATION = "0.6"
 
 
@@ -38,9 +45,6 @@ def _vcan_up():
     ok, why = socketcan_available(CHANNEL)
     if not ok:
         pytest.skip(f"no {CHANNEL}: {why}")
-    for tool in ("candump", "cansend", "cangen", "canplayer"):
-        if shutil.which(tool) is None:
-            pytest.fail(f"{tool} not found; install can-utils (apt-get install -y can-utils)")
 
 
 def _run(out: Path, *extra: str) -> dict:
@@ -53,52 +57,58 @@ def _metrics(rep: dict) -> dict:
     return {k: v["can"] for k, v in rep["metrics"].items()}
 
 
-def _frames(path: Path) -> list[tuple[int, bytes]]:
-    return [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(path))]
+def _senders(codec: Codec) -> dict[int, str]:
+    return {m.frame_id: m.senders[0] for m in codec.contract.database.messages if m.senders}
 
 
 @pytest.fixture(scope="module")
 def socketcan_run(tmp_path_factory):
-    """One lock-step `hil run` as two processes on vcan0, with candump -L recording beside it."""
+    """One lock-step ``hil run`` on its default bus (socketcan vcan0, the nodes as two processes),
+    with ``candump -L`` recording beside it."""
     out = tmp_path_factory.mktemp("socketcan")
-    dump = (out / "candump.log").open("w")
-    candump = subprocess.Popen(["candump", "-L", CHANNEL], stdout=dump)
-    time.sleep(0.5)  # let candump bind before the first frame (a peer process, not a unit under test)
-    try:
-        rep = _run(out, "-i", "socketcan", "-c", CHANNEL)
-    finally:
-        time.sleep(0.5)
-        candump.send_signal(signal.SIGINT)
-        candump.wait(10)
-        dump.close()
-    return out, rep
+    with Candump(out / "candump.log") as dump:
+        rep = hil(["run", "--duration", DURATION, "--out", str(out), "--json"])
+    assert rep == 0
+    return out, json.loads((out / "report.json").read_text()), dump
+
+
+def test_default_run_is_separate_processes_on_vcan0(socketcan_run):
+    _, rep, _ = socketcan_run
+    assert rep["transport"] == {"interface": "socketcan", "channel": CHANNEL, "in_process": False,
+                                "timings_representative": True}
+    assert rep["plant"]["commands"] == rep["plant"]["steps"] == 600
 
 
 def test_processes_over_socketcan_equal_in_process_virtual_bit_for_bit(socketcan_run, tmp_path):
-    out, rep = socketcan_run
-    assert rep["transport"] == {"interface": "socketcan", "channel": CHANNEL, "in_process": False,
-                                "timings_representative": True}
+    out, rep, _ = socketcan_run
     virtual = _run(tmp_path, "--in-process")
     assert virtual["transport"]["in_process"]
     assert _metrics(rep) == _metrics(virtual)  # exact equality: transport independence
     a, b = np.load(out / "plant.npz"), np.load(tmp_path / "plant.npz")
     assert np.array_equal(a["force"], b["force"])
-    assert rep["plant"]["commands"] == rep["plant"]["steps"] == 600
     for key in ("body_accel_rms", "tire_deflection_rms_front", "tire_deflection_rms_rear"):
         assert abs(rep["metrics"][key]["relative_difference"]) < 0.10
 
 
 def test_candump_log_decodes_with_cantools_and_matches_our_log(socketcan_run):
-    out, _ = socketcan_run
-    theirs = _frames(out / "candump.log")
-    ours = _frames(out / "run.log")
-    assert len(ours) > 1800
-    assert theirs == ours  # frame for frame, in order
-    decoded = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC)],
-                             stdin=(out / "candump.log").open(), capture_output=True, text=True, check=True)
-    lines = [ln for ln in decoded.stdout.splitlines() if ln.strip()]
-    assert len(lines) == len(theirs)
+    out, rep, dump = socketcan_run
+    # neither recorder lost a frame: candump -d counted none, the kernel counted none for ours
+    assert dump.drops == 0
+    assert rep["recorder"]["dropped_socket"] == 0 and rep["recorder"]["dropped_interface"] == 0
+    theirs = frames(out / "candump.log")
+    ours = frames(out / "run.log")
+    assert rep["recorder"]["frames"] == len(ours) > 1800
     codec = Codec()
+    # frame for frame: the same frames, and each sender's frames in the same order; two senders'
+    # frames sent at the same instant may reach two sockets in either order (per-CPU delivery)
+    assert sorted(theirs) == sorted(ours)
+    assert by_sender(theirs, _senders(codec)) == by_sender(ours, _senders(codec))
+    # cantools' own decode command, as its own process: `cantools decode --single-line DBC < candump.log`
+    decode = NodeProcess("vcan_support", [str(out / "candump.log"), "--single-line", str(DBC)],
+                         stdout=out / "cantools.out", stderr=out / "cantools.err", function="cantools_decode").start()
+    assert decode.wait() == 0, (out / "cantools.err").read_text()
+    lines = [ln for ln in (out / "cantools.out").read_text().splitlines() if ln.strip()]
+    assert len(lines) == len(theirs)
     for (fid, data), line in zip(theirs, lines):
         name = codec.contract.database.get_message_by_frame_id(fid).name
         assert f":: {name}(" in line, line
@@ -108,47 +118,72 @@ def test_candump_log_decodes_with_cantools_and_matches_our_log(socketcan_run):
             assert shown == cmd.force_front
 
 
-def test_realtime_mode_runs_and_reports(tmp_path):
-    slow = tmp_path / "slow.dbc"
+def _slow_dbc(path: Path) -> Path:
     text = DBC.read_text()
     for fid, ms in ((256, 20), (257, 20), (512, 20), (272, 100), (768, 100), (2032, 100), (2033, 100)):
         text, n = re.subn(rf'BA_ "GenMsgCycleTime" BO_ {fid} \d+;', f'BA_ "GenMsgCycleTime" BO_ {fid} {ms};', text)
         assert n == 1
-    slow.write_text(text)
-    rep = _run(tmp_path / "rt", "-i", "socketcan", "-c", CHANNEL, "--mode", "realtime", "--dbc", str(slow),
-               "--duration", "3")
+    path.write_text(text)
+    return path
+
+
+def test_realtime_mode_reports_truthfully_and_degrades_safely(tmp_path):
+    """Real time on a machine of unknown speed: whatever share of the work got done, the counts
+    agree with each other and with an independent record (the log), and every missing input
+    leads to the safe action: zero force at the plant after its command timeout, passive
+    fallback (zero force) in the ECU when the sensors go silent."""
+    rep = _run(tmp_path / "rt", "-i", "socketcan", "-c", CHANNEL, "--mode", "realtime",
+               "--dbc", str(_slow_dbc(tmp_path / "slow.dbc")), "--duration", "3", "--fault", "silent@1+0.5")
+    out = tmp_path / "rt"
+    plant, ecu = np.load(out / "plant.npz"), np.load(out / "ecu.npz")
+    p, e, t = rep["plant"], rep["ecu"], rep["timing"]
     assert rep["scenario"]["dt"] == pytest.approx(0.02)
-    assert rep["plant"]["steps"] == 150
-    assert rep["plant"]["commands"] > 100
-    assert {"plant_lateness", "ecu_lateness", "plant_sensor_to_command"} <= set(rep["timing"])
-    # on socketcan also against the kernel's receive time stamps (CLOCK_REALTIME on both ends)
-    t = rep["timing"]
+    # the plant's clock decides the steps; every step is either a wake-up or a counted skipped period
+    assert p["steps"] == 150
+    assert t["plant_lateness"]["count"] + p["loop"]["missed"] == p["steps"]
+    assert t["ecu_lateness"]["count"] == e["cycles"] == len(ecu["force"])
+    evaluated = plant["send_time_ns"] > 0  # the steps the plant woke for (skipped ones send nothing)
+    assert evaluated.sum() == t["plant_lateness"]["count"]
+    # the log (an independent recorder, which lost nothing) against what each node says it did
+    assert rep["recorder"]["dropped_socket"] == 0
+    log = frames(out / "run.log")
+    commands_on_bus = sum(fid == 0x200 for fid, _ in log)
+    assert commands_on_bus == e["cycles"]  # the ECU answers every cycle, and says so
+    assert int(plant["command_fresh"].sum()) == p["commands"]
+    assert p["commands"] + p["superseded"] + sum(p["rejected"].values()) <= commands_on_bus
+    # plant: after command_timeout periods without a command, zero force; each such outage counted
+    fresh, force = plant["command_fresh"][evaluated], plant["force"][:, evaluated]
+    timeout = 3  # the plant's --command-timeout default
+    since, outages = 0, 0
+    for k in range(len(fresh)):
+        since = 0 if fresh[k] else since + 1
+        outages += since == timeout
+        if since >= timeout:
+            assert np.all(force[:, k] == 0.0), f"force {force[:, k]} after {since} periods without a command"
+    assert outages == p["command_timeouts"]
+    # ECU: the silent sensors were detected and led to the passive fallback, with zero force meanwhile
+    (silent,) = rep["faults"]
+    assert silent["detected_s"] is not None and silent["fallback"]
+    passive = ecu["mode"] == EcuMode.PASSIVE_FALLBACK
+    assert passive.any() and np.all(ecu["force"][passive] == 0.0)
+    assert e["fallbacks"] >= 1 and e["detected"].get("sensor_timeout", 0) >= 1
+    # timing is recorded, also against the kernel's receive time stamps (CLOCK_REALTIME on both ends)
+    assert {"plant_lateness", "ecu_lateness", "plant_sensor_to_command"} <= set(t)
     assert t["plant_sensor_to_command_kernel"]["count"] > 0 and t["plant_sensor_to_command_kernel"]["min_us"] >= 0
     assert "ecu_kernel_rx_to_tx" in t  # recorded (their accuracy in the emulated guest is not asserted)
-    # the ECU outlives the plant: once the sensors stop it falls back to passive, as it must
-    assert rep["ecu"]["updates"] > 100
-    assert rep["ecu"]["mode"] in ("ACTIVE", "PASSIVE_FALLBACK")
 
 
-def _ecu_process(result: Path, ready: Path) -> subprocess.Popen:
-    proc = subprocess.Popen([sys.executable, "-m", "ecu", "-i", "socketcan", "-c", CHANNEL, "--result", str(result),
-                             "--ready-file", str(ready)])
-    t0 = time.monotonic()
-    while not ready.exists():
-        assert proc.poll() is None, "ECU process died"
-        assert time.monotonic() - t0 < 300
-        time.sleep(0.1)
-    return proc
+def _ecu(tmp: Path) -> object:
+    return node("ecu.__main__", ["-i", "socketcan", "-c", CHANNEL, "--result", str(tmp / "ecu.npz")], tmp, "ecu")
 
 
-def _stop(proc: subprocess.Popen) -> None:
-    proc.send_signal(signal.SIGTERM)
-    assert proc.wait(60) == 0
+def _stop(proc) -> None:
+    assert proc.stop() == 0
 
 
 def test_cansend_faults_are_rejected_by_reason_and_the_ecu_keeps_controlling(tmp_path):
     codec = Codec()
-    ecu = _ecu_process(tmp_path / "ecu.npz", tmp_path / "ready")
+    ecu = _ecu(tmp_path)
     bus = can.Bus(interface="socketcan", channel=CHANNEL, can_filters=codec.contract.receive_ids("PLANT"),
                   ignore_config=True)
     rng = np.random.default_rng(3)
@@ -160,8 +195,10 @@ def test_cansend_faults_are_rejected_by_reason_and_the_ecu_keeps_controlling(tmp
             bus.send(front)
             bus.send(rear)
             while True:
-                msg = bus.recv(timeout=30)
-                assert msg is not None, f"no command for step {k}"
+                msg = bus.recv(timeout=0.5)
+                if msg is None:
+                    assert ecu.alive(), f"ECU process died (status {ecu.returncode}) at step {k}"
+                    continue  # a busy machine: the ECU is alive, its answer comes
                 frame = codec.decode(msg).frame
                 if isinstance(frame, CommandFrame) and frame.sensor_counter == k & 0xF:
                     return frame
@@ -192,23 +229,25 @@ def test_cansend_faults_are_rejected_by_reason_and_the_ecu_keeps_controlling(tmp
 
 
 def test_cangen_flood_of_foreign_ids_does_not_disturb_the_loop(socketcan_run, tmp_path):
-    _, clean = socketcan_run
-    # full speed (-g 0), niced so the emulated VM's two CPUs still start our processes
+    _, clean, _ = socketcan_run
+    # full speed (-g 0), niced so the emulated VM's two CPUs still run our processes
     flood = subprocess.Popen(["nice", "-n", "19", "cangen", CHANNEL, "-g", "0", "-I", "7A0", "-L", "8", "-D", "r"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         rep = _run(tmp_path, "-i", "socketcan", "-c", CHANNEL)
     finally:
         flood.terminate()
-        flood.wait(10)
+        flood.wait(60)
     assert _metrics(rep) == _metrics(clean)  # lock-step: the flood changes nothing
     assert "unknown_id" not in rep["ecu"]["rejected"]
-    frames = _frames(tmp_path / "run.log")
-    assert sum(fid == 0x7A0 for fid, _ in frames) > 100  # the flood was really on the bus
+    flooded = sum(fid == 0x7A0 for fid, _ in frames(tmp_path / "run.log"))
+    assert flooded > 100  # the flood was really on the bus
+    assert rep["recorder"]["frames"] == len(frames(tmp_path / "run.log"))  # what it lost is counted, not hidden
+    assert rep["recorder"]["dropped_socket"] is not None
 
 
 def test_canplayer_replay_of_recorded_sensors_reproduces_the_commands(socketcan_run, tmp_path):
-    out, _ = socketcan_run
+    out, _, _ = socketcan_run
     steps = 200
     lines = [ln for ln in (out / "candump.log").read_text().splitlines() if " 100#" in ln or " 101#" in ln]
     # the recorded sensor frames, re-timed to one frame every 10 ms: the ECU in an emulated VM
@@ -217,15 +256,20 @@ def test_canplayer_replay_of_recorded_sensors_reproduces_the_commands(socketcan_
     retimed = [f"({1000.0 + 0.01 * i:.6f}) {ln.split(' ', 1)[1]}" for i, ln in enumerate(lines[: 2 * steps])]
     (tmp_path / "sensors.log").write_text("\n".join(retimed) + "\n")
     codec = Codec()
-    ecu = _ecu_process(tmp_path / "ecu.npz", tmp_path / "ready")
+    ecu = _ecu(tmp_path)
     listen = can.Bus(interface="socketcan", channel=CHANNEL, ignore_config=True,
                      can_filters=[{"can_id": codec.contract.frame_id("ACT_CMD"), "can_mask": 0x7FF, "extended": False}])
     try:
         # canplayer keeps the log's timing; the commands are read while it plays
         player = subprocess.Popen(["canplayer", "-I", str(tmp_path / "sensors.log")])
         answered = 0
-        while answered < steps and listen.recv(timeout=60) is not None:  # every replayed pair answered
-            answered += 1
+        while answered < steps:  # every replayed pair answered, however slowly
+            if listen.recv(timeout=0.5) is not None:
+                answered += 1
+            elif player.poll() is not None and player.returncode != 0:
+                break
+            else:
+                assert ecu.alive(), f"ECU process died (status {ecu.returncode})"
         assert player.wait(60) == 0
     finally:
         listen.shutdown()
@@ -236,3 +280,13 @@ def test_canplayer_replay_of_recorded_sensors_reproduces_the_commands(socketcan_
     replay = np.load(tmp_path / "ecu.npz")["force"]
     assert replay.shape == original.shape
     assert np.array_equal(replay, original)
+
+
+def test_pytest_plugin_runs_an_example_user_test_on_vcan(pytester):
+    """What a user with vcan runs: a test of the example folder with ``--hil-bus vcan`` (its scenario
+    as two processes on socketcan vcan0), through the installed plugin. The inner pytest runs in
+    this process (pytester), so the slow guest does not import everything a third time; the unit
+    suite runs the whole example folder in a pytest process of its own."""
+    result = pytester.runpytest_inprocess(str(ROOT / "examples" / "user_tests"), "-p", "no:cacheprovider",
+                                          "--hil-bus", "vcan", "-k", "falls_back", "-o", "timeout=0")
+    result.assert_outcomes(passed=1)

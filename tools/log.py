@@ -42,6 +42,11 @@ MAX_BATCH = 256
 #: seconds a blocking ``recv`` waits before the stop flag and the deadline are looked at again
 POLL_S = 0.1
 
+#: receive buffer a recorder asks for: the contract's ~3000 frames/s for several seconds of a stalled
+#: reader (a frame costs about 1 KiB of socket memory), so a busy machine does not overflow it
+RECEIVE_BUFFER_BYTES = 16 << 20
+
+_SO_RCVBUFFORCE = 33  # linux/asm-generic/socket.h; as root, past net.core.rmem_max
 _SO_MEMINFO = 55  # linux/socket.h; getsockopt gives u32 sk_meminfo[SK_MEMINFO_VARS]
 _SK_MEMINFO_DROPS = 8
 _SK_MEMINFO_VARS = 9
@@ -54,18 +59,40 @@ class RecordError(HilError, OSError):
 # -- dropped frames ------------------------------------------------------------------------
 
 
-def socket_drops(bus: can.BusABC) -> int | None:
-    """The kernel's drop counter of the bus's socket (``SO_MEMINFO``), None when it has none."""
+def _socket_of(bus: can.BusABC) -> socket.socket | None:
     sock = getattr(bus, "socket", None)
     if sock is None:  # a wrapper such as runtime.bitrate.BitrateBus (--emulate-bitrate)
         sock = getattr(getattr(bus, "bus", None), "socket", None)
-    if not isinstance(sock, socket.socket):
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def socket_drops(bus: can.BusABC) -> int | None:
+    """The kernel's drop counter of the bus's socket (``SO_MEMINFO``), None when it has none."""
+    sock = _socket_of(bus)
+    if sock is None:
         return None
     try:
         raw = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * _SK_MEMINFO_VARS)
     except OSError:
         return None
     return struct.unpack(f"{len(raw) // 4}I", raw)[_SK_MEMINFO_DROPS] if len(raw) >= 4 * _SK_MEMINFO_VARS else None
+
+
+def size_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
+    """Ask for an ``nbytes`` receive buffer on the bus's socket (SO_RCVBUFFORCE where allowed,
+    else SO_RCVBUF, which the kernel caps at net.core.rmem_max); return what the kernel granted
+    (it reports twice the request, its bookkeeping included), None when the bus has no socket."""
+    sock = _socket_of(bus)
+    if sock is None:
+        return None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, _SO_RCVBUFFORCE, nbytes)
+    except OSError:  # not permitted: the capped request
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, nbytes)
+        except OSError:
+            pass
+    return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
 
 
 def interface_drops(channel: str, sys_net: Path = Path("/sys/class/net")) -> int | None:
@@ -286,6 +313,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=_positive(float), default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--count", type=_positive(int), default=None, metavar="N", help="stop after N frames")
     p.add_argument("--ids", default=None, metavar="ID,...", help="record only these IDs, e.g. 0x100,0x101")
+    p.add_argument("--receive-buffer", type=_positive(int), default=RECEIVE_BUFFER_BYTES, metavar="BYTES",
+                   help=f"socket receive buffer to ask the kernel for (default {RECEIVE_BUFFER_BYTES}: "
+                        "seconds of the contract's traffic); what overflows it is counted as dropped")
     p.add_argument("--decode", nargs="?", const="", default=None, metavar="NAME,...",
                    help="live decoded view on stdout: all messages, or these message and signal names")
     p.add_argument("--view-interval", type=_positive(float), default=0.5, metavar="S",
@@ -320,6 +350,7 @@ def main(args: argparse.Namespace) -> int:
     with install_signal_handlers(StopFlag()) as stop:
         bus = open_bus(config, filters=id_filters(ids))
         try:
+            size_receive_buffer(bus, args.receive_buffer)
             before = Drops.read(bus, config)
             writer = open_writer(out)
             view = LiveView(database, selection, args.view_interval) if selection is not None else None

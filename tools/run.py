@@ -19,8 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import threading
 import time
@@ -38,17 +36,22 @@ from plant import node as plant_node
 from runtime import BusConfig, StopFlag, open_bus, socketcan_available
 from runtime.bus import add_bus_arguments
 from runtime.canbits import bus_load_report, format_bus_load
+from runtime.process import NodeProcess, NodeProcessError, preload
 from runtime.rt import RtConfig, add_rt_arguments, format_rt
 from runtime.timing import format_summary
 
-#: seconds the ECU process may take to start listening (an emulated VM is slow to import numpy/scipy)
-READY_TIMEOUT_S = 300.0
+#: seconds without progress (no CPU time used by a starting node, no frame on the bus) before a run is stopped
+STALL_S = 120.0
 
 #: seconds of estimator convergence left out of the estimator error
 ESTIMATOR_SETTLE_S = 10.0
 
 #: the ECU's innovation (NIS) limit in hil run: above the largest two-cycle NIS of clean runs (see README)
 HIL_NIS_LIMIT = 200.0
+
+
+# the nodes are forked from a server that has imported them once (runtime.process)
+preload("plant.__main__", "ecu.__main__")
 
 
 class RunError(HilError, RuntimeError):
@@ -162,12 +165,18 @@ def _parse(module: Any, argv: list[str]) -> argparse.Namespace:
 class Recorder:
     """Records every frame on the bus to a candump ``.log`` (python-can's writer), in a thread, with
     ``hil log``'s recorder: flushed after every batch, so even a killed run keeps its log up to the
-    last complete line."""
+    last complete line. On socketcan its receive buffer is sized for the traffic
+    (:data:`tools.log.RECEIVE_BUFFER_BYTES`) and the kernel's drop counters are read before and
+    after, so a frame lost by the recorder is counted in the report, never silent."""
 
     def __init__(self, bus_config: BusConfig, path: Path) -> None:
+        from .log import RECEIVE_BUFFER_BYTES, Drops, size_receive_buffer
         from .log import Recorder as BatchRecorder
 
-        self.bus = open_bus(BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate))  # no emulation
+        self._config = BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate)  # no emulation
+        self.bus = open_bus(self._config)
+        self.receive_buffer = size_receive_buffer(self.bus, RECEIVE_BUFFER_BYTES)
+        self._drops_before = Drops.read(self.bus, self._config)
         self.writer = can.Logger(str(path))
         self._stop = StopFlag()
         self._recorder = BatchRecorder(self.bus, self.writer)
@@ -175,22 +184,36 @@ class Recorder:
         self._thread = threading.Thread(target=self._record, name="recorder", daemon=True)
         self._thread.start()
 
+    @property
+    def frames(self) -> int:
+        """Frames written so far."""
+        return self._recorder.frames
+
     def _record(self) -> None:
         try:
             self._recorder.run(self._stop)
         except BaseException as exc:  # re-raised by close(): a truncated log is never silent
             self._error = exc
 
-    def close(self) -> None:
-        """Write what is still queued, close the log and the bus; raise what the recorder hit."""
+    def close(self) -> dict[str, Any]:
+        """Write what is still queued, close the log and the bus; raise what the recorder hit.
+
+        Returns what was recorded: frames, the kernel's drop counts while recording (None where
+        the interface reports none: python-can's virtual bus queues without limit) and the
+        receive buffer granted."""
+        from .log import Drops
+
         self._stop.set()
         self._thread.join(30.0)
         if self._thread.is_alive():
             raise RunError("the CAN recorder did not stop within 30 s; run.log may be incomplete")
+        drops = Drops.read(self.bus, self._config).since(self._drops_before)
         self.writer.stop()
         self.bus.shutdown()
         if self._error is not None:
             raise RunError(f"recording run.log failed: {self._error}") from self._error
+        return {"frames": self._recorder.frames, "dropped_socket": drops.socket,
+                "dropped_interface": drops.interface, "receive_buffer_bytes": self.receive_buffer}
 
 
 def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
@@ -214,7 +237,7 @@ def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
     return cfg, False
 
 
-def run_in_process(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, log: Path) -> None:
+def run_in_process(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, recorder: Recorder) -> None:
     pcfg = plant_node.config_from_args(_parse(plant_node, plant_argv))
     ecfg = ecu_node.config_from_args(_parse(ecu_node, ecu_argv))
     stop_ecu = StopFlag()
@@ -231,7 +254,6 @@ def run_in_process(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, l
             ready.set()
 
     thread = threading.Thread(target=serve, name="ecu", daemon=True)
-    recorder = Recorder(bus, log)
     try:
         thread.start()
         ready.wait(10.0)
@@ -242,43 +264,64 @@ def run_in_process(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, l
     finally:
         stop_ecu.set()
         thread.join(10.0)
-        recorder.close()
     if errors:
         raise errors[0]
 
 
-def run_processes(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, log: Path, timeout: float) -> None:
-    env = dict(os.environ)
-    recorder = Recorder(bus, log)
+def run_processes(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, log: Path,
+                  recorder: Recorder) -> None:
+    """The ECU, then the plant, each its own OS process (forked from the preloaded server of
+    :mod:`runtime.process`), until the plant is done.
+
+    No fixed time limit: a node is waited for as long as it makes progress (CPU time while it
+    starts, frames on the bus while it runs); ``STALL_S`` seconds of neither is an error.
+    """
+    ready = log.with_suffix(".ready")
+    ecu = NodeProcess("ecu.__main__", [*ecu_argv, "--ready-file", str(ready)], ready_file=ready)
+    plant = NodeProcess("plant.__main__", plant_argv)
     try:
-        ecu = subprocess.Popen([sys.executable, "-m", "ecu", *ecu_argv, "--ready-file",
-                                str(log.with_suffix(".ready"))], env=env)
-    except OSError:
-        recorder.close()
-        raise
-    try:
-        ready = log.with_suffix(".ready")
-        t0 = time.monotonic()
-        while not ready.exists():
-            if ecu.poll() is not None:
-                raise RunError(f"ECU process exited with status {ecu.returncode} before it was ready")
-            if time.monotonic() - t0 > READY_TIMEOUT_S:
-                raise RunError(f"ECU process not ready after {READY_TIMEOUT_S:g} s")
-            time.sleep(0.05)
-        plant = subprocess.run([sys.executable, "-m", "plant", *plant_argv], env=env, timeout=timeout)
-        if plant.returncode != 0:
+        ecu.start()
+        try:
+            ecu.wait_ready(progress=_cpu_progress(ecu), stall_s=STALL_S)
+        except NodeProcessError as exc:
+            raise RunError(str(exc).replace("ecu process", "ECU process")) from None
+        plant.start()
+        moving = _cpu_progress(plant)
+        frames = recorder.frames
+        last = time.monotonic()
+        while plant.wait(0.1) is None:
+            now = time.monotonic()
+            if recorder.frames != frames or moving():
+                frames, last = recorder.frames, now
+            elif now - last > STALL_S:
+                raise RunError(f"the run made no progress for {STALL_S:g} s (no frame on the bus, no CPU time "
+                               f"used by the plant); stopped")
+            if not ecu.alive():
+                plant.wait(STALL_S)  # the plant notices the missing commands (lock-step timeout) and stops
+                break
+        if plant.returncode is None or plant.returncode != 0:
             raise RunError(f"plant process exited with status {plant.returncode}")
     finally:
-        if ecu.poll() is None:
-            ecu.terminate()
+        plant.stop()
+        status = ecu.stop()
+    if status not in (0, -15):
+        raise RunError(f"ECU process exited with status {status}")
+
+
+def _cpu_progress(proc: NodeProcess) -> Any:
+    """A callable that says whether ``proc`` used CPU time since the last call (Linux /proc)."""
+    last = [-1]
+
+    def moved() -> bool:
         try:
-            ecu.wait(30)
-        except subprocess.TimeoutExpired:
-            ecu.kill()
-        recorder.close()
-        log.with_suffix(".ready").unlink(missing_ok=True)
-    if ecu.returncode not in (0, -15):
-        raise RunError(f"ECU process exited with status {ecu.returncode}")
+            fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            used = int(fields[11]) + int(fields[12])  # utime + stime, clock ticks
+        except (OSError, IndexError, ValueError):
+            return False
+        changed, last[0] = used != last[0], used
+        return changed
+
+    return moved
 
 
 def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_SETTLE_S) -> dict[str, Any]:
@@ -356,7 +399,8 @@ def build_report(args: argparse.Namespace, out: Path, bus: BusConfig, in_process
                                                      erep["estimated_bias_mps2"]))},
         "timing": timing,
         "rt": {"plant": prep.get("rt"), "ecu": erep.get("rt")},
-        "plant": {k: prep[k] for k in ("steps", "commands", "command_timeouts", "rejected", "saturated", "loop")},
+        "plant": {k: prep[k] for k in ("steps", "commands", "command_timeouts", "superseded", "rejected", "saturated",
+                                         "loop")},
         "ecu": {k: erep[k] for k in ("cycles", "updates", "mode", "fallbacks", "accepted", "rejected",
                                      "overruns", "saturated", "loop", "detected", "fallback_reasons")},
         "faults": fault_section(prep, plant, ecu, dt),
@@ -405,7 +449,16 @@ def format_report(rep: dict[str, Any]) -> str:
             fb = f"fallback at {f['fallback_s']:.3f} s" if f["fallback"] else "no fallback"
             rec = f", recovered {f['recovered_s']:.3f} s" if f["recovered_s"] is not None else ""
             lines.append(f"    {f['spec']:34s} at {f['injected_s']:.3f} s: {det}; {fb}{rec}")
-    lines.append(f"  log: {rep['log']}")
+    r = rep.get("recorder")
+    if r:
+        lost = [f"{r[k]} {what}" for k, what in (("dropped_socket", "in its socket queue"),
+                                                 ("dropped_interface", "by the interface")) if r.get(k)]
+        counted = r.get("dropped_socket") is not None
+        lines.append(f"  log: {rep['log']} ({r['frames']} frames; "
+                     + (f"LOST {', '.join(lost)})" if lost else
+                        ("0 dropped by the kernel)" if counted else "in-process bus, nothing can drop)")))
+    else:
+        lines.append(f"  log: {rep['log']}")
     return "\n".join(lines)
 
 
@@ -419,11 +472,16 @@ def execute(args: argparse.Namespace) -> dict[str, Any]:
         (out / f).unlink(missing_ok=True)
     plant_argv, ecu_argv = node_argv(args, bus, out)
     log = out / "run.log"
-    if in_process:
-        run_in_process(plant_argv, ecu_argv, bus, log)
-    else:
-        run_processes(plant_argv, ecu_argv, bus, log, timeout=max(120.0, 50 * args.duration))
+    recorder = Recorder(bus, log)
+    try:
+        if in_process:
+            run_in_process(plant_argv, ecu_argv, bus, recorder)
+        else:
+            run_processes(plant_argv, ecu_argv, bus, log, recorder)
+    finally:
+        recorded = recorder.close()
     rep = build_report(args, out, bus, in_process)
+    rep["recorder"] = recorded
     rep["bus_load"] = bus_load
     (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
     return rep

@@ -1,0 +1,212 @@
+"""A node as its own OS process, started in milliseconds from a preloaded fork server.
+
+Starting a Python process that imports numpy, scipy, python-can and cantools costs about a
+second on a host and 10 s or more in an emulated VM. :class:`NodeProcess` starts a node
+(``plant``, ``ecu``, ``hil log``, ...) from :mod:`multiprocessing`'s *forkserver*: one
+server process imports the node modules once (:func:`preload`), and every node is then a
+fresh fork of it. Each node is still a separate OS process with its own sockets, signal
+handlers, scheduling and exit status, exactly as one started with ``python -m ecu``; only
+the imports are shared. The server is never the parent itself, so no thread of the caller
+(a recorder, pytest's) is forked. Each node gets the caller's environment, working folder
+and ``sys.path`` as they are when it starts, as a new process would.
+
+The life cycle (start, wait until ready, stop with SIGTERM and then SIGKILL, exit status) is
+the same for every caller: ``hil run``, the benchmarks and the tests.
+
+>>> NodeProcess("ecu.__main__", ["--help"]).name
+'ecu'
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+from .errors import RuntimeConfigError
+
+__all__ = ["NodeProcess", "NodeProcessError", "preload", "start_server"]
+
+#: seconds between two looks at a starting or running process
+POLL_S = 0.02
+
+_PRELOAD: list[str] = []
+_CONTEXT: Any = None
+
+
+class NodeProcessError(RuntimeConfigError):
+    """A node process died before it was ready, or would not start."""
+
+
+def preload(*modules: str) -> None:
+    """Modules the fork server imports once, before it forks the first node.
+
+    Call it before the first :meth:`NodeProcess.start` of this process; once the server runs,
+    a module not preloaded is imported by each node itself (correct, only slower).
+    """
+    for m in modules:
+        if m not in _PRELOAD:
+            _PRELOAD.append(m)
+
+
+def start_server() -> None:
+    """Start the fork server now (it imports the preloaded modules while the caller goes on),
+    rather than at the first :meth:`NodeProcess.start`."""
+    from multiprocessing import forkserver
+
+    _context()
+    forkserver.ensure_running()
+
+
+def _context() -> Any:
+    global _CONTEXT
+    if _CONTEXT is None:
+        _CONTEXT = multiprocessing.get_context("forkserver")
+    # '__main__' first: the server imports the caller's main module once, so a forked node does
+    # not import it again (multiprocessing re-imports a main module given by path in each child)
+    _CONTEXT.set_forkserver_preload(["__main__", *_PRELOAD])
+    return _CONTEXT
+
+
+def _entry(module: str, function: str, argv: list[str], stdout: str | None, stderr: str | None,
+           env: dict[str, str], cwd: str, path: list[str]) -> None:
+    """The node process: the caller's environment, folder and import path as they are now (not
+    as they were when the server started), optional redirection of fds 1 and 2, then
+    ``module.function(argv)``."""
+    os.environ.clear()
+    os.environ.update(env)
+    os.chdir(cwd)
+    sys.path[:] = path
+    for fd, file in ((1, stdout), (2, stderr)):
+        if file is not None:
+            target = os.open(file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
+            os.dup2(target, fd)
+            os.close(target)
+    main = getattr(importlib.import_module(module), function)
+    status = main(argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    sys.exit(status or 0)
+
+
+class NodeProcess:
+    """One node program (``module.main(argv) -> int``) as its own OS process.
+
+    Parameters
+    ----------
+    module
+        Importable module with a ``main(argv) -> int`` function, e.g. ``'ecu.__main__'``.
+    function
+        Another name for that function (default ``'main'``).
+    argv
+        Its command line (without the program name).
+    ready_file
+        A file the node writes once it listens on its bus (the nodes' ``--ready-file``):
+        :meth:`wait_ready` waits for it. ``None``: :meth:`wait_ready` returns at once.
+    stdout, stderr
+        Files the node's output goes to (created, truncated); ``None`` keeps the caller's.
+    name
+        For messages (default: the module's package, ``'ecu'``).
+    """
+
+    def __init__(self, module: str, argv: Iterable[str], ready_file: str | Path | None = None,
+                 stdout: str | Path | None = None, stderr: str | Path | None = None, name: str | None = None,
+                 function: str = "main") -> None:
+        self.module = module
+        self.function = function
+        self.argv = [str(a) for a in argv]
+        self.ready_file = Path(ready_file) if ready_file is not None else None
+        self.stdout = str(stdout) if stdout is not None else None
+        self.stderr = str(stderr) if stderr is not None else None
+        self.name = name or module.split(".")[0]
+        self._proc: Any = None
+
+    # -- life cycle ------------------------------------------------------------------------
+
+    def start(self) -> NodeProcess:
+        if self._proc is not None:
+            raise NodeProcessError(f"{self.name} process already started")
+        if self.ready_file is not None:
+            self.ready_file.unlink(missing_ok=True)
+        preload(self.module)
+        ctx = _context()
+        self._proc = ctx.Process(target=_entry, args=(self.module, self.function, self.argv, self.stdout, self.stderr,
+                                                       dict(os.environ), os.getcwd(), list(sys.path)),
+                                 name=f"hil-{self.name}", daemon=False)
+        self._proc.start()
+        return self
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    @property
+    def returncode(self) -> int | None:
+        """Exit status (negative: killed by that signal), ``None`` while running."""
+        return None if self._proc is None else self._proc.exitcode
+
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def wait_ready(self, progress: Callable[[], bool] | None = None, stall_s: float = 600.0) -> None:
+        """Wait until the ready file exists.
+
+        Raises :class:`NodeProcessError` when the process exits first, or when ``stall_s``
+        seconds pass without the process becoming ready while ``progress()`` (if given)
+        reports nothing new: a slow start on a busy machine is waited for as long as it
+        moves.
+        """
+        if self.ready_file is None:
+            return
+        last = time.monotonic()
+        while not self.ready_file.exists():
+            if not self.alive():
+                raise NodeProcessError(f"{self.name} process exited with status {self.returncode} before it was ready")
+            now = time.monotonic()
+            if progress is not None and progress():
+                last = now
+            if now - last > stall_s:
+                raise NodeProcessError(f"{self.name} process not ready after {stall_s:g} s without progress")
+            time.sleep(POLL_S)
+
+    def wait(self, timeout: float | None = None) -> int | None:
+        """Wait for the exit (at most ``timeout`` s); return the exit status, ``None`` if still running."""
+        if self._proc is None:
+            raise NodeProcessError(f"{self.name} process was never started")
+        self._proc.join(timeout)
+        return self._proc.exitcode
+
+    def signal(self, sig: int) -> None:
+        if self.alive():
+            os.kill(self._proc.pid, sig)
+
+    def terminate(self) -> None:
+        self.signal(signal.SIGTERM)
+
+    def stop(self, grace_s: float = 30.0) -> int | None:
+        """SIGTERM (a node writes its results and exits), then SIGKILL after ``grace_s``; the status."""
+        if self._proc is None:
+            return None
+        if self.alive():
+            self.terminate()
+            if self.wait(grace_s) is None:
+                self._proc.kill()
+                self.wait(10.0)
+        if self.ready_file is not None:
+            self.ready_file.unlink(missing_ok=True)
+        return self._proc.exitcode
+
+    def __enter__(self) -> NodeProcess:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    def __repr__(self) -> str:
+        return f"<NodeProcess {self.name} pid={self.pid} status={self.returncode}>"
