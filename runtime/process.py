@@ -20,12 +20,15 @@ the same for every caller: ``hil run``, the benchmarks and the tests.
 from __future__ import annotations
 
 import importlib
+import io
 import multiprocessing
 import os
 import signal
 import sys
 import time
 from collections.abc import Callable, Iterable
+from multiprocessing import context as mp_context
+from multiprocessing import forkserver, popen_forkserver, spawn, util
 from pathlib import Path
 from typing import Any
 
@@ -68,10 +71,43 @@ def _context() -> Any:
     global _CONTEXT
     if _CONTEXT is None:
         _CONTEXT = multiprocessing.get_context("forkserver")
-    # '__main__' first: the server imports the caller's main module once, so a forked node does
-    # not import it again (multiprocessing re-imports a main module given by path in each child)
-    _CONTEXT.set_forkserver_preload(["__main__", *_PRELOAD])
+    _CONTEXT.set_forkserver_preload(list(_PRELOAD))
     return _CONTEXT
+
+
+class _Popen(popen_forkserver.Popen):
+    """multiprocessing's forkserver launch (``popen_forkserver.Popen._launch``) without the two
+    keys that ask the child to import the caller's main module.
+
+    multiprocessing re-imports (re-runs) the parent's ``__main__`` in every child it starts
+    that way, so a script that starts nodes at its top level would need an
+    ``if __name__ == "__main__":`` guard, and would run twice. A node needs nothing from the
+    caller's main module: it gets a module name, a function name and plain data.
+    """
+
+    def _launch(self, process_obj: Any) -> None:
+        prep_data = spawn.get_preparation_data(process_obj._name)
+        prep_data.pop("init_main_from_name", None)
+        prep_data.pop("init_main_from_path", None)
+        buf = io.BytesIO()
+        mp_context.set_spawning_popen(self)
+        try:
+            mp_context.reduction.dump(prep_data, buf)
+            mp_context.reduction.dump(process_obj, buf)
+        finally:
+            mp_context.set_spawning_popen(None)
+        self.sentinel, w = forkserver.connect_to_new_process(self._fds)
+        _parent_w = os.dup(w)
+        self.finalizer = util.Finalize(self, util.close_fds, (_parent_w, self.sentinel))
+        with open(w, "wb", closefd=True) as f:
+            f.write(buf.getbuffer())
+        self.pid = forkserver.read_signed(self.sentinel)
+
+
+class _Process(mp_context.ForkServerProcess):
+    @staticmethod
+    def _Popen(process_obj: Any) -> _Popen:
+        return _Popen(process_obj)
 
 
 def _entry(module: str, function: str, argv: list[str], stdout: str | None, stderr: str | None,
@@ -135,8 +171,8 @@ class NodeProcess:
         if self.ready_file is not None:
             self.ready_file.unlink(missing_ok=True)
         preload(self.module)
-        ctx = _context()
-        self._proc = ctx.Process(target=_entry, args=(self.module, self.function, self.argv, self.stdout, self.stderr,
+        _context()
+        self._proc = _Process(target=_entry, args=(self.module, self.function, self.argv, self.stdout, self.stderr,
                                                        dict(os.environ), os.getcwd(), list(sys.path)),
                                  name=f"hil-{self.name}", daemon=False)
         self._proc.start()

@@ -296,3 +296,13 @@ def test_check_takes_no_command_and_scope_needs_check(machine, capsys):
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+def test_every_vcan_test_is_in_a_file_the_vcan_suite_runs():
+    # tests/run.sh runs `pytest -m vcan tests/test_vcan*.py` (collecting only those files keeps the slow
+    # guest from importing the whole unit suite): a vcan-marked test elsewhere would never run
+    tests = Path(__file__).resolve().parent
+    run_sh = (tests / "run.sh").read_text()
+    assert run_sh.count("-m vcan -p no:cacheprovider tests/test_vcan*.py") == 2  # native and in the VM
+    marked = {p.name for p in tests.glob("*.py") if "pytest.mark.vcan" in p.read_text()}
+    assert marked and all(name.startswith("test_vcan") for name in marked - {Path(__file__).name}), marked

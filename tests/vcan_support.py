@@ -30,11 +30,9 @@ PRELOAD = ["plant.__main__", "ecu.__main__", "tools.cli", "tools.run", "tools.lo
 
 # started before anything heavy is imported here (even `runtime` imports python-can), so the server's
 # imports run beside this process's own on the guest's second CPU; runtime.process uses this server
-# ('__main__' first, as runtime.process asks for it)
-# ('__main__' first, as runtime.process asks for it); not where there is no vcan0 (the unit suite
-# imports the vcan test modules only to deselect them)
+# not where there is no vcan0 (the unit suite imports the vcan test modules only to deselect them)
 if Path("/sys/class/net/vcan0").exists():
-    multiprocessing.get_context("forkserver").set_forkserver_preload(["__main__", *PRELOAD])
+    multiprocessing.get_context("forkserver").set_forkserver_preload(PRELOAD)
     forkserver.ensure_running()
 
 import can  # noqa: E402

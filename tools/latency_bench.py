@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -34,11 +33,13 @@ import numpy as np
 from dbc import Axle, Codec, Contract, SensorFrame
 from runtime import TimingRecorder, socketcan_available
 from runtime.errors import RuntimeConfigError
+from runtime.process import NodeProcess, NodeProcessError, preload
 
 from .loop_bench import where
 
 TARGET_RATIO = 1.5
-READY_TIMEOUT_S = 300.0
+
+preload("tools.latency_bench", "ecu.__main__")
 
 
 class LatencyBenchError(RuntimeConfigError):
@@ -108,29 +109,6 @@ def ecu_steady_from(result: Path) -> int | None:
     return rep.get("estimator_consistency", {}).get("steady_state_from_update")
 
 
-def _start(cmd: list[str], ready: Path) -> subprocess.Popen:
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL)
-    t0 = time.monotonic()
-    while not ready.exists():
-        if proc.poll() is not None:
-            raise LatencyBenchError(f"responder {cmd[2]} exited with status {proc.returncode} before it was ready")
-        if time.monotonic() - t0 > READY_TIMEOUT_S:
-            proc.kill()
-            raise LatencyBenchError(f"responder {cmd[2]} not ready after {READY_TIMEOUT_S:g} s")
-        time.sleep(0.05)
-    return proc
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-    try:
-        proc.wait(30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-
-
 def _stats(ns: np.ndarray) -> dict[str, Any]:
     if not len(ns):
         return {"count": 0}
@@ -193,19 +171,25 @@ def bench_latency(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
         with tempfile.TemporaryDirectory() as tmp:
             for i, kind in enumerate(("echo", "ecu", "echo")):
                 ready = Path(tmp) / f"ready-{i}"
+                # both responders are processes forked from the same preloaded server (runtime.process)
                 if kind == "echo":
-                    cmd = [sys.executable, "-m", "tools.latency_bench", "echo", args.channel, hex(trigger),
-                           hex(answer), str(contract.dlc("ACT_CMD")), str(ready)]
+                    proc = NodeProcess("tools.latency_bench", [args.channel, hex(trigger), hex(answer),
+                                                               str(contract.dlc("ACT_CMD")), str(ready)],
+                                       ready_file=ready, function="echo_main", name="echo")
                 else:
                     result = Path(tmp) / "ecu.npz"
-                    cmd = [sys.executable, "-m", "ecu", "-i", "socketcan", "-c", args.channel, "--mode", "lockstep",
-                           "--ready-file", str(ready), "--result", str(result)] + (
-                               ["--dbc", str(args.dbc)] if args.dbc else [])
-                proc = _start(cmd, ready)
+                    proc = NodeProcess("ecu.__main__", ["-i", "socketcan", "-c", args.channel, "--mode", "lockstep",
+                                                        "--ready-file", str(ready), "--result", str(result)] + (
+                                           ["--dbc", str(args.dbc)] if args.dbc else []), ready_file=ready)
                 try:
+                    proc.start()
+                    try:
+                        proc.wait_ready()
+                    except NodeProcessError as exc:
+                        raise LatencyBenchError(f"responder {exc}") from None
                     ns, lost = measure(bus, pairs if kind == "echo" else ecu_pairs, answer, period)
                 finally:
-                    _stop(proc)
+                    proc.stop()
                 if kind == "ecu":  # compare its last requests: on the steady Kalman gain if it got there
                     steady_at = ecu_steady_from(result)
                     window_steady = steady_at is not None and steady_at <= len(ns) - args.samples
