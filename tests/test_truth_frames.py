@@ -53,3 +53,14 @@ def test_a_command_is_matched_to_the_step_it_answers_across_counter_wraps_and_sk
         assert node._answered_step(3, 3, 2 * ms) < 0
     finally:
         bus.shutdown()
+
+
+def test_ecu_cycles_map_to_the_latest_step_sent_before_them_skipping_unsent_steps():
+    from tools.run import answered_steps
+
+    # steps 2 and 3 were skipped by a late real-time plant (never sent: time 0)
+    send = np.array([100, 200, 0, 0, 500, 600])
+    t = np.array([50, 100, 150, 499, 500, 550, 10_000])
+    assert answered_steps(send, t).tolist() == [-1, 0, 0, 1, 4, 4, 5]
+    # a plain search over the unsorted array would have given other steps
+    assert (np.searchsorted(send, t, side="right") - 1).tolist() != [-1, 0, 0, 1, 4, 4, 5]

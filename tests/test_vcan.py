@@ -31,6 +31,7 @@ from dbc.frames import EcuMode
 from runtime import socketcan_available
 from runtime.process import NodeProcess
 from tools.cli import main as hil
+from tools.run import answered_steps
 
 pytestmark = [pytest.mark.vcan, pytest.mark.timeout(1800)]
 pytest_plugins = ["pytester"]
@@ -161,12 +162,21 @@ def test_realtime_mode_reports_truthfully_and_degrades_safely(tmp_path):
         if since >= timeout:
             assert np.all(force[:, k] == 0.0), f"force {force[:, k]} after {since} periods without a command"
     assert outages == p["command_timeouts"]
-    # ECU: the silent sensors were detected and led to the passive fallback, with zero force meanwhile
+    # ECU: whenever it ran cycles while its sensors were silent, it detected that and fell back to
+    # passive, with zero force meanwhile (a starved machine may give it too few cycles in the window:
+    # then the report says so through its missed periods, and nothing is claimed detected)
     (silent,) = rep["faults"]
-    assert silent["detected_s"] is not None and silent["fallback"]
+    (injected,) = json.loads(str(plant["report"]))["faults"]
+    step = answered_steps(plant["send_time_ns"], ecu["time_ns"])
+    in_window = int(np.sum((step >= injected["start_step"]) & (step < injected["end_step"])))
+    timeout_cycles = 3  # the ECU's sensor timeout, ecu.core
+    if in_window > timeout_cycles:  # one cycle may still use the last set sent before the silence
+        assert silent["detected_s"] is not None and silent["fallback"], (in_window, silent)
+        assert e["fallbacks"] >= 1 and e["detected"].get("sensor_timeout", 0) >= 1
+    else:
+        assert silent["detected_s"] is None and e["loop"]["missed"] > 0, (in_window, silent, e["loop"])
     passive = ecu["mode"] == EcuMode.PASSIVE_FALLBACK
-    assert passive.any() and np.all(ecu["force"][passive] == 0.0)
-    assert e["fallbacks"] >= 1 and e["detected"].get("sensor_timeout", 0) >= 1
+    assert np.all(ecu["force"][passive] == 0.0)
     # timing is recorded, also against the kernel's receive time stamps (CLOCK_REALTIME on both ends)
     assert {"plant_lateness", "ecu_lateness", "plant_sensor_to_command"} <= set(t)
     assert t["plant_sensor_to_command_kernel"]["count"] > 0 and t["plant_sensor_to_command_kernel"]["min_us"] >= 0

@@ -204,9 +204,16 @@ class Recorder:
         from .log import Drops
 
         self._stop.set()
-        self._thread.join(30.0)
-        if self._thread.is_alive():
-            raise RunError("the CAN recorder did not stop within 30 s; run.log may be incomplete")
+        # it writes what was queued before the stop (seconds of traffic on a slow machine): waited
+        # for as long as it writes, given up after STALL_S without a frame written
+        written, last = self._recorder.frames, time.monotonic()
+        while self._thread.is_alive():
+            self._thread.join(0.5)
+            if self._recorder.frames != written:
+                written, last = self._recorder.frames, time.monotonic()
+            elif time.monotonic() - last > STALL_S:
+                raise RunError(f"the CAN recorder wrote nothing for {STALL_S:g} s after the stop; "
+                               "run.log may be incomplete")
         drops = Drops.read(self.bus, self._config).since(self._drops_before)
         self.writer.stop()
         self.bus.shutdown()
@@ -324,6 +331,16 @@ def _cpu_progress(proc: NodeProcess) -> Any:
     return moved
 
 
+def answered_steps(send_time_ns: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
+    """For each ECU record time, the latest plant step *sent* before it (-1: none).
+
+    Real-time steps the plant skipped (missed periods) were never sent (send time 0) and are
+    left out, so the search runs over sorted times only."""
+    sent = np.flatnonzero(np.asarray(send_time_ns) > 0)
+    pos = np.searchsorted(np.asarray(send_time_ns)[sent], t_ns, side="right") - 1
+    return np.where(pos >= 0, sent[np.maximum(pos, 0)], -1)
+
+
 def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_SETTLE_S) -> dict[str, Any]:
     """RMS estimate error relative to the true RMS, matched step by step.
 
@@ -336,7 +353,7 @@ def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_S
     t_cmd, counter, est = ecu["time_ns"], ecu["counter"], ecu["estimate"]
     used = counter >= 0
     t_cmd, counter, est = t_cmd[used], counter[used].astype(int), est[used]
-    j = np.searchsorted(send, t_cmd, side="right") - 1
+    j = answered_steps(send, t_cmd)
     j = j - ((j - counter) & 0xF)
     ok = j >= int(round(settle / dt))
     names = ["body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear"]
@@ -360,7 +377,7 @@ def fault_section(prep: dict[str, Any], plant: Any, ecu: Any, dt: float) -> list
 
     if not prep.get("faults"):
         return []
-    step = np.searchsorted(plant["send_time_ns"], ecu["time_ns"], side="right") - 1
+    step = answered_steps(plant["send_time_ns"], ecu["time_ns"])
     return fault_outcomes(prep["faults"], step, ecu["flags"], ecu["mode"], dt)
 
 
