@@ -168,6 +168,8 @@ class PlantNode(BusNode):
         self.command_timeouts = 0
         self.commands = 0
         self.superseded = 0
+        #: real-time steps advanced without being sent (missed periods; at the end only as many as remain)
+        self.skipped_steps = 0
         self.rejected: dict[str, int] = {}
         self._u = np.zeros(2)
         self._since_command = 0
@@ -294,9 +296,10 @@ class PlantNode(BusNode):
                     latest, t_rx, stamp = cmd, time.monotonic_ns(), msg.timestamp
             self._apply(latest, k, t_rx, stamp)
             # the missed periods are steps too: the vehicle keeps moving
-            for _ in range(1 + tick.skipped):
+            for i in range(1 + tick.skipped):
                 if core.done:
                     break
+                self.skipped_steps += i > 0
                 core.advance(self._u)
             loop.mark_done()
             self.compute.record(time.monotonic_ns() - tick.wake_ns)
@@ -313,7 +316,8 @@ class PlantNode(BusNode):
             "metrics": self.core.metrics(),
             "timing": {r.name: r.summary() for r in (self.latency, self.kernel_latency, self.lateness, self.compute)
                        if r.count},
-            "loop": {"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,
+            "loop": ({"missed": self.loop.missed, "overruns": self.loop.overruns, "skipped_steps": self.skipped_steps}
+                     if self.loop else None),
             "rt": self.rt_report,
         }
 

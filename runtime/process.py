@@ -86,6 +86,10 @@ class _Popen(popen_forkserver.Popen):
     """
 
     def _launch(self, process_obj: Any) -> None:
+        # the caller's fds 1 and 2 as they are now (the server's are the ones it started with):
+        # the first two inherited fds of the child, see _entry
+        self.duplicate_for_child(1)
+        self.duplicate_for_child(2)
         prep_data = spawn.get_preparation_data(process_obj._name)
         prep_data.pop("init_main_from_name", None)
         prep_data.pop("init_main_from_path", None)
@@ -115,12 +119,19 @@ def _entry(module: str, function: str, argv: list[str], stdout: str | None, stde
     """The node process: the caller's environment, folder and import path as they are now (not
     as they were when the server started), optional redirection of fds 1 and 2, then
     ``module.function(argv)``."""
+    _die_with_parent()
     os.environ.clear()
     os.environ.update(env)
     os.chdir(cwd)
     sys.path[:] = path
+    inherited = forkserver.get_inherited_fds() or []
+    for fd, caller_fd in zip((1, 2), inherited[:2]):  # the caller's output, as a new process has it
+        os.dup2(caller_fd, fd)
     for fd, file in ((1, stdout), (2, stderr)):
         if file is not None:
+            if fd == 2 and file == stdout:
+                os.dup2(1, 2)  # one file for both: one offset, nothing overwritten
+                continue
             target = os.open(file, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
             os.dup2(target, fd)
             os.close(target)
@@ -129,6 +140,28 @@ def _entry(module: str, function: str, argv: list[str], stdout: str | None, stde
     sys.stdout.flush()
     sys.stderr.flush()
     sys.exit(status or 0)
+
+
+def _die_with_parent() -> None:
+    """SIGTERM this process when its parent (the fork server, which exits with the caller) dies,
+    so a killed caller leaves no node answering on the bus (Linux ``PR_SET_PDEATHSIG``)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):  # not Linux: the node outlives a killed caller, as before
+        pass
+
+
+def cpu_ticks(pid: int | None) -> int | None:
+    """CPU time (user + system, clock ticks) process ``pid`` has used, from /proc; None if unknown."""
+    if pid is None:
+        return None
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return int(fields[11]) + int(fields[12])
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 class NodeProcess:
@@ -162,6 +195,7 @@ class NodeProcess:
         self.stderr = str(stderr) if stderr is not None else None
         self.name = name or module.split(".")[0]
         self._proc: Any = None
+        self._ticks: int | None = None
 
     # -- life cycle ------------------------------------------------------------------------
 
@@ -172,10 +206,20 @@ class NodeProcess:
             self.ready_file.unlink(missing_ok=True)
         preload(self.module)
         _context()
-        self._proc = _Process(target=_entry, args=(self.module, self.function, self.argv, self.stdout, self.stderr,
+        proc = _Process(target=_entry, args=(self.module, self.function, self.argv, self.stdout, self.stderr,
                                                        dict(os.environ), os.getcwd(), list(sys.path)),
                                  name=f"hil-{self.name}", daemon=False)
-        self._proc.start()
+        # multiprocessing refuses children to a daemonic process (a Pool or Dask worker) because they
+        # would be orphaned when it is killed; a node dies with its server, which dies with its caller
+        config = multiprocessing.current_process()._config
+        daemonic = config.get("daemon")
+        config["daemon"] = False
+        try:
+            proc.start()
+        finally:
+            if daemonic is not None:
+                config["daemon"] = daemonic
+        self._proc = proc
         return self
 
     @property
@@ -190,16 +234,25 @@ class NodeProcess:
     def alive(self) -> bool:
         return self._proc is not None and self._proc.is_alive()
 
-    def wait_ready(self, progress: Callable[[], bool] | None = None, stall_s: float = 600.0) -> None:
+    def used_cpu(self) -> bool:
+        """Whether the process used CPU time since the last call (the first call: True)."""
+        ticks = cpu_ticks(self.pid)
+        moved = ticks is not None and ticks != self._ticks
+        self._ticks = ticks
+        return moved
+
+    def wait_ready(self, progress: Callable[[], bool] | None = None, stall_s: float = 120.0) -> None:
         """Wait until the ready file exists.
 
         Raises :class:`NodeProcessError` when the process exits first, or when ``stall_s``
-        seconds pass without the process becoming ready while ``progress()`` (if given)
-        reports nothing new: a slow start on a busy machine is waited for as long as it
-        moves.
+        seconds pass without the process becoming ready while ``progress()`` reports nothing
+        new (default: whether the process used CPU time): a slow start on a busy machine is
+        waited for as long as it moves.
         """
         if self.ready_file is None:
             return
+        if progress is None:
+            progress = self.used_cpu
         last = time.monotonic()
         while not self.ready_file.exists():
             if not self.alive():
@@ -226,14 +279,21 @@ class NodeProcess:
         self.signal(signal.SIGTERM)
 
     def stop(self, grace_s: float = 30.0) -> int | None:
-        """SIGTERM (a node writes its results and exits), then SIGKILL after ``grace_s``; the status."""
+        """SIGTERM (a node writes its results and exits), then SIGKILL once it has used no CPU
+        time for ``grace_s`` seconds (a slow machine's node still writing is waited for); the status."""
         if self._proc is None:
             return None
         if self.alive():
             self.terminate()
-            if self.wait(grace_s) is None:
-                self._proc.kill()
-                self.wait(10.0)
+            last = time.monotonic()
+            self.used_cpu()
+            while self.wait(min(0.5, grace_s)) is None:
+                if self.used_cpu():
+                    last = time.monotonic()
+                elif time.monotonic() - last >= grace_s:
+                    self._proc.kill()
+                    self.wait(10.0)
+                    break
         if self.ready_file is not None:
             self.ready_file.unlink(missing_ok=True)
         return self._proc.exitcode

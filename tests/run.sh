@@ -67,7 +67,7 @@ install_prerequisites() {
 if vcan_native || .venv/bin/hil vcan up vcan0 >/dev/null 2>&1; then
     install_prerequisites vcan
     echo "tests/run.sh: vcan suite natively on vcan0"
-    .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider tests/test_vcan*.py "$@"
+    HIL_VCAN_SUITE=1 .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider tests/test_vcan*.py "$@"
 else
     install_prerequisites vm
     echo "tests/run.sh: no SocketCAN on this kernel; vcan suite inside 'hil vm' (qemu, software emulation)"
@@ -76,6 +76,6 @@ else
     .venv/bin/python -m compileall -q dbc plant ecu runtime tools tests
     start=$(date +%s)
     # stdout and stderr through a pipe: the VM's console handling truncates a log file they point to
-    .venv/bin/hil vm -- .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider tests/test_vcan*.py "$@" </dev/null 2>&1 | cat
+    .venv/bin/hil vm -- env HIL_VCAN_SUITE=1 .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider tests/test_vcan*.py "$@" </dev/null 2>&1 | cat
     echo "tests/run.sh: vcan suite in the VM took $(( $(date +%s) - start )) s"
 fi

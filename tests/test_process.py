@@ -115,3 +115,31 @@ assert NodeProcess("_node_child", [], function="other").start().wait() == 7
     proc = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=60, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert (tmp_path / "runs.txt").read_text() == "ran\n"
+
+
+def _start_from_worker(ready: str) -> int:
+    proc = NodeProcess("_node_child", ["exit", ready, "5"])
+    proc.start()
+    return proc.wait()
+
+
+def test_a_daemonic_worker_can_start_nodes(tmp_path):
+    # multiprocessing.Pool workers are daemonic; plain multiprocessing refuses them children
+    import multiprocessing
+
+    with multiprocessing.get_context("forkserver").Pool(1) as pool:
+        assert pool.apply(_start_from_worker, (str(tmp_path / "r"),)) == 5
+
+
+def test_without_files_a_node_writes_to_the_callers_output_as_it_is_at_start(tmp_path, capfd):
+    NodeProcess("_node_child", [], function="other").start().wait()  # the server runs, with older fds
+    capfd.readouterr()
+    assert child("env", tmp_path, str(tmp_path / "seen.json")).start().wait() == 0
+    out, err = capfd.readouterr()
+    assert out == "hello from the node\n" and err == "and its error\n"
+
+
+def test_one_file_for_both_streams_keeps_both(tmp_path):
+    both = tmp_path / "both.txt"
+    assert child("env", tmp_path, str(tmp_path / "seen.json"), stdout=both, stderr=both).start().wait() == 0
+    assert sorted(both.read_text().splitlines()) == ["and its error", "hello from the node"]

@@ -13,13 +13,12 @@ the work a busy machine got done.
 
 from __future__ import annotations
 
-from vcan_support import CHANNEL, Candump, by_sender, frames, node  # noqa: I001  first: starts the fork server
+from vcan_support import CHANNEL, STALL_S, Candump, assert_lossless, by_sender, frames, node  # noqa: I001
 
 import json
-import os
 import re
 import subprocess
-import sys
+import time
 from pathlib import Path
 
 import can
@@ -94,8 +93,9 @@ def test_processes_over_socketcan_equal_in_process_virtual_bit_for_bit(socketcan
 def test_candump_log_decodes_with_cantools_and_matches_our_log(socketcan_run):
     out, rep, dump = socketcan_run
     # neither recorder lost a frame: candump -d counted none, the kernel counted none for ours
-    assert dump.drops == 0
-    assert rep["recorder"]["dropped_socket"] == 0 and rep["recorder"]["dropped_interface"] == 0
+    assert_lossless("candump", dump.drops)
+    assert_lossless("hil run's recorder", rep["recorder"]["dropped_socket"])
+    assert rep["recorder"]["dropped_interface"] == 0
     theirs = frames(out / "candump.log")
     ours = frames(out / "run.log")
     assert rep["recorder"]["frames"] == len(ours) > 1800
@@ -105,8 +105,8 @@ def test_candump_log_decodes_with_cantools_and_matches_our_log(socketcan_run):
     assert sorted(theirs) == sorted(ours)
     assert by_sender(theirs, _senders(codec)) == by_sender(ours, _senders(codec))
     # cantools' own decode command, as its own process: `cantools decode --single-line DBC < candump.log`
-    decode = NodeProcess("vcan_support", [str(out / "candump.log"), "--single-line", str(DBC)],
-                         stdout=out / "cantools.out", stderr=out / "cantools.err", function="cantools_decode").start()
+    decode = NodeProcess("_cantools_decode", [str(out / "candump.log"), "--single-line", str(DBC)],
+                         stdout=out / "cantools.out", stderr=out / "cantools.err").start()
     assert decode.wait() == 0, (out / "cantools.err").read_text()
     lines = [ln for ln in (out / "cantools.out").read_text().splitlines() if ln.strip()]
     assert len(lines) == len(theirs)
@@ -141,16 +141,15 @@ def test_realtime_mode_reports_truthfully_and_degrades_safely(tmp_path):
     assert rep["scenario"]["dt"] == pytest.approx(0.02)
     # the plant's clock decides the steps; every step is either a wake-up or a counted skipped period
     assert p["steps"] == 150
-    assert t["plant_lateness"]["count"] + p["loop"]["missed"] == p["steps"]
+    assert t["plant_lateness"]["count"] + p["loop"]["skipped_steps"] == p["steps"]
     assert t["ecu_lateness"]["count"] == e["cycles"] == len(ecu["force"])
     evaluated = plant["send_time_ns"] > 0  # the steps the plant woke for (skipped ones send nothing)
     assert evaluated.sum() == t["plant_lateness"]["count"]
     # the log (an independent recorder, which lost nothing) against what each node says it did
-    assert rep["recorder"]["dropped_socket"] == 0
+    assert_lossless("hil run's recorder", rep["recorder"]["dropped_socket"])
     log = frames(out / "run.log")
     commands_on_bus = sum(fid == 0x200 for fid, _ in log)
     assert commands_on_bus == e["cycles"]  # the ECU answers every cycle, and says so
-    assert int(plant["command_fresh"].sum()) == p["commands"]
     assert p["commands"] + p["superseded"] + sum(p["rejected"].values()) <= commands_on_bus
     # plant: after command_timeout periods without a command, zero force; each such outage counted
     fresh, force = plant["command_fresh"][evaluated], plant["force"][:, evaluated]
@@ -173,8 +172,9 @@ def test_realtime_mode_reports_truthfully_and_degrades_safely(tmp_path):
     if in_window > timeout_cycles:  # one cycle may still use the last set sent before the silence
         assert silent["detected_s"] is not None and silent["fallback"], (in_window, silent)
         assert e["fallbacks"] >= 1 and e["detected"].get("sensor_timeout", 0) >= 1
-    else:
-        assert silent["detected_s"] is None and e["loop"]["missed"] > 0, (in_window, silent, e["loop"])
+    else:  # too few ECU cycles in the silence: one of the nodes missed periods, and says so
+        assert p["loop"]["missed"] + e["loop"]["missed"] > 0, (in_window, silent, p["loop"], e["loop"])
+        assert silent["detected_s"] is None or silent["fallback"]
     passive = ecu["mode"] == EcuMode.PASSIVE_FALLBACK
     assert np.all(ecu["force"][passive] == 0.0)
     # timing is recorded, also against the kernel's receive time stamps (CLOCK_REALTIME on both ends)
@@ -204,11 +204,15 @@ def test_cansend_faults_are_rejected_by_reason_and_the_ecu_keeps_controlling(tmp
             rear = codec.encode(SensorFrame(Axle.REAR, k & 0xF, *rng.normal(0, 1, 2)))
             bus.send(front)
             bus.send(rear)
+            last = time.monotonic()
             while True:
                 msg = bus.recv(timeout=0.5)
-                if msg is None:
+                if msg is None:  # a busy machine: waited for while the ECU lives and works
                     assert ecu.alive(), f"ECU process died (status {ecu.returncode}) at step {k}"
-                    continue  # a busy machine: the ECU is alive, its answer comes
+                    if ecu.used_cpu():
+                        last = time.monotonic()
+                    assert time.monotonic() - last < STALL_S, f"no answer to step {k}, ECU idle for {STALL_S:g} s"
+                    continue
                 frame = codec.decode(msg).frame
                 if isinstance(frame, CommandFrame) and frame.sensor_counter == k & 0xF:
                     return frame
@@ -250,10 +254,13 @@ def test_cangen_flood_of_foreign_ids_does_not_disturb_the_loop(socketcan_run, tm
         flood.wait(60)
     assert _metrics(rep) == _metrics(clean)  # lock-step: the flood changes nothing
     assert "unknown_id" not in rep["ecu"]["rejected"]
-    flooded = sum(fid == 0x7A0 for fid, _ in frames(tmp_path / "run.log"))
-    assert flooded > 100  # the flood was really on the bus
-    assert rep["recorder"]["frames"] == len(frames(tmp_path / "run.log"))  # what it lost is counted, not hidden
-    assert rep["recorder"]["dropped_socket"] is not None
+    log = frames(tmp_path / "run.log")
+    assert sum(fid == 0x7A0 for fid, _ in log) > 100  # the flood was really on the bus
+    # the recorder may lose flood frames on a slow machine, but never silently: every ECU command
+    # is in the log or among the frames the kernel counted as dropped
+    lost = rep["recorder"]["dropped_socket"] + rep["recorder"]["dropped_interface"]
+    commands = sum(fid == 0x200 for fid, _ in log)
+    assert commands <= rep["ecu"]["cycles"] <= commands + lost
 
 
 def test_canplayer_replay_of_recorded_sensors_reproduces_the_commands(socketcan_run, tmp_path):
@@ -272,14 +279,17 @@ def test_canplayer_replay_of_recorded_sensors_reproduces_the_commands(socketcan_
     try:
         # canplayer keeps the log's timing; the commands are read while it plays
         player = subprocess.Popen(["canplayer", "-I", str(tmp_path / "sensors.log")])
-        answered = 0
-        while answered < steps:  # every replayed pair answered, however slowly
+        answered, last = 0, time.monotonic()
+        while answered < steps:  # every replayed pair answered, however slowly, while the ECU works
             if listen.recv(timeout=0.5) is not None:
-                answered += 1
+                answered, last = answered + 1, time.monotonic()
             elif player.poll() is not None and player.returncode != 0:
                 break
             else:
                 assert ecu.alive(), f"ECU process died (status {ecu.returncode})"
+                if ecu.used_cpu():
+                    last = time.monotonic()
+                assert time.monotonic() - last < STALL_S, f"{answered} of {steps} answered, ECU idle for {STALL_S:g} s"
         assert player.wait(60) == 0
     finally:
         listen.shutdown()

@@ -6,7 +6,7 @@ Marked ``vcan``: run with ``pytest -m vcan`` where ``vcan0`` is up (natively, or
 
 from __future__ import annotations
 
-from vcan_support import Candump, frames, wait_for  # noqa: I001  first: starts the fork server
+from vcan_support import Candump, assert_lossless, frames, wait_for  # noqa: I001  first: starts the fork server
 
 import re
 import signal
@@ -62,7 +62,7 @@ def test_hil_log_killed_mid_traffic_leaves_a_prefix_of_what_candump_saw(tmp_path
         finally:
             gen.terminate()
             gen.wait(60)
-    assert dump.drops == 0
+    assert_lossless("candump", dump.drops)
     theirs = frames(tmp_path / "candump.log")
     text = out.read_text()
     complete = text[: text.rfind("\n") + 1]
@@ -87,7 +87,7 @@ def test_hil_log_reports_the_frames_the_kernel_dropped(tmp_path):
     logger.terminate()
     assert logger.wait(600) == 0, (tmp_path / "dropped.err").read_text()
     stdout = (tmp_path / "dropped.out").read_text()
-    assert dump.drops == 0
+    assert_lossless("candump", dump.drops)
     sent = len(frames(tmp_path / "candump.log"))
     assert sent == 2000
     recorded = len(frames(out))
@@ -111,7 +111,7 @@ def test_hil_replay_onto_vcan0_is_received_by_candump_frame_for_frame(tmp_path):
     with Candump(tmp_path / "candump.log") as dump:
         proc = _hil(["replay", str(log), "-i", "socketcan", "-c", CHANNEL], tmp_path, "replay")
         assert proc.wait() == 0, (tmp_path / "replay.err").read_text()
-    assert dump.drops == 0
+    assert_lossless("candump", dump.drops)
     assert (tmp_path / "replay.out").read_text().startswith("hil replay: 200 of 200 frames")
     assert frames(tmp_path / "candump.log") == frames(log)
     stamps = [m.timestamp for m in can.LogReader(str(tmp_path / "candump.log"))]

@@ -15,10 +15,10 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from multiprocessing import forkserver
@@ -26,16 +26,18 @@ from pathlib import Path
 
 #: what the fork server imports once, for every process the vcan tests start from Python
 PRELOAD = ["plant.__main__", "ecu.__main__", "tools.cli", "tools.run", "tools.log", "tools.replay",
-           "cantools.subparsers.decode"]
+           "_cantools_decode"]
 
 # started before anything heavy is imported here (even `runtime` imports python-can), so the server's
 # imports run beside this process's own on the guest's second CPU; runtime.process uses this server
-# not where there is no vcan0 (the unit suite imports the vcan test modules only to deselect them)
-if Path("/sys/class/net/vcan0").exists():
+# only when tests/run.sh runs the vcan suite (HIL_VCAN_SUITE=1): the unit suite imports the vcan test
+# modules only to deselect them (elsewhere the server starts with the first node, as in hil run)
+if os.environ.get("HIL_VCAN_SUITE") == "1" and Path("/sys/class/net/vcan0").exists():
     multiprocessing.get_context("forkserver").set_forkserver_preload(PRELOAD)
     forkserver.ensure_running()
 
 import can  # noqa: E402
+import pytest  # noqa: E402
 
 from runtime.process import NodeProcess, preload  # noqa: E402
 
@@ -66,6 +68,19 @@ def wait_for(cond: Callable[[], bool], what: str, progress: Callable[[], object]
                 last_seen, last = seen, now
         assert now - last < stall_s, f"no progress for {stall_s:g} s waiting for {what}"
         time.sleep(poll_s)
+
+
+#: receive buffers past net.core.rmem_max (SO_RCVBUFFORCE) need root, as tests/run.sh runs in CI
+ROOT_USER = os.geteuid() == 0
+
+
+def assert_lossless(what: str, drops: int | None) -> None:
+    """No frame lost by recorder ``what``. As root (CI) that is asserted; elsewhere the receive
+    buffers are capped at net.core.rmem_max, and a counted loss skips the comparison."""
+    if drops and not ROOT_USER:
+        pytest.skip(f"{what} dropped {drops} frames (counted by the kernel): not root, so its receive buffer "
+                    "is capped at net.core.rmem_max; run as root for the lossless comparison")
+    assert drops == 0, f"{what} lost {drops} frames"
 
 
 #: an ID outside the contract, sent by the tests to mark the start and the end of a recording
@@ -115,8 +130,9 @@ class Candump:
 
     def __enter__(self) -> Candump:
         self.file = self.path.open("w")
-        self.proc = subprocess.Popen(["stdbuf", "-oL", "candump", "-L", "-d", "-r", str(CANDUMP_RCVBUF),
-                                      self.channel], stdout=self.file)
+        # -r forces its buffer past net.core.rmem_max, which needs root (candump refuses otherwise)
+        big = ["-r", str(CANDUMP_RCVBUF)] if ROOT_USER else []
+        self.proc = subprocess.Popen(["stdbuf", "-oL", "candump", "-L", "-d", *big, self.channel], stdout=self.file)
         self._mark(1, repeat=True)
         return self
 
@@ -144,23 +160,6 @@ def by_sender(recorded: list[tuple[int, bytes]], senders: dict[int, str]) -> dic
     for fid, data in recorded:
         out.setdefault(senders.get(fid, "?"), []).append((fid, data))
     return out
-
-
-def cantools_decode(argv: list[str]) -> int:
-    """``cantools decode ARGV[1:] < ARGV[0]``: cantools' own decode command (its subparser, as
-    ``cantools._main`` registers it), for :class:`NodeProcess`: forked, so a slow guest does not
-    import cantools again, nor the matplotlib its plot command imports."""
-    import argparse
-
-    from cantools.subparsers import decode
-
-    parser = argparse.ArgumentParser(prog="cantools")
-    decode.add_subparser(parser.add_subparsers(dest="subcommand", required=True))
-    args = parser.parse_args(["decode", *argv[1:]])
-    with open(argv[0]) as stdin:
-        sys.stdin = stdin
-        args.func(args)
-    return 0
 
 
 def node(module: str, argv: list[str], tmp: Path, name: str) -> NodeProcess:

@@ -20,6 +20,7 @@ monotonic clock only (kernel receive timestamps are CLOCK_REALTIME; not mixed in
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import sys
 import tempfile
@@ -85,6 +86,7 @@ def measure(bus: can.BusABC, pairs: list[tuple[can.Message, can.Message]], answe
 def echo_main(argv: list[str]) -> int:
     """The bare responder: ``python -m tools.latency_bench echo CHANNEL TRIGGER ANSWER DLC READY``."""
     channel, trigger, answer, dlc, ready = argv[0], int(argv[1], 0), int(argv[2], 0), int(argv[3]), argv[4]
+    gc.freeze()  # forked from the preloaded server: its inherited heap is never scanned, as in the nodes
     bus = can.Bus(interface="socketcan", channel=channel, can_filters=[{"can_id": trigger, "can_mask": 0x7FF}])
     reply = can.Message(arbitration_id=answer, data=bytes(dlc), is_extended_id=False)
     Path(ready).write_text("ready\n")

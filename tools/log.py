@@ -45,6 +45,7 @@ POLL_S = 0.1
 #: receive buffer a recorder asks for: the contract's ~3000 frames/s for several seconds of a stalled
 #: reader (a frame costs about 1 KiB of socket memory), so a busy machine does not overflow it
 RECEIVE_BUFFER_BYTES = 16 << 20
+MAX_RECEIVE_BUFFER_BYTES = (1 << 30) - 1
 
 _SO_RCVBUFFORCE = 33  # linux/asm-generic/socket.h; as root, past net.core.rmem_max
 _SO_MEMINFO = 55  # linux/socket.h; getsockopt gives u32 sk_meminfo[SK_MEMINFO_VARS]
@@ -93,6 +94,15 @@ def size_receive_buffer(bus: can.BusABC, nbytes: int) -> int | None:
         except OSError:
             pass
     return sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+
+
+def buffer_note(granted: int | None, asked: int) -> str:
+    """``''``, or a note that the kernel granted less receive buffer than asked (the kernel reports
+    twice what it grants)."""
+    if granted is None or granted >= 2 * asked:
+        return ""
+    return (f"; receive buffer {granted // 2} bytes, not the {asked} asked (capped at net.core.rmem_max: "
+            "run as root or raise it), so a slow reader drops sooner")
 
 
 def interface_drops(channel: str, sys_net: Path = Path("/sys/class/net")) -> int | None:
@@ -304,6 +314,14 @@ def _positive(kind: type) -> Any:
     return parse
 
 
+def _receive_buffer(text: str) -> int:
+    value = _positive(int)(text)
+    if value > MAX_RECEIVE_BUFFER_BYTES:
+        raise argparse.ArgumentTypeError(f"at most {MAX_RECEIVE_BUFFER_BYTES} bytes (the kernel doubles it into an int), "
+                                         f"got {value}")
+    return value
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("log", help="record a bus to .log/.asc/.blf", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -313,7 +331,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=_positive(float), default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--count", type=_positive(int), default=None, metavar="N", help="stop after N frames")
     p.add_argument("--ids", default=None, metavar="ID,...", help="record only these IDs, e.g. 0x100,0x101")
-    p.add_argument("--receive-buffer", type=_positive(int), default=RECEIVE_BUFFER_BYTES, metavar="BYTES",
+    p.add_argument("--receive-buffer", type=_receive_buffer, default=RECEIVE_BUFFER_BYTES, metavar="BYTES",
                    help=f"socket receive buffer to ask the kernel for (default {RECEIVE_BUFFER_BYTES}: "
                         "seconds of the contract's traffic); what overflows it is counted as dropped")
     p.add_argument("--decode", nargs="?", const="", default=None, metavar="NAME,...",
@@ -350,7 +368,7 @@ def main(args: argparse.Namespace) -> int:
     with install_signal_handlers(StopFlag()) as stop:
         bus = open_bus(config, filters=id_filters(ids))
         try:
-            size_receive_buffer(bus, args.receive_buffer)
+            granted = size_receive_buffer(bus, args.receive_buffer)
             before = Drops.read(bus, config)
             writer = open_writer(out)
             view = LiveView(database, selection, args.view_interval) if selection is not None else None
@@ -373,7 +391,7 @@ def main(args: argparse.Namespace) -> int:
     if view is not None:
         view.check()
     print(f"hil log: {stats.frames} frames in {stats.duration_s:.3f} s to {out} from {config.describe()} "
-          f"({stats.reason}); {drops.describe(config.channel)}")
+          f"({stats.reason}); {drops.describe(config.channel)}{buffer_note(granted, args.receive_buffer)}")
     return 0
 
 

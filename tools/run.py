@@ -175,6 +175,7 @@ class Recorder:
 
         self._config = BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate)  # no emulation
         self.bus = open_bus(self._config)
+        self._asked = RECEIVE_BUFFER_BYTES
         self.receive_buffer = size_receive_buffer(self.bus, RECEIVE_BUFFER_BYTES)
         self._drops_before = Drops.read(self.bus, self._config)
         self.writer = can.Logger(str(path))
@@ -220,7 +221,8 @@ class Recorder:
         if self._error is not None:
             raise RunError(f"recording run.log failed: {self._error}") from self._error
         return {"frames": self._recorder.frames, "dropped_socket": drops.socket,
-                "dropped_interface": drops.interface, "receive_buffer_bytes": self.receive_buffer}
+                "dropped_interface": drops.interface, "receive_buffer_bytes": self.receive_buffer,
+                "receive_buffer_asked_bytes": self._asked}
 
 
 def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
@@ -289,46 +291,28 @@ def run_processes(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, lo
     try:
         ecu.start()
         try:
-            ecu.wait_ready(progress=_cpu_progress(ecu), stall_s=STALL_S)
+            ecu.wait_ready(stall_s=STALL_S)
         except NodeProcessError as exc:
             raise RunError(str(exc).replace("ecu process", "ECU process")) from None
         plant.start()
-        moving = _cpu_progress(plant)
         frames = recorder.frames
         last = time.monotonic()
         while plant.wait(0.1) is None:
             now = time.monotonic()
-            if recorder.frames != frames or moving():
+            if recorder.frames != frames or plant.used_cpu():
                 frames, last = recorder.frames, now
             elif now - last > STALL_S:
                 raise RunError(f"the run made no progress for {STALL_S:g} s (no frame on the bus, no CPU time "
                                f"used by the plant); stopped")
             if not ecu.alive():
-                plant.wait(STALL_S)  # the plant notices the missing commands (lock-step timeout) and stops
-                break
-        if plant.returncode is None or plant.returncode != 0:
+                raise RunError(f"ECU process exited with status {ecu.returncode} while the plant ran")
+        if plant.returncode != 0:
             raise RunError(f"plant process exited with status {plant.returncode}")
     finally:
         plant.stop()
         status = ecu.stop()
     if status not in (0, -15):
         raise RunError(f"ECU process exited with status {status}")
-
-
-def _cpu_progress(proc: NodeProcess) -> Any:
-    """A callable that says whether ``proc`` used CPU time since the last call (Linux /proc)."""
-    last = [-1]
-
-    def moved() -> bool:
-        try:
-            fields = Path(f"/proc/{proc.pid}/stat").read_text().rsplit(")", 1)[1].split()
-            used = int(fields[11]) + int(fields[12])  # utime + stime, clock ticks
-        except (OSError, IndexError, ValueError):
-            return False
-        changed, last[0] = used != last[0], used
-        return changed
-
-    return moved
 
 
 def answered_steps(send_time_ns: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
@@ -471,9 +455,12 @@ def format_report(rep: dict[str, Any]) -> str:
         lost = [f"{r[k]} {what}" for k, what in (("dropped_socket", "in its socket queue"),
                                                  ("dropped_interface", "by the interface")) if r.get(k)]
         counted = r.get("dropped_socket") is not None
+        from .log import buffer_note
+
         lines.append(f"  log: {rep['log']} ({r['frames']} frames; "
-                     + (f"LOST {', '.join(lost)})" if lost else
-                        ("0 dropped by the kernel)" if counted else "in-process bus, nothing can drop)")))
+                     + (f"LOST {', '.join(lost)}" if lost else
+                        ("0 dropped by the kernel" if counted else "in-process bus, nothing can drop"))
+                     + buffer_note(r.get("receive_buffer_bytes"), r.get("receive_buffer_asked_bytes") or 0) + ")")
     else:
         lines.append(f"  log: {rep['log']}")
     return "\n".join(lines)
@@ -495,8 +482,13 @@ def execute(args: argparse.Namespace) -> dict[str, Any]:
             run_in_process(plant_argv, ecu_argv, bus, recorder)
         else:
             run_processes(plant_argv, ecu_argv, bus, log, recorder)
-    finally:
-        recorded = recorder.close()
+    except BaseException:
+        try:
+            recorder.close()
+        except RunError:
+            pass  # the run's own error is the one to report; the log keeps what was recorded
+        raise
+    recorded = recorder.close()
     rep = build_report(args, out, bus, in_process)
     rep["recorder"] = recorded
     rep["bus_load"] = bus_load
