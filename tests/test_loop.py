@@ -221,10 +221,13 @@ def test_realtime_mode_reports_timing_structure(tmp_path):
     assert rep["scenario"]["mode"] == "realtime"
     assert rep["transport"]["timings_representative"] is False
     assert rep["plant"]["steps"] == 1000  # missed periods are steps too
-    for side in ("plant", "ecu"):
+    for side, keys in (("plant", {"missed", "overruns", "skipped_steps"}), ("ecu", {"missed", "overruns"})):
         loop = rep[side]["loop"]
-        assert set(loop) == {"missed", "overruns"}, side
+        assert set(loop) == keys, side
         assert all(isinstance(v, int) and v >= 0 for v in loop.values())
+    # every step is a wake-up or a skipped period the plant advanced through (at most the missed ones)
+    assert rep["timing"]["plant_lateness"]["count"] + rep["plant"]["loop"]["skipped_steps"] == 1000
+    assert rep["plant"]["loop"]["skipped_steps"] <= rep["plant"]["loop"]["missed"]
     timing = rep["timing"]
     assert {"plant_lateness", "ecu_lateness", "ecu_compute"} <= set(timing)
     for name, summary in timing.items():
