@@ -306,3 +306,22 @@ def test_every_vcan_test_is_in_a_file_the_vcan_suite_runs():
     assert run_sh.count("-m vcan -p no:cacheprovider tests/test_vcan*.py") == 2  # native and in the VM
     marked = {p.name for p in tests.glob("*.py") if "pytest.mark.vcan" in p.read_text()}
     assert marked and all(name.startswith("test_vcan") for name in marked - {Path(__file__).name}), marked
+
+
+def test_bound_raw_sockets_are_counted_from_the_kernels_receive_lists(tmp_path):
+    # as /proc/net/can/rcvlist_all shows candump bound to vcan0 (read off the emulated guest)
+    from tools.busload_bench import raw_receivers
+
+    (tmp_path / "rcvlist_all").write_text(
+        "\nreceive list 'rx_all':\n  (any: no entry)\n"
+        "  device   can_id   can_mask      function          userdata       matches  ident\n"
+        "   vcan0     000    00000000  00000000b3015f46  00000000d67e831a         0  raw\n"
+        "   vcan1     000    00000000  00000000b3015f46  00000000d67e831a         0  raw\n")
+    (tmp_path / "rcvlist_fil").write_text(
+        "\nreceive list 'rx_fil':\n  device   can_id   can_mask      function          userdata       matches  ident\n"
+        "   vcan0     200    000007ff  00000000b3015f46  00000000d67e831a        12  raw\n"
+        "   vcan0     300    000007ff  00000000b3015f46  00000000d67e831a         0  bcm\n")
+    assert raw_receivers("vcan0", tmp_path) == 2
+    assert raw_receivers("vcan1", tmp_path) == 1
+    assert raw_receivers("vcan2", tmp_path) == 0
+    assert raw_receivers("vcan0", tmp_path / "absent") == 0  # can-raw not loaded yet

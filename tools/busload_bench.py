@@ -144,6 +144,31 @@ def _run_in_vm(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     return rep, _lines(rep)
 
 
+def raw_receivers(channel: str, proc_net: Path = Path("/proc/net/can")) -> int:
+    """CAN_RAW sockets bound to ``channel``: its rows in the kernel's receive lists
+    (``/proc/net/can/rcvlist_*``; ident ``raw``). 0 before can-raw is loaded."""
+    n = 0
+    for path in proc_net.glob("rcvlist_*"):
+        try:
+            lines = path.read_text().splitlines()
+        except OSError:
+            continue
+        n += sum(1 for ln in lines if ln.split()[:1] == [channel] and ln.split()[-1:] == ["raw"])
+    return n
+
+
+def _wait_bound(channel: str, receivers: int, procs: list[subprocess.Popen], stall_s: float = 120.0) -> None:
+    """Until ``receivers`` raw sockets are bound to ``channel``, while the processes that bind them live."""
+    t0 = time.monotonic()
+    while raw_receivers(channel) < receivers:
+        for p in procs:
+            if p.poll() is not None:
+                raise BusloadBenchError(f"{p.args[0]} exited with status {p.returncode} before it listened")
+        if time.monotonic() - t0 > stall_s:
+            raise BusloadBenchError(f"candump and canbusload not bound to {channel} after {stall_s:g} s")
+        time.sleep(0.02)
+
+
 def bench_busload(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     if args.vm:
         return _run_in_vm(args)
@@ -175,9 +200,10 @@ def _measure(args: argparse.Namespace) -> tuple[dict[str, Any], list[str]]:
     procs: list[subprocess.Popen] = []
     with open(raw_log, "w") as flog, open(text, "w") as ftext:
         try:
+            before = raw_receivers(ch)
             procs.append(subprocess.Popen(["canbusload", "-e", f"{ch}@{args.bitrate}"], stdout=ftext))
             procs.append(subprocess.Popen(["candump", "-L", "-r", str(1 << 22), ch], stdout=flog))
-            time.sleep(1.5)  # both sockets bound before the first frame
+            _wait_bound(ch, before + 2, procs)  # both sockets bound before the first frame
             gens = [subprocess.Popen(["cangen", ch, "-g", f"{gap:g}", "-I", "r", "-L", "r", "-D", "r",
                                       "-n", str(args.frames)]),
                     subprocess.Popen(["cangen", ch, "-e", "-g", f"{2 * gap:g}", "-I", "r", "-L", "r", "-D", "r",
