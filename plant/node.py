@@ -156,7 +156,8 @@ class PlantNode(BusNode):
         self.height_every = max(1, round(self.contract.cycle_time_s("SENS_HEIGHT") / dt))
         self._rx = E2EReceiver(sync_counter_init=1)
         self.send_time = np.zeros(n, dtype=np.int64)
-        #: per step: whether a valid command arrived for it (read in that step's period)
+        #: per step: whether a valid command arrived for it (read in that step's period); their
+        #: number is the report's ``commands``
         self.command_fresh = np.zeros(n, dtype=bool)
         self.latency = TimingRecorder("plant_sensor_to_command", max(n, 1))
         self.lateness = TimingRecorder("plant_lateness", max(n, 1))
@@ -166,7 +167,6 @@ class PlantNode(BusNode):
         self.kernel_latency = TimingRecorder("plant_sensor_to_command_kernel", max(n, 1))
         self._kernel_ts = bus_config.interface == "socketcan"
         self.command_timeouts = 0
-        self.commands = 0
         self.superseded = 0
         #: real-time steps advanced without being sent (missed periods; at the end only as many as remain)
         self.skipped_steps = 0
@@ -225,7 +225,6 @@ class PlantNode(BusNode):
 
     def _apply(self, cmd: CommandFrame | None, k: int, t_rx: int, rx_stamp: float = 0.0) -> None:
         if cmd is not None:
-            self.commands += 1
             self.command_fresh[k] = True
             self._since_command = 0
             self._u = np.array([cmd.force_front, cmd.force_rear])
@@ -309,7 +308,7 @@ class PlantNode(BusNode):
         return {
             "steps": self.core.k, "dt": self.dt, "mode": self.config.mode,
             "vehicle": self.config.variant, "road": self.road.label, "road_spec": self.config.road,
-            "seed": self.config.seed, "commands": self.commands, "command_timeouts": self.command_timeouts,
+            "seed": self.config.seed, "commands": int(self.command_fresh.sum()), "command_timeouts": self.command_timeouts,
             "superseded": self.superseded,
             "rejected": self.rejected, "saturated": dict(self.codec.saturated),
             "faults": self.faults.describe(), "fault_seed": self.config.fault_seed,

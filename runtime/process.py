@@ -34,7 +34,7 @@ from typing import Any
 
 from .errors import RuntimeConfigError
 
-__all__ = ["NodeProcess", "NodeProcessError", "preload", "start_server"]
+__all__ = ["NodeProcess", "NodeProcessError", "Stall", "preload", "start_server"]
 
 #: seconds between two looks at a starting or running process
 POLL_S = 0.02
@@ -58,11 +58,38 @@ def preload(*modules: str) -> None:
             _PRELOAD.append(m)
 
 
+class Stall:
+    """How a wait on a slow machine gives up: only after ``stall_s`` seconds without progress.
+
+    >>> t = [0.0]
+    >>> stall = Stall(10.0, clock=lambda: t[0])
+    >>> t[0] = 9.0; stall.check(moved=False)
+    False
+    >>> t[0] = 15.0; stall.check(moved=True)      # progress: the 10 s count again from here
+    False
+    >>> t[0] = 25.5; stall.check(moved=False)
+    True
+    """
+
+    __slots__ = ("stall_s", "_clock", "_last")
+
+    def __init__(self, stall_s: float, clock: Callable[[], float] = time.monotonic) -> None:
+        self.stall_s = stall_s
+        self._clock = clock
+        self._last = clock()
+
+    def check(self, moved: bool) -> bool:
+        """Note whether there was progress since the last look; whether the wait has stalled."""
+        now = self._clock()
+        if moved:
+            self._last = now
+            return False
+        return now - self._last > self.stall_s
+
+
 def start_server() -> None:
     """Start the fork server now (it imports the preloaded modules while the caller goes on),
     rather than at the first :meth:`NodeProcess.start`."""
-    from multiprocessing import forkserver
-
     _context()
     forkserver.ensure_running()
 
@@ -253,14 +280,11 @@ class NodeProcess:
             return
         if progress is None:
             progress = self.used_cpu
-        last = time.monotonic()
+        stall = Stall(stall_s)
         while not self.ready_file.exists():
             if not self.alive():
                 raise NodeProcessError(f"{self.name} process exited with status {self.returncode} before it was ready")
-            now = time.monotonic()
-            if progress is not None and progress():
-                last = now
-            if now - last > stall_s:
+            if stall.check(progress()):
                 raise NodeProcessError(f"{self.name} process not ready after {stall_s:g} s without progress")
             time.sleep(POLL_S)
 
@@ -285,12 +309,10 @@ class NodeProcess:
             return None
         if self.alive():
             self.terminate()
-            last = time.monotonic()
             self.used_cpu()
+            stall = Stall(grace_s)
             while self.wait(min(0.5, grace_s)) is None:
-                if self.used_cpu():
-                    last = time.monotonic()
-                elif time.monotonic() - last >= grace_s:
+                if stall.check(self.used_cpu()):
                     self._proc.kill()
                     self.wait(10.0)
                     break

@@ -18,7 +18,6 @@ from vcan_support import CHANNEL, STALL_S, Candump, assert_lossless, by_sender, 
 import json
 import re
 import subprocess
-import time
 from pathlib import Path
 
 import can
@@ -28,7 +27,7 @@ import pytest
 from dbc import Axle, Codec, CommandFrame, SensorFrame
 from dbc.frames import EcuMode
 from runtime import socketcan_available
-from runtime.process import NodeProcess
+from runtime.process import NodeProcess, Stall
 from tools.cli import main as hil
 from tools.run import answered_steps
 
@@ -204,14 +203,12 @@ def test_cansend_faults_are_rejected_by_reason_and_the_ecu_keeps_controlling(tmp
             rear = codec.encode(SensorFrame(Axle.REAR, k & 0xF, *rng.normal(0, 1, 2)))
             bus.send(front)
             bus.send(rear)
-            last = time.monotonic()
+            stall = Stall(STALL_S)
             while True:
                 msg = bus.recv(timeout=0.5)
                 if msg is None:  # a busy machine: waited for while the ECU lives and works
                     assert ecu.alive(), f"ECU process died (status {ecu.returncode}) at step {k}"
-                    if ecu.used_cpu():
-                        last = time.monotonic()
-                    assert time.monotonic() - last < STALL_S, f"no answer to step {k}, ECU idle for {STALL_S:g} s"
+                    assert not stall.check(ecu.used_cpu()), f"no answer to step {k}, ECU idle for {STALL_S:g} s"
                     continue
                 frame = codec.decode(msg).frame
                 if isinstance(frame, CommandFrame) and frame.sensor_counter == k & 0xF:
@@ -279,17 +276,16 @@ def test_canplayer_replay_of_recorded_sensors_reproduces_the_commands(socketcan_
     try:
         # canplayer keeps the log's timing; the commands are read while it plays
         player = subprocess.Popen(["canplayer", "-I", str(tmp_path / "sensors.log")])
-        answered, last = 0, time.monotonic()
+        answered, stall = 0, Stall(STALL_S)
         while answered < steps:  # every replayed pair answered, however slowly, while the ECU works
             if listen.recv(timeout=0.5) is not None:
-                answered, last = answered + 1, time.monotonic()
+                answered += 1
+                stall.check(moved=True)
             elif player.poll() is not None and player.returncode != 0:
                 break
             else:
                 assert ecu.alive(), f"ECU process died (status {ecu.returncode})"
-                if ecu.used_cpu():
-                    last = time.monotonic()
-                assert time.monotonic() - last < STALL_S, f"{answered} of {steps} answered, ECU idle for {STALL_S:g} s"
+                assert not stall.check(ecu.used_cpu()), f"{answered} of {steps} answered, ECU idle for {STALL_S:g} s"
         assert player.wait(60) == 0
     finally:
         listen.shutdown()

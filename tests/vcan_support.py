@@ -39,7 +39,7 @@ if os.environ.get("HIL_VCAN_SUITE") == "1" and Path("/sys/class/net/vcan0").exis
 import can  # noqa: E402
 import pytest  # noqa: E402
 
-from runtime.process import NodeProcess, preload  # noqa: E402
+from runtime.process import NodeProcess, Stall, preload  # noqa: E402
 
 preload(*PRELOAD)
 
@@ -59,14 +59,11 @@ def wait_for(cond: Callable[[], bool], what: str, progress: Callable[[], object]
     """Wait until ``cond()``; fail after ``stall_s`` seconds in which ``progress()`` (if given)
     returned nothing new."""
     last_seen = progress() if progress else None
-    last = time.monotonic()
+    stall = Stall(stall_s)
     while not cond():
-        now = time.monotonic()
-        if progress is not None:
-            seen = progress()
-            if seen != last_seen:
-                last_seen, last = seen, now
-        assert now - last < stall_s, f"no progress for {stall_s:g} s waiting for {what}"
+        seen = progress() if progress else None
+        moved, last_seen = seen != last_seen, seen
+        assert not stall.check(moved), f"no progress for {stall_s:g} s waiting for {what}"
         time.sleep(poll_s)
 
 

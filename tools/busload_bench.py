@@ -41,6 +41,7 @@ import numpy as np
 from dbc.errors import HilError
 from runtime import socketcan_available
 from runtime.canbits import exact_bits, worst_case_bits
+from runtime.process import Stall
 
 #: agreement target, percentage points
 TOLERANCE_PP = 1.0
@@ -159,12 +160,12 @@ def raw_receivers(channel: str, proc_net: Path = Path("/proc/net/can")) -> int:
 
 def _wait_bound(channel: str, receivers: int, procs: list[subprocess.Popen], stall_s: float = 120.0) -> None:
     """Until ``receivers`` raw sockets are bound to ``channel``, while the processes that bind them live."""
-    t0 = time.monotonic()
+    stall = Stall(stall_s)
     while raw_receivers(channel) < receivers:
         for p in procs:
             if p.poll() is not None:
                 raise BusloadBenchError(f"{p.args[0]} exited with status {p.returncode} before it listened")
-        if time.monotonic() - t0 > stall_s:
+        if stall.check(moved=False):
             raise BusloadBenchError(f"candump and canbusload not bound to {channel} after {stall_s:g} s")
         time.sleep(0.02)
 

@@ -21,7 +21,6 @@ import argparse
 import json
 import sys
 import threading
-import time
 import uuid
 from pathlib import Path
 from typing import Any
@@ -36,7 +35,7 @@ from plant import node as plant_node
 from runtime import BusConfig, StopFlag, open_bus, socketcan_available
 from runtime.bus import add_bus_arguments
 from runtime.canbits import bus_load_report, format_bus_load
-from runtime.process import NodeProcess, NodeProcessError, preload
+from runtime.process import NodeProcess, NodeProcessError, Stall, preload
 from runtime.rt import RtConfig, add_rt_arguments, format_rt
 from runtime.timing import format_summary
 
@@ -175,7 +174,6 @@ class Recorder:
 
         self._config = BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate)  # no emulation
         self.bus = open_bus(self._config)
-        self._asked = RECEIVE_BUFFER_BYTES
         self.receive_buffer = size_receive_buffer(self.bus, RECEIVE_BUFFER_BYTES)
         self._drops_before = Drops.read(self.bus, self._config)
         self.writer = can.Logger(str(path))
@@ -202,17 +200,16 @@ class Recorder:
         Returns what was recorded: frames, the kernel's drop counts while recording (None where
         the interface reports none: python-can's virtual bus queues without limit) and the
         receive buffer granted."""
-        from .log import Drops
+        from .log import RECEIVE_BUFFER_BYTES, Drops
 
         self._stop.set()
         # it writes what was queued before the stop (seconds of traffic on a slow machine): waited
         # for as long as it writes, given up after STALL_S without a frame written
-        written, last = self._recorder.frames, time.monotonic()
+        written, stall = self._recorder.frames, Stall(STALL_S)
         while self._thread.is_alive():
             self._thread.join(0.5)
-            if self._recorder.frames != written:
-                written, last = self._recorder.frames, time.monotonic()
-            elif time.monotonic() - last > STALL_S:
+            moved, written = self._recorder.frames != written, self._recorder.frames
+            if stall.check(moved):
                 raise RunError(f"the CAN recorder wrote nothing for {STALL_S:g} s after the stop; "
                                "run.log may be incomplete")
         drops = Drops.read(self.bus, self._config).since(self._drops_before)
@@ -222,7 +219,7 @@ class Recorder:
             raise RunError(f"recording run.log failed: {self._error}") from self._error
         return {"frames": self._recorder.frames, "dropped_socket": drops.socket,
                 "dropped_interface": drops.interface, "receive_buffer_bytes": self.receive_buffer,
-                "receive_buffer_asked_bytes": self._asked}
+                "receive_buffer_asked_bytes": RECEIVE_BUFFER_BYTES}
 
 
 def choose_bus(args: argparse.Namespace) -> tuple[BusConfig, bool]:
@@ -295,13 +292,11 @@ def run_processes(plant_argv: list[str], ecu_argv: list[str], bus: BusConfig, lo
         except NodeProcessError as exc:
             raise RunError(str(exc).replace("ecu process", "ECU process")) from None
         plant.start()
-        frames = recorder.frames
-        last = time.monotonic()
+        frames, stall = recorder.frames, Stall(STALL_S)
         while plant.wait(0.1) is None:
-            now = time.monotonic()
-            if recorder.frames != frames or plant.used_cpu():
-                frames, last = recorder.frames, now
-            elif now - last > STALL_S:
+            moved = recorder.frames != frames or plant.used_cpu()
+            frames = recorder.frames
+            if stall.check(moved):
                 raise RunError(f"the run made no progress for {STALL_S:g} s (no frame on the bus, no CPU time "
                                f"used by the plant); stopped")
             if not ecu.alive():

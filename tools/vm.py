@@ -231,19 +231,21 @@ def pip_line(system: System, requirements: list[str]) -> str:
     return f"{shlex.quote(system.python)} -m pip install " + " ".join(shlex.quote(r) for r in requirements)
 
 
-def _check_can_utils(system: System, kernel: str | None) -> str:
-    found = {tool: system.which(tool) for tool in CAN_UTILS}
-    absent = [tool for tool, path in found.items() if path is None]
+def _all_found(names: tuple[str, ...] | list[str], find: Callable[[str], str | None], absent_text: str) -> str:
+    """The paths of ``names`` by ``find``, or Missing naming those it did not find."""
+    found = {name: find(name) for name in names}
+    absent = [name for name, path in found.items() if path is None]
     if absent:
-        raise Missing(f"{', '.join(absent)} not on PATH")
+        raise Missing(f"{', '.join(absent)} {absent_text}")
     return ", ".join(found.values())  # type: ignore[arg-type]
 
 
+def _check_can_utils(system: System, kernel: str | None) -> str:
+    return _all_found(CAN_UTILS, system.which, "not on PATH")
+
+
 def _check_qemu(system: System, kernel: str | None) -> str:
-    qemu = system.which("qemu-system-x86_64")
-    if qemu is None:
-        raise Missing("qemu-system-x86_64 not on PATH")
-    return qemu
+    return _all_found(["qemu-system-x86_64"], system.which, "not on PATH")
 
 
 def _check_kernel(system: System, kernel: str | None) -> str:
@@ -256,11 +258,7 @@ def _check_kernel(system: System, kernel: str | None) -> str:
 
 
 def _check_kmod(system: System, kernel: str | None) -> str:
-    found = {name: find_binary(system, [name]) for name in ("modprobe", "depmod")}
-    absent = [name for name, path in found.items() if path is None]
-    if absent:
-        raise Missing(f"{', '.join(absent)} not found")
-    return ", ".join(found.values())  # type: ignore[arg-type]
+    return _all_found(("modprobe", "depmod"), lambda name: find_binary(system, [name]), "not found")
 
 
 def _check_busybox(system: System, kernel: str | None) -> str:
@@ -275,17 +273,11 @@ def _check_busybox(system: System, kernel: str | None) -> str:
 
 
 def _check_file(system: System, kernel: str | None) -> str:
-    file = system.which("file")
-    if file is None:
-        raise Missing("file not on PATH")
-    return file
+    return _all_found(["file"], system.which, "not on PATH")
 
 
 def _check_ip(system: System, kernel: str | None) -> str:
-    ip = find_binary(system, ["ip"])
-    if ip is None:
-        raise Missing("ip not found")
-    return ip
+    return _all_found(["ip"], lambda name: find_binary(system, [name]), "not found")
 
 
 def _check_vng(system: System, kernel: str | None) -> str:
