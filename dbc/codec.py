@@ -73,6 +73,19 @@ _REQUIRED_ATTRIBUTES = ("GenMsgCycleTime", "GenMsgSendType", "E2EProfile", "E2ED
 
 
 
+#: problems of a DBC named one by one in its error line; the rest are counted
+_PROBLEMS_SHOWN = 6
+
+
+def _listed(problems: list[str], shown: int = _PROBLEMS_SHOWN) -> str:
+    """``'a'``, or ``'3 problems: a; b; c'``, or the first ``shown`` and ``'and N more'``."""
+    if len(problems) == 1:
+        return problems[0]
+    more = len(problems) - shown
+    text = "; ".join(problems[:shown]) + (f"; and {more} more" if more > 0 else "")
+    return f"{len(problems)} problems: {text}"
+
+
 def packaged_dbc(name: str = PACKAGED_DBC) -> Path:
     """The path of a DBC shipped with the package (:data:`PACKAGED_DBC`, :data:`PLAIN_DBC`)."""
     return Path(str(resources.files(__package__).joinpath(name)))
@@ -180,43 +193,57 @@ class Contract:
         return value
 
     def _validate(self) -> None:
-        src = self.source
-        for a in _REQUIRED_ATTRIBUTES:
-            if a not in self._definitions:
-                raise DbcError(f"DBC {src} lacks attribute definition BA_DEF_ BO_ \"{a}\"")
+        """Every requirement of the codec checked, and all that fail named in one line."""
+        problems = self._problems()
+        if problems:
+            raise DbcError(f"DBC {self.source}: {_listed(problems)}")
+
+    def _problems(self) -> list[str]:
+        """What this DBC lacks or has wrong for the codec, each in a few words, in file order
+        of the requirements: attribute definitions, messages, signals, cycle times, E2E."""
+        problems = [f'lacks attribute definition BA_DEF_ BO_ "{a}"' for a in _REQUIRED_ATTRIBUTES
+                    if a not in self._definitions]
+        attrs_ok = not problems  # without a definition the attributes below cannot be read
         for name, signals in _REQUIRED_SIGNALS.items():
             msg = self._messages.get(name)
             if msg is None:
-                raise DbcError(f"DBC {src} lacks message {name}")
+                problems.append(f"lacks message {name}")
+                continue
             if msg.is_extended_frame:
-                raise DbcError(f"DBC {src}: {name} must use an 11-bit ID; got 0x{msg.frame_id:08X}")
+                problems.append(f"{name} must use an 11-bit ID, got 0x{msg.frame_id:08X}")
             have = {s.name for s in msg.signals}
             missing = [s for s in signals if s not in have]
             if missing:
-                raise DbcError(f"DBC {src}: message {name} lacks signal(s) {', '.join(missing)}")
-            cycle = self._attrs[name]["GenMsgCycleTime"]
+                problems.append(f"message {name} lacks signal(s) {', '.join(missing)}")
+            cycle = self._attrs[name]["GenMsgCycleTime"] if attrs_ok else 1
             if not isinstance(cycle, int) or cycle <= 0:
-                raise DbcError(f"DBC {src}: {name} needs GenMsgCycleTime > 0 ms; got {cycle!r}")
+                problems.append(f"{name} needs GenMsgCycleTime > 0 ms, got {cycle!r}")
+        if not attrs_ok:
+            return problems
         for name in self._messages:
             profile = self._attrs[name]["E2EProfile"]
             if profile not in ("", _P02):
-                raise DbcError(f"DBC {src}: {name} E2EProfile must be '' or '{_P02}'; got {profile!r}")
+                problems.append(f"{name} E2EProfile must be '' or '{_P02}', got {profile!r}")
         for name in _PROTECTED:
+            if name not in self._messages:
+                continue
             if self._attrs[name]["E2EProfile"] != _P02:
-                raise DbcError(f"DBC {src}: {name} must have E2EProfile \"{_P02}\"")
-            msg = self._messages[name]
+                problems.append(f'{name} must have E2EProfile "{_P02}"')
+            have = {s.name: s for s in self._messages[name].signals}
             for sig, start, length in ((f"{name}_CRC", 0, 8), (f"{name}_CNT", 8, 4)):
-                s = msg.get_signal_by_name(sig)
-                if (s.start, s.length, s.byte_order, s.is_signed) != (start, length, "little_endian", False):
-                    raise DbcError(
-                        f"DBC {src}: E2E Profile 2 needs {sig} at {start}|{length}@1+; "
-                        f"got {s.start}|{s.length} {s.byte_order} signed={s.is_signed}"
-                    )
-        mode = self._messages["ECU_STATUS"].get_signal_by_name("ECU_MODE")
-        choices = {int(k): str(v) for k, v in (mode.choices or {}).items()}
-        expected = {m.value: m.name for m in EcuMode}
-        if choices != expected:
-            raise DbcError(f"DBC {src}: VAL_ table of ECU_MODE must be {expected}; got {choices}")
+                s = have.get(sig)
+                if s is not None and (s.start, s.length, s.byte_order, s.is_signed) != (
+                        start, length, "little_endian", False):
+                    problems.append(f"E2E Profile 2 needs {sig} at {start}|{length}@1+, "
+                                    f"got {s.start}|{s.length} {s.byte_order} signed={s.is_signed}")
+        status = self._messages.get("ECU_STATUS")
+        mode = {s.name: s for s in status.signals}.get("ECU_MODE") if status is not None else None
+        if mode is not None:
+            choices = {int(k): str(v) for k, v in (mode.choices or {}).items()}
+            expected = {m.value: m.name for m in EcuMode}
+            if choices != expected:
+                problems.append(f"VAL_ table of ECU_MODE must be {expected}, got {choices}")
+        return problems
 
     def _parse_data_ids(self, name: str) -> tuple[int, ...] | None:
         if self._attrs[name]["E2EProfile"] != _P02:

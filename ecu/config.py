@@ -7,7 +7,9 @@ ECU process is given are all generated from these fields
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, ClassVar
 
 from hil_suspension.dbc.datasheet import BODY_NOISE_DENSITY, WHEEL_NOISE_DENSITY
 from hil_suspension.dbc.values import ConfigError, check_int, check_number
@@ -18,6 +20,10 @@ from .estimator import ROAD_STD, ROAD_TAU
 from .laws import is_firmware, make_law
 
 MODES = ("lockstep", "realtime")
+
+
+def _bad_choice(value: Any, name: str) -> None:
+    raise ConfigError(f"{name} must be one of {list(MODES)}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -47,29 +53,36 @@ class EcuConfig:
                              help="assumed road correlation time (0.025 suits the paper road; ~0.5 ISO roads)")
     capacity: int = option(1_200_000, flag="--capacity", kind="int", help="ECU cycles kept in the records, the last ones "
                                   "(a ring; the report says which; fault detections are logged for the whole run)")
-    dbc: str | None = option(None, flag="--dbc", kind="path", help="DBC file (default: the packaged suspension.dbc)")
-    secoc_key: str | None = option(None, flag="--key", kind="path",
+    dbc: str | None = option(None, flag="--dbc", kind="path", metavar="FILE", help="DBC file (default: the packaged suspension.dbc)")
+    secoc_key: str | None = option(None, flag="--key", kind="path", metavar="FILE",
                                    help="SecOC key file of the plant-ECU pair (hil keys new FILE); a secured "
                                         "contract needs one, its freshness values are kept beside it")
-    result: str | None = option(None, flag="--result", kind="path",
+    result: str | None = option(None, flag="--result", kind="path", metavar="FILE",
                                 help="write the ECU's report and records here (.npz)")
     rt: RtConfig = option(flag=None, kind="config", factory=RtConfig, help="real-time scheduling of the node")
 
+    #: each field's own check, ``check(value, label)``: one error line that begins with ``label``
+    #: (:data:`LABELS` here; hil ecu's flag or a scenario's key where those set it)
+    CHECKS: ClassVar[dict[str, Callable[[Any, str], Any]]] = {
+        "mode": lambda v, n: v in MODES or _bad_choice(v, n),
+        "timeout_cycles": lambda v, n: check_int(v, n, low=1),
+        "recover_cycles": lambda v, n: check_int(v, n, low=1),
+        "stuck_count": lambda v, n: v is None or check_int(v, n, low=0),
+        "nis_limit": lambda v, n: v is None or check_number(v, n, positive=True),
+        "nis_cycles": lambda v, n: check_int(v, n, low=1),
+        "body_density": lambda v, n: check_number(v, n, unit="g/sqrt(Hz)", nonnegative=True),
+        "wheel_density": lambda v, n: check_number(v, n, unit="g/sqrt(Hz)", nonnegative=True),
+        "road_std": lambda v, n: check_number(v, n, unit="m", positive=True),
+        "road_tau": lambda v, n: check_number(v, n, unit="s", positive=True),
+        "capacity": lambda v, n: check_int(v, n, low=1),
+    }
+    #: the names the checks use when a field is not set by a flag or a key
+    LABELS: ClassVar[dict[str, str]] = {"body_density": "ECU body_noise", "wheel_density": "ECU wheel_noise",
+                                        "road_std": "ECU road_std", "road_tau": "ECU road_tau"}
+
     def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ConfigError(f"mode must be one of {list(MODES)}, got {self.mode!r}")
-        check_int(self.timeout_cycles, "timeout_cycles", low=1)
-        check_int(self.recover_cycles, "recover_cycles", low=1)
-        if self.stuck_count is not None:
-            check_int(self.stuck_count, "stuck_count", low=0)
-        if self.nis_limit is not None:
-            check_number(self.nis_limit, "nis_limit", positive=True)
-        check_int(self.nis_cycles, "nis_cycles", low=1)
-        check_number(self.body_density, "ECU body_noise", unit="g/sqrt(Hz)", nonnegative=True)
-        check_number(self.wheel_density, "ECU wheel_noise", unit="g/sqrt(Hz)", nonnegative=True)
-        check_number(self.road_std, "ECU road_std", unit="m", positive=True)
-        check_number(self.road_tau, "ECU road_tau", unit="s", positive=True)
-        check_int(self.capacity, "capacity", low=1)
+        for name, check in self.CHECKS.items():
+            check(getattr(self, name), self.LABELS.get(name, name))
         for name, value in self.gains.items():
             check_number(value, f"gain {name}")
         object.__setattr__(self, "gains", {k: float(v) for k, v in self.gains.items()})

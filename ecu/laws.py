@@ -31,6 +31,7 @@ array([-200.])
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
 import sys
 from typing import Any, Callable, ClassVar
@@ -40,7 +41,7 @@ import numpy as np
 from .law_types import CornerEstimate, CycleEstimate, LawError
 
 __all__ = ["LawError", "CornerEstimate", "CycleEstimate", "ControlLaw", "Passive", "Skyhook", "Groundhook",
-           "GroundhookRoad", "Hybrid", "LAWS", "Law", "is_firmware", "make_law", "describe_law", "linear_gains"]
+           "GroundhookRoad", "Hybrid", "LAWS", "Law", "is_firmware", "make_law", "law_gains", "describe_law", "linear_gains"]
 
 
 class ControlLaw:
@@ -212,6 +213,44 @@ def is_firmware(name: str) -> bool:
     return name.startswith("firmware:") or name.endswith(".so")
 
 
+#: options every built-in law takes besides its gains
+_OPTIONS = ("semi_active", "f_max")
+
+
+def law_gains(cls: Any) -> tuple[list[str], list[str]] | None:
+    """``(gains, required)``: the keyword arguments the law class ``cls`` takes, in order, and
+    those without a default; ``None`` when it takes any keyword (``**kwargs``) or has no
+    signature. A built-in law's are its :attr:`ControlLaw.parameters` and the options."""
+    if isinstance(cls, type) and issubclass(cls, ControlLaw):
+        return [*cls.parameters, *_OPTIONS], []
+    try:
+        params = inspect.signature(cls).parameters.values()
+    except (TypeError, ValueError):
+        return None
+    if any(p.kind is p.VAR_KEYWORD for p in params):
+        return None
+    named = [p for p in params if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    return [p.name for p in named], [p.name for p in named if p.default is p.empty]
+
+
+def _check_gains(name: str, cls: Any, gains: dict[str, Any]) -> None:
+    """One line for a gain the law does not have or a required gain not given, listing its gains."""
+    known = law_gains(cls)
+    if known is None:
+        return
+    takes, required = known
+    listed = f"its gains: {', '.join(takes)}" if takes else "it takes no gains"
+    unknown = [g for g in gains if g not in takes]
+    if unknown:
+        which = "gain" if len(unknown) == 1 else "gains"
+        raise LawError(f"control law {name!r} has no {which} {', '.join(map(repr, unknown))}; {listed}")
+    missing = [g for g in required if g not in gains]
+    if missing:
+        which = "gain" if len(missing) == 1 else "gains"
+        raise LawError(f"control law {name!r} needs the {which} {', '.join(map(repr, missing))} "
+                       f"(--gain NAME=VALUE); {listed}")
+
+
 def make_law(name: str, **gains: Any) -> Law:
     """Build a control law by registry name, import path ``package.module:Name``, or C
     firmware ``firmware:PATH`` / ``PATH.so`` (:class:`ecu.firmware.FirmwareLaw`).
@@ -232,9 +271,12 @@ def make_law(name: str, **gains: Any) -> Law:
             cls = LAWS[name]
         except KeyError:
             raise LawError(f"unknown control law {name!r}; choose from {sorted(LAWS)}") from None
+    if not callable(cls):
+        raise LawError(f"control law {name!r} is not a class or function (it is {cls!r})")
+    _check_gains(name, cls, gains)
     try:
         law = cls(**gains)
-    except TypeError as exc:
+    except TypeError as exc:  # a type error inside the law's own constructor
         raise LawError(f"control law {name!r}: {exc}") from None
     if not callable(law):
         raise LawError(f"control law {name!r} is not callable with a CornerEstimate")

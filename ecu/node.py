@@ -35,16 +35,19 @@ from typing import Any
 import can
 import numpy as np
 
-from hil_suspension.dbc import Codec, Contract
+from hil_suspension.dbc import Codec, Contract, FaultFlag
+from hil_suspension.dbc.values import one_line
 from hil_suspension.dbc.guard import guard_for
 from hil_suspension.runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from hil_suspension.runtime.bus import add_bus_arguments
+from hil_suspension.runtime.node import recent_p99_us
 from hil_suspension.runtime.options import add_options, given_options, options_of
 from hil_suspension.runtime.rt import RtConfig, add_rt_arguments
 
 from .config import MODES, EcuConfig
 from .core import EcuCore, stuck_counts
 from .estimator import Estimator, SensorNoise
+from .law_types import LawError
 from .laws import describe_law, is_firmware, make_law
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -62,8 +65,44 @@ def config_from_args(args: argparse.Namespace) -> EcuConfig:
     return EcuConfig(**given_options(args, EcuConfig, FLAGS), rt=RtConfig.from_args(args))
 
 
+#: the fault flags' bits and names, for the status
+_FLAG_NAMES = tuple((int(f), f.name) for f in FaultFlag if f)
+
+
+class CheckedLaw:
+    """A control law whose every answer is checked: two finite-or-not numbers (the front and rear
+    force demands, N). A law that raises, or returns another number of values, stops the ECU
+    with a :class:`~ecu.law_types.LawError` naming the law, the cycle and the cause (a shape
+    error deep inside the estimator would name none of them). Other attributes are the law's."""
+
+    __slots__ = ("law", "name", "calls")
+
+    def __init__(self, law: Any, name: str) -> None:
+        self.law = law
+        self.name = name
+        self.calls = 0
+
+    def __call__(self, corner: Any) -> np.ndarray:
+        c = self.calls
+        self.calls = c + 1
+        try:
+            u = np.asarray(self.law(corner), dtype=float)
+        except Exception as exc:
+            raise LawError(f"control law {self.name!r} failed at cycle {c}: {type(exc).__name__}: "
+                           f"{one_line(exc)}") from exc
+        if u.shape != (2,):
+            got = f"{u.size} values" if u.ndim <= 1 else f"an array of shape {u.shape}"
+            raise LawError(f"control law {self.name!r} returned {got}, expected 2 (front and rear force, N)")
+        return u
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.law, name)
+
+
 class EcuNode(BusNode):
     """The ECU process: bus in, bus out, records in a preallocated ring and a detection log."""
+
+    name = "ECU"
 
     def __init__(self, config: EcuConfig, bus_config: BusConfig, bus: can.BusABC | None = None) -> None:
         self.config = config
@@ -78,12 +117,13 @@ class EcuNode(BusNode):
         gains = dict(config.gains)
         if is_firmware(config.law):
             gains.setdefault("dt", self.period_s)  # the firmware's dt is this DBC's cycle time
-        law = make_law(config.law, **gains)
+        #: the control law (as made; the core calls it through :class:`CheckedLaw`)
+        self.law = law = make_law(config.law, **gains)
         noise = SensorNoise(body_density=config.body_density, wheel_density=config.wheel_density,
                             body_lsb=self.contract.signal_resolution("BODY_ACC_F"),
                             wheel_lsb=self.contract.signal_resolution("WHEEL_ACC_F"))
         stuck = stuck_counts(noise, self.period_s) if config.stuck_count is None else config.stuck_count or None
-        self.core = EcuCore(self.codec, law, Estimator(dt=self.period_s, noise=noise, road_std=config.road_std, road_tau=config.road_tau),
+        self.core = EcuCore(self.codec, CheckedLaw(law, config.law), Estimator(dt=self.period_s, noise=noise, road_std=config.road_std, road_tau=config.road_tau),
                             config.timeout_cycles, config.recover_cycles, stuck_count=stuck,
                             nis_limit=config.nis_limit, nis_cycles=config.nis_cycles)
         self._rear_id = self.contract.frame_id("SENS_REAR")
@@ -150,6 +190,7 @@ class EcuNode(BusNode):
         self._record(res, t1)
         if self.core.cycles % self.status_every == 0:
             bus.send(self._sign(self.codec.encode(self.core.status_frame())))
+        self.tick_status()
 
     def _forged(self, msg: can.Message) -> bool:
         """Whether ``msg`` fails SecOC (counted by reason, nothing else changes)."""
@@ -195,10 +236,26 @@ class EcuNode(BusNode):
             loop.mark_done()
             self.core.overruns = loop.overruns + loop.missed
 
+    def status(self) -> dict[str, Any]:
+        """The latest cycle: mode, fault flags, forces (N), estimated states (m/s), the lateness p99
+        of the latest cycles (real-time mode) and the frames rejected (:meth:`BusNode.write_status`)."""
+        c = self.n - 1
+        out: dict[str, Any] = {"cycle": c, "rejected": sum(self.core.rejected.values()),
+                               "lateness_p99_us": recent_p99_us(self.lateness)}
+        if c < 0:
+            return out
+        i = c % self._capacity
+        est, flags = self.rec_est[i], int(self.rec_flags[i])
+        out.update(mode=self.core.mode.name, faults=[name for bit, name in _FLAG_NAMES if flags & bit],
+                   force_N=[float(self.rec_force[i, 0]), float(self.rec_force[i, 1])],
+                   estimate=dict(zip(("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear"),
+                                     map(float, est))))
+        return out
+
     def report(self) -> dict[str, Any]:
         rep = self.core.report()
         rep.update(
-            law=describe_law(self.core.law), run_mode=self.config.mode,
+            law=describe_law(self.law), run_mode=self.config.mode,
             timing={r.name: r.summary() for r in (self.compute, self.rx_to_tx, self.kernel_rx_to_tx, self.lateness)
                     if r.count},
             loop={"missed": self.loop.missed, "overruns": self.loop.overruns} if self.loop else None,

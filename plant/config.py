@@ -7,9 +7,9 @@ belong to the wire (the step, scaling, ranges) are the DBC's and are not here.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
-from typing import Any
+from typing import Any, ClassVar
 
 from hil_suspension.dbc import Contract
 from hil_suspension.dbc.datasheet import BODY_NOISE_DENSITY, WHEEL_NOISE_DENSITY
@@ -18,7 +18,7 @@ from hil_suspension.runtime.options import option
 from hil_suspension.runtime.rt import RtConfig
 
 from .actuator import Actuator, wire_bounds
-from .faults import Fault, fault_from_mapping, parse_fault
+from .faults import KINDS, Fault, fault_from_mapping, parse_fault
 from .params import HALF_CARS, HalfCarParams, ParameterError
 from .road import make_road
 
@@ -37,6 +37,11 @@ def vehicle_params(variant: str, params: Mapping[str, float] | None = None) -> H
     return replace(HALF_CARS[variant], **dict(params or {}))
 
 
+def _choice(value: Any, name: str, choices: list[str]) -> None:
+    if value not in choices:
+        raise ConfigError(f"{name} must be one of {choices}, got {value!r}")
+
+
 def as_fault(item: Any) -> Fault:
     """A :class:`Fault` from itself, its ``--fault`` text or its scenario table."""
     if isinstance(item, Fault):
@@ -52,8 +57,8 @@ class PlantConfig:
 
     variant: str = option("iwm", flag="--variant", kind="str", choices=sorted(HALF_CARS), help="vehicle")
     params: dict[str, float] = option(flag="--param", kind="pairs", factory=dict, metavar="NAME=VALUE",
-                                      help="vehicle parameter over the variant's (a HalfCarParams field, e.g. "
-                                           "ms=1300), repeatable")
+                                      help="vehicle parameter over the variant's, repeatable (e.g. ms=1300); "
+                                           f"NAME: {', '.join(f.name for f in fields(HalfCarParams))} (SI units)")
     road: str = option("paper", flag="--road", kind="str", help="road spec: paper, iso:C, bump, ...")
     speed: float = option(20.0, flag="--speed", help="forward speed", unit="m/s")
     seed: int = option(0, flag="--seed", kind="int", help="road seed")
@@ -76,31 +81,39 @@ class PlantConfig:
                                      help="time to wait for a command in lock-step before giving up")
     faults: tuple[Fault, ...] = option(flag="--fault", kind="list", factory=tuple,
                                        metavar="KIND@START[+DURATION][:PARAMS]",
-                                       help="inject a fault, repeatable (e.g. drop@2+0.5:30,axle=rear; "
-                                            "see plant/faults.py)")
+                                       help="inject a fault from START s for DURATION s (default: to the "
+                                            "end), repeatable, e.g. drop@2+0.5:30,axle=rear; KIND: "
+                                            f"{', '.join(KINDS)}")
     fault_seed: int = option(0, flag="--fault-seed", kind="int", help="seed of the random faults (drop, noise)")
-    dbc: str | None = option(None, flag="--dbc", kind="path", help="DBC file (default: the packaged suspension.dbc)")
-    secoc_key: str | None = option(None, flag="--key", kind="path",
+    dbc: str | None = option(None, flag="--dbc", kind="path", metavar="FILE", help="DBC file (default: the packaged suspension.dbc)")
+    secoc_key: str | None = option(None, flag="--key", kind="path", metavar="FILE",
                                    help="SecOC key file of the plant-ECU pair (hil keys new FILE); a secured "
                                         "contract needs one, its freshness values are kept beside it")
-    result: str | None = option(None, flag="--result", kind="path",
+    result: str | None = option(None, flag="--result", kind="path", metavar="FILE",
                                 help="write the plant's report and records here (.npz)")
     rt: RtConfig = option(flag=None, kind="config", factory=RtConfig, help="real-time scheduling of the node")
 
+    #: each field's own check, ``check(value, label)``: one error line that begins with ``label``
+    #: (the field's name here; hil plant's flag or a scenario's key where those set it)
+    CHECKS: ClassVar[dict[str, Callable[[Any, str], Any]]] = {
+        "variant": lambda v, n: _choice(v, n, sorted(HALF_CARS)),
+        "speed": lambda v, n: check_number(v, n, unit="m/s", positive=True),
+        "duration": lambda v, n: check_number(v, n, unit="s", positive=True),
+        "force_limit": lambda v, n: v is None or check_number(v, n, unit="N", positive=True),
+        "actuator_tau": lambda v, n: check_number(v, n, unit="s", nonnegative=True),
+        "body_noise": lambda v, n: check_number(v, n, unit="g/sqrt(Hz)", nonnegative=True),
+        "wheel_noise": lambda v, n: check_number(v, n, unit="g/sqrt(Hz)", nonnegative=True),
+        "bias_mg": lambda v, n: check_number(v, n, unit="mg"),
+        "command_timeout": lambda v, n: check_int(v, n, low=1),
+        "lockstep_timeout": lambda v, n: check_number(v, n, unit="s", positive=True),
+        "mode": lambda v, n: _choice(v, n, list(MODES)),
+    }
+
     def __post_init__(self) -> None:
+        for name, check in self.CHECKS.items():
+            check(getattr(self, name), name)
         vehicle_params(self.variant, self.params)  # each parameter known, finite and physical
-        make_road(self.road, speed=check_number(self.speed, "speed", unit="m/s", positive=True), seed=self.seed)
-        check_number(self.duration, "duration", unit="s", positive=True)
-        if self.force_limit is not None:
-            check_number(self.force_limit, "force_limit", unit="N", positive=True)
-        check_number(self.actuator_tau, "actuator_tau", unit="s", nonnegative=True)
-        check_number(self.body_noise, "body_noise", unit="g/sqrt(Hz)", nonnegative=True)
-        check_number(self.wheel_noise, "wheel_noise", unit="g/sqrt(Hz)", nonnegative=True)
-        check_number(self.bias_mg, "bias_mg", unit="mg")
-        check_int(self.command_timeout, "command_timeout", low=1)
-        check_number(self.lockstep_timeout, "lockstep_timeout", unit="s", positive=True)
-        if self.mode not in MODES:
-            raise ConfigError(f"mode must be one of {list(MODES)}, got {self.mode!r}")
+        make_road(self.road, speed=self.speed, seed=self.seed)
         object.__setattr__(self, "params", {k: float(v) for k, v in self.params.items()})
         object.__setattr__(self, "faults", tuple(as_fault(f) for f in self.faults))
 

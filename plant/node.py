@@ -49,6 +49,7 @@ from hil_suspension.dbc.guard import guard_for
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from hil_suspension.runtime.bus import add_bus_arguments
+from hil_suspension.runtime.node import recent_p99_us
 from hil_suspension.runtime.options import add_options, given_options, options_of
 from hil_suspension.runtime.rt import RtConfig, add_rt_arguments
 
@@ -80,6 +81,8 @@ class LockstepTimeout(HilError, TimeoutError):
 
 class PlantNode(BusNode):
     """The plant process: the vehicle, its sensors and the frames."""
+
+    name = "plant"
 
     def __init__(self, config: PlantConfig, bus_config: BusConfig, bus: can.BusABC | None = None) -> None:
         self.config = config
@@ -264,6 +267,7 @@ class PlantNode(BusNode):
             self._apply(cmd, k, t_rx, stamp)
             core.advance(self._u)
             self.compute.record(t_sent - t0 + time.monotonic_ns() - t_rx)  # the step's work, not the wait
+            self.tick_status()
 
     def _run_realtime(self, bus: can.BusABC, stop: StopFlag) -> None:
         core = self.core
@@ -289,9 +293,21 @@ class PlantNode(BusNode):
                 core.advance(self._u)
             loop.mark_done()
             self.compute.record(time.monotonic_ns() - tick.wake_ns)
+            self.tick_status()
 
     # ------------------------------------------------------------------ results
+    def status(self) -> dict[str, Any]:
+        """The step reached, simulated time, the true states now, the lateness p99 of the latest
+        steps (real-time mode) and the frames rejected (:meth:`BusNode.write_status`)."""
+        k, n = self.core.k, self.core.n_steps
+        t = self.core.truth()
+        return {"step": k, "steps": n, "sim_time_s": k * self.dt, "duration_s": n * self.dt,
+                "truth": dict(zip(TRUTH, map(float, t))),
+                "lateness_p99_us": recent_p99_us(self.lateness), "rejected": sum(self.rejected.values()),
+                "command_timeouts": self.command_timeouts}
+
     def report(self) -> dict[str, Any]:
+        """The run's figures; ``metrics`` is empty when no step ran (the metrics need a signal)."""
         return {
             "steps": self.core.k, "dt": self.dt, "mode": self.config.mode,
             "vehicle": self.config.variant, "road": self.road.label, "road_spec": self.config.road,
@@ -300,7 +316,7 @@ class PlantNode(BusNode):
             "rejected": dict(sorted(self.rejected.items())), "saturated": dict(self.codec.saturated),
             "force_range": self.core.actuator.range(),
             "faults": self.faults.describe(), "fault_seed": self.config.fault_seed,
-            "metrics": self.core.metrics(),
+            "metrics": self.core.metrics() if self.core.k else {},
             "timing": {r.name: r.summary() for r in (self.latency, self.kernel_latency, self.lateness, self.compute)
                        if r.count},
             "loop": ({"missed": self.loop.missed, "overruns": self.loop.overruns, "skipped_steps": self.skipped_steps}

@@ -32,6 +32,7 @@ default 2 Mbit/s, :data:`runtime.canbits.DEFAULT_DATA_BITRATE`). Given the DBC c
 from __future__ import annotations
 
 import argparse
+import errno
 import socket
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -192,16 +193,19 @@ def add_bus_arguments(
 
 
 def _create_fix(channel: str) -> str:
-    return f"sudo ip link add dev {channel} type vcan && sudo ip link set up {channel}"
+    # hil vcan up also sets the CAN FD MTU (72) that the secured contract's frames need
+    return f"sudo hil vcan up {channel}"
 
 
 def _af_can_problem() -> str | None:
     """``None`` if this kernel can make a raw CAN socket, else a short reason."""
     if not hasattr(socket, "AF_CAN") or not hasattr(socket, "CAN_RAW"):
-        return "this Python has no AF_CAN"
+        return "not in this Python build"
     try:
         sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
     except OSError as exc:
+        if exc.errno == errno.EAFNOSUPPORT:  # "Address family not supported by protocol"
+            return "not in this kernel"
         return exc.strerror or str(exc)
     sock.close()
     return None
@@ -223,10 +227,8 @@ def socketcan_available(channel: str = DEFAULT_CHANNEL) -> tuple[bool, str]:
         return False, f"{channel!r} is not a valid Linux network interface name"
     problem = _af_can_problem()
     if problem is not None:
-        return False, (
-            f"this kernel has no SocketCAN (AF_CAN: {problem}), so socketcan channel {channel!r} "
-            "cannot be opened; use 'hil vm' or --interface virtual"
-        )
+        # short (hil run prints it inside its note), and naming the channel: the user may have named it
+        return False, f"no SocketCAN (AF_CAN: {problem}) for {channel!r}; use hil vm or --interface virtual"
     dev = _SYS_NET / channel
     if not dev.exists():
         return False, f"socketcan channel {channel!r} does not exist; create it with: {_create_fix(channel)}"

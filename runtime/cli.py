@@ -21,7 +21,7 @@ from hil_suspension.dbc.values import one_line
 from .bus import BusConfig
 from .errors import RuntimeConfigError
 from .node import StopFlag, install_signal_handlers
-from .options import from_dict, to_dict
+from .options import convert, from_dict, options_of, to_dict
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -49,16 +49,35 @@ def read_node_file(path: str | Path, cls: type) -> tuple[Any, BusConfig]:
     return from_dict(cls, config), BusConfig(**bus)
 
 
+def check_flags(args: argparse.Namespace, config_class: type) -> None:
+    """Each flag given, alone, by its field's own check (``config_class.CHECKS``), so that a bad
+    value is an error naming its flag: ``--duration: duration must be > 0 s, got 0.0``."""
+    checks = getattr(config_class, "CHECKS", {})
+    labels = getattr(config_class, "LABELS", {})
+    values = vars(args)
+    for name, f in options_of(config_class).items():
+        flag = f.metadata["flag"]
+        if flag and name in checks and name in values:
+            value = convert(f, values[name], where=flag.split("/")[-1])
+            try:
+                checks[name](value, labels.get(name, name))
+            except (HilError, ValueError) as exc:
+                raise RuntimeConfigError(f"{flag.split('/')[-1]}: {one_line(exc)}") from None
+
+
 def node_main(prog: str, add_arguments: Callable[[argparse.ArgumentParser], None],
               config_from_args: Callable[[argparse.Namespace], Any], config_class: type,
               build: Callable[[Any, BusConfig], Any], argv: list[str] | None = None) -> int:
     """Parse the node's flags (or ``--config FILE``), build the node, run it until done or signalled."""
-    parser = OneLineParser(prog=prog)
+    parser = OneLineParser(prog=prog, description=(
+        f"{prog}: this node of the loop alone on a CAN bus, against its peer (hil plant and hil ecu "
+        "started separately; hil run starts both). It runs until done or Ctrl-C / SIGTERM and then "
+        "writes its results (--result). A bad flag is one error line and exit status 2."))
     add_arguments(parser)
     parser.add_argument("--config", default=None, metavar="FILE",
                         help="the node's bus and configuration as one JSON file (what hil run writes); "
                              "then no other node flag is read")
-    parser.add_argument("--ready-file", default=None, help="touch this file once the node listens on the bus")
+    parser.add_argument("--ready-file", default=None, metavar="FILE", help="touch this file once the node listens on the bus")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
     args = parser.parse_args(argv)
     stop = StopFlag()
@@ -71,6 +90,7 @@ def node_main(prog: str, add_arguments: Callable[[argparse.ArgumentParser], None
         if args.config:
             config, bus = read_node_file(args.config, config_class)
         else:
+            check_flags(args, config_class)
             config, bus = config_from_args(args), BusConfig.from_args(args)
         with install_signal_handlers(stop), build(config, bus) as node:
             node.run(stop, ready=ready)
@@ -79,6 +99,6 @@ def node_main(prog: str, add_arguments: Callable[[argparse.ArgumentParser], None
     except (HilError, OSError, ValueError) as exc:
         if args.debug:
             raise
-        print(f"{prog}: error: {one_line(exc)}", file=sys.stderr)
+        print(f"error: {prog}: {one_line(exc)}", file=sys.stderr)  # as its parser's errors read
         return 2
     return 0

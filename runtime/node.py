@@ -17,17 +17,23 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import json
+import os
 import signal
 import threading
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import numpy as np
+
 from .bus import open_bus
+from .clock import Clock, MonotonicClock
 from .errors import NodeStateError
 from .rt import RtConfig, apply_rt, restore_scheduling, saved_scheduling
 
-__all__ = ["StopFlag", "install_signal_handlers", "Node"]
+__all__ = ["StopFlag", "install_signal_handlers", "Node", "BusNode", "STATUS_INTERVAL_NS", "status_path", "recent_p99_us"]
 
 
 class StopFlag:
@@ -176,9 +182,15 @@ class Node:
         return self.start()
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
-        self.shutdown()
         if exc_type is None:
+            self.shutdown()
             self.check()
+            return
+        try:
+            self.shutdown()
+        except Exception as late:  # the block's own error is the cause: it propagates, this one is a note
+            if isinstance(exc, BaseException):
+                exc.add_note(f"{self.name}: shutting down after it also failed: {late}")
 
     # -- background errors -------------------------------------------------------------------
 
@@ -227,6 +239,75 @@ def _gc_unfreeze() -> None:
             gc.unfreeze()
 
 
+#: how often (wall time, on the node's clock) a node rewrites its status file: 4 times a second
+STATUS_INTERVAL_NS = 250_000_000
+
+#: samples the status's lateness p99 is taken over (the latest ones): a bounded cost per status
+STATUS_WINDOW = 1024
+
+
+def status_path(result: str | Path) -> Path:
+    """The status file of the node whose result file is ``result``: ``plant.npz`` ->
+    ``plant.status.json`` beside it (``hil run --live`` reads both nodes')."""
+    result = Path(result)
+    return result.with_name(f"{result.stem}.status.json")
+
+
+def recent_p99_us(recorder: Any, window: int = STATUS_WINDOW) -> float | None:
+    """p99 in microseconds of the latest ``window`` samples of a
+    :class:`~runtime.timing.TimingRecorder` (None without samples; the sample at the 99 % rank,
+    no interpolation): a status's figure, whose cost does not grow with the run."""
+    n = recorder.count
+    if not n:
+        return None
+    x = recorder._buf[max(0, n - window):n]
+    k = min(len(x) - 1, int(0.99 * len(x)))
+    return float(np.partition(x, k)[k]) / 1e3
+
+
+def write_json_atomically(path: Path, data: Any) -> None:
+    """``data`` as JSON at ``path``, never half-written: a temporary file beside it, then ``os.replace``."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data))
+    os.replace(tmp, path)
+
+
+class _StatusWriter:
+    """Writes the statuses a node loop hands it from its own thread, so the file system's time
+    (hundreds of microseconds on a busy machine) is not the loop's; a status not yet written when
+    the next comes is replaced by it."""
+
+    def __init__(self, node: BusNode) -> None:
+        self._node = node
+        self._cond = threading.Condition()
+        self._pending: dict[str, Any] | None = None
+        self._closed = False
+        self._thread = threading.Thread(target=self._loop, name=f"{node.name}-status", daemon=True)
+        self._thread.start()
+
+    def put(self, data: dict[str, Any]) -> None:
+        with self._cond:
+            self._pending = data
+            self._cond.notify()
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None and not self._closed:
+                    self._cond.wait()
+                data, self._pending = self._pending, None
+                if data is None:
+                    return
+            self._node._write_status_file(data)
+
+    def close(self) -> None:
+        """Write what is pending, then stop."""
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        self._thread.join(10.0)
+
+
 class BusNode(Node):
     """A node on one CAN bus: opens it at start (with its kernel filters) unless one was
     lent to it, closes what it opened at shutdown, then writes its result file.
@@ -235,13 +316,33 @@ class BusNode(Node):
     (the real-time options requested for the loop thread) before :meth:`run`, and :attr:`guard`
     (their SecOC layer, :class:`~hil_suspension.dbc.guard.SecOcGuard`), whose freshness values
     are saved at shutdown, so they survive a restart.
+
+    A node with a result file also keeps a status file beside it (:func:`status_path`): what
+    :meth:`status` returns, with ``node``, ``wall_ns`` (the node's clock), ``slot``, ``since_s``
+    (seconds since the loop began) and ``done``,
+    written atomically (a temporary file, then ``os.replace``; by a thread of its own while
+    :meth:`run` runs) when the loop calls :meth:`tick_status` after each cycle and
+    ``STATUS_INTERVAL_NS`` has passed on :attr:`clock`.
+    Due times are whole multiples of the interval on the clock, so two nodes on one host's
+    monotonic clock write in the same ``slot`` within a cycle of each other (their states can be
+    compared: the ECU's estimate against the plant's truth). The check per cycle is one clock
+    read and one comparison; taking a status, some tens of microseconds. A status that cannot be written stops the status, never the node
+    (:attr:`status_error` says why).
     """
 
     guard: Any = None
 
     def __init__(self, bus_config: Any, bus: Any = None, filters: list[dict[str, Any]] | None = None,
-                 result: str | None = None, rt: RtConfig | None = None) -> None:
+                 result: str | None = None, rt: RtConfig | None = None, clock: Clock | None = None) -> None:
         super().__init__()
+        #: the clock the status is timed on (injected in tests)
+        self.clock: Clock = clock if clock is not None else MonotonicClock()
+        self.status_file: Path | None = status_path(result) if result else None
+        self.status_interval_ns = STATUS_INTERVAL_NS
+        self.status_error: str | None = None
+        self._status_due = 0
+        self._status_start: int | None = None
+        self._status_writer: _StatusWriter | None = None
         self.bus_config = bus_config
         self._bus = bus
         self._own_bus = bus is None
@@ -276,11 +377,57 @@ class BusNode(Node):
         if ready is not None:
             ready()
         self.rt_report["gc_frozen_objects"] = _gc_freeze()
+        self.write_status()
+        self._status_writer = _StatusWriter(self) if self.status_file is not None else None
         try:
             self._serve(self._bus, stop)
         finally:
             _gc_unfreeze()
             restore_scheduling(before)
+            if self._status_writer is not None:
+                self._status_writer.close()
+                self._status_writer = None
+            self.write_status(done=True)
+
+    # -- status ------------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """What the node is doing now, JSON-ready (small: it is written 4 times a second). Override."""
+        return {}
+
+    def tick_status(self) -> None:
+        """Call once per cycle: when the status is due, takes it (:meth:`status`) and hands it to
+        the writer thread while :meth:`run` runs (at once otherwise); else one clock read."""
+        if self.clock.now_ns() >= self._status_due:
+            self.write_status(background=self._status_writer is not None)
+
+    def write_status(self, done: bool = False, background: bool = False) -> None:
+        """Take the status now and write it (atomically; ``background``: by the writer thread);
+        set the next due time."""
+        if self.status_file is None:
+            return
+        now = self.clock.now_ns()
+        if self._status_start is None:
+            self._status_start = now
+        interval = self.status_interval_ns
+        slot = now // interval
+        self._status_due = (slot + 1) * interval
+        data = {"node": self.name, "wall_ns": now, "slot": slot, "since_s": (now - self._status_start) / 1e9,
+                "done": done, **self.status()}
+        if background and self._status_writer is not None:
+            self._status_writer.put(data)
+        else:
+            self._write_status_file(data)
+
+    def _write_status_file(self, data: dict[str, Any]) -> None:
+        path = self.status_file
+        if path is None:
+            return
+        try:
+            write_json_atomically(path, data)
+        except (OSError, TypeError, ValueError) as exc:
+            self.status_error = f"{path}: {exc}"
+            self.status_file = None  # the node goes on without a status
 
     def _serve(self, bus: Any, stop: StopFlag) -> None:
         raise NotImplementedError

@@ -25,7 +25,7 @@ pytestmark = pytest.mark.timeout(60)
 
 DURATION = 1.0
 #: report sections that depend on the machine or on the run's random channel name
-VOLATILE = ("timing", "transport", "log", "rt")
+VOLATILE = ("timing", "transport", "log", "rt", "png")  # png: hil run draws its folder's picture, Bench only if asked
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +51,7 @@ def test_bench_gives_the_numbers_of_hil_run_json(cli_and_bench):
             continue
         assert data[key] == printed[key], key  # lock-step: bit for bit
     assert set(data["timing"]) == set(printed["timing"])
+    assert printed["png"].endswith("response.png") and data["png"] is None
     # and the object is what this run wrote
     assert data == json.loads((report.out_dir / "report.json").read_text())
 

@@ -37,7 +37,7 @@ def nothing_runs(monkeypatch):
     (["--duration", "0"], "duration must be > 0 s"),
     (["--speed", "-3"], "speed must be > 0 m/s"),
     (["--force-limit", "0"], "force_limit must be > 0 N"),
-    (["--law", "groundhook", "--gain", "c_sky=1"], "unexpected keyword argument 'c_sky'"),
+    (["--law", "groundhook", "--gain", "c_sky=1"], "control law 'groundhook' has no gain 'c_sky'; its gains: c_grd"),
     (["--gain", "c_sky=inf"], "gain c_sky must be a finite number"),
     (["--ecu-nis-cycles", "0"], "nis_cycles must be >= 1"),
     (["--fault", "drop@-1"], "start must be >= 0"),

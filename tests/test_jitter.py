@@ -10,9 +10,10 @@ import pytest
 
 from hil_suspension.dbc import Axle, Codec, Contract, SensorFrame
 from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
-from hil_suspension.runtime.canbits import exact_bits, fd_exact_bits
+from hil_suspension.runtime.canbits import exact_bits, fd_exact_bits, fd_worst_case_bits
 from hil_suspension import cli
 from hil_suspension.canlog.jitter import DbcInfo, LogFrames, analyze, bus_load, counter_gaps, interval_stats, read_frames
+from hil_suspension.canlog.jitter_report import histogram_figure, report_lines
 
 # -- pure functions on exact timestamps ------------------------------------------------------------
 
@@ -88,7 +89,7 @@ def _exact(m: can.Message) -> tuple[int, int]:
 
 
 def _sensor_traffic(n: int = 40, drop: int | None = 17, foreign: bool = True,
-                    contract: str = "plain") -> list[can.Message]:
+                    contract: str = "plain", period: float = 1e-3) -> list[can.Message]:
     codec = _codec(contract)
     msgs = []
     for k in range(n):
@@ -96,7 +97,7 @@ def _sensor_traffic(n: int = 40, drop: int | None = 17, foreign: bool = True,
             continue
         for axle, dt in ((Axle.FRONT, 0.0), (Axle.REAR, 100e-6)):
             m = codec.encode(SensorFrame(axle, k & 0xF, 0.1 * k, -0.2 * k))
-            m.timestamp = 1000.0 + k * 1e-3 + dt
+            m.timestamp = 1000.0 + k * period + dt * period / 1e-3
             msgs.append(m)
     if foreign:
         for k in range(4):
@@ -226,7 +227,7 @@ def test_a_foreign_dbc_still_gives_cycle_times_and_counters(tmp_path):
     dbc.write_text(_OTHER_DBC)
     info = DbcInfo.load(dbc)
     assert info.cycle_s[(0x123, False)] == pytest.approx(0.02)
-    assert info.counters[(0x123, False)] == [("MY_CNT", 4)]
+    assert info.counters[(0x123, False)] == [("MY_CNT", 4, 2, "name ends in _CNT", None)]
 
 
 _OTHER_DBC = """VERSION ""
@@ -297,3 +298,215 @@ def test_a_classical_log_report_has_no_fd_keys(tmp_path, capsys):
     assert cli.main(["jitter", str(log), "--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["fd_frames"] == 0 and "data_bitrate" not in rep and "data_bits_worst" not in rep["bus_load"]
+
+
+# -- issue 15: strict DBC, named and multiplexed counters, invalid frames, stamps, plots, output --------
+
+
+def _dbc(tmp_path, text: str, name: str = "other.dbc"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def _log(tmp_path, lines: list[str], name: str = "x.log"):
+    path = tmp_path / name
+    path.write_text("".join(f"{line}\n" for line in lines))
+    return path
+
+
+def _write(path, msgs: list[can.Message]):
+    """``msgs`` through python-can's writer for the suffix of ``path``."""
+    with can.Logger(str(path)) as writer:
+        for m in msgs:
+            writer.on_message_received(m)
+    return path
+
+
+def _err(capsys) -> list[str]:
+    return capsys.readouterr().err.strip().splitlines()
+
+
+_HEADER = 'VERSION ""\n\nNS_ :\n\nBS_:\n\nBU_: A\n\n'
+
+
+def test_a_dbc_cantools_rejects_strictly_is_one_error_line_as_in_decode(tmp_path, capsys):
+    dbc = _dbc(tmp_path, _HEADER + 'BO_ 291 MY_MSG: 2 A\n SG_ MY_CNT : 0|4@1+ (1,0) [0|15] "" Vector__XXX\n'
+                         ' SG_ MY_VAL : 2|8@1+ (1,0) [0|255] "" Vector__XXX\n')
+    log = _log(tmp_path, ["(0.000000) can0 123#0100", "(0.010000) can0 123#0200"])
+    assert cli.main(["jitter", str(log), "--dbc", str(dbc)]) == 2
+    err = _err(capsys)
+    assert len(err) == 1 and err[0].startswith(f"error: malformed DBC {dbc}: ") and "overlapping" in err[0]
+    assert cli.main(["decode", str(log), "--dbc", str(dbc)]) == 2
+    assert _err(capsys) == err  # the same loader as hil decode
+
+
+_COUNTER_DBC = _HEADER + """BO_ 291 MY_MSG: 2 A
+ SG_ Counter : 0|3@1+ (1,0) [0|7] "" Vector__XXX
+ SG_ MY_VAL : 8|8@1+ (1,0) [0|255] "" Vector__XXX
+
+BO_ 292 OTHER: 1 A
+ SG_ Counter : 0|3@1+ (1,0) [0|7] "" Vector__XXX
+"""
+
+
+def test_a_counter_named_on_the_command_line(tmp_path, capsys):
+    dbc = _dbc(tmp_path, _COUNTER_DBC)
+    values = [0, 1, 2, 4, 5, 6, 7, 0, 1]  # one lost between 2 and 4, wraps 7 -> 0 (3 bits: modulo 8)
+    log = _log(tmp_path, [f"({k * 0.01:.6f}) can0 123#{v:02X}00" for k, v in enumerate(values)])
+    assert cli.main(["jitter", str(log), "--dbc", str(dbc), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["ids"]["0x123"]["counters"] == {}  # not *_CNT: unseen by default
+    for named in ("Counter", "MY_MSG.Counter"):
+        assert cli.main(["jitter", str(log), "--dbc", str(dbc), "--json", "--counter", named]) == 0
+        c = json.loads(capsys.readouterr().out)["ids"]["0x123"]["counters"]["Counter"]
+        assert (c["frames"], c["gaps"], c["lost"], c["modulo"], c["bits"]) == (9, 1, 1, 8, 3)
+        assert c["source"] == "named by --counter"
+    assert cli.main(["jitter", str(log), "--dbc", str(dbc), "--counter", "Counter"]) == 0
+    out = capsys.readouterr().out
+    assert "  counter Counter of 0x123 (named by --counter, 3 bit, modulo 8): 9 frames, 1 gaps, 1 frames lost" in out
+    assert "1 lost by the alive counters" in out.splitlines()[0]
+
+
+@pytest.mark.parametrize("named, message", [
+    ("Nope", "error: --counter Nope: no signal 'Nope' in {dbc}; choose from Counter, MY_VAL"),
+    ("NOPE.Counter", "error: --counter NOPE.Counter: no message 'NOPE' in {dbc}; choose from MY_MSG, OTHER"),
+    ("OTHER.MY_VAL", "error: --counter OTHER.MY_VAL: no signal 'MY_VAL' in message OTHER; choose from Counter"),
+])
+def test_an_unknown_counter_is_one_error_line_naming_the_choices(tmp_path, capsys, named, message):
+    dbc = _dbc(tmp_path, _COUNTER_DBC)
+    log = _log(tmp_path, ["(0.000000) can0 123#0000"])
+    assert cli.main(["jitter", str(log), "--dbc", str(dbc), "--counter", named]) == 2
+    assert _err(capsys) == [message.format(dbc=dbc)]
+
+
+_MUX_DBC = _HEADER + """BO_ 291 MUX_MSG: 8 A
+ SG_ MUX M : 0|8@1+ (1,0) [0|255] "" Vector__XXX
+ SG_ A_CNT m0 : 8|4@1+ (1,0) [0|15] "" Vector__XXX
+ SG_ B_VAL m1 : 8|8@1+ (1,0) [0|255] "" Vector__XXX
+ SG_ C_CNT m2 : 8|4@1+ (1,0) [0|15] "" Vector__XXX
+"""
+
+
+def test_a_multiplexed_counter_counts_where_its_multiplexer_selects_it(tmp_path, capsys):
+    dbc = _dbc(tmp_path, _MUX_DBC)
+    # pages 0 and 1 alternate; A_CNT (page 0) goes 1, 2, 4: one lost; C_CNT (page 2) never sent
+    frames = ["0001", "0105", "0002", "0106", "0004"]
+    log = _log(tmp_path, [f"({k * 0.01:.6f}) can0 123#{f}000000000000" for k, f in enumerate(frames)])
+    assert cli.main(["jitter", str(log), "--dbc", str(dbc), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    a = rep["ids"]["0x123"]["counters"]["A_CNT"]
+    assert (a["frames"], a["gaps"], a["lost"], a["not_selected"]) == (3, 1, 1, 2)
+    assert a["multiplexer"] == {"signal": "MUX", "values": [0]}
+    assert rep["ids"]["0x123"]["counters"]["C_CNT"]["frames"] == 0
+    assert "counter C_CNT of 0x123 not checked: MUX never selects it (needs 2)" in rep["notes"]
+    assert cli.main(["jitter", str(log), "--dbc", str(dbc)]) == 0
+    assert "counter A_CNT of 0x123 (name ends in _CNT, 4 bit, modulo 16, counted where MUX = 0): 3 frames" in \
+        capsys.readouterr().out
+
+
+def test_frames_that_cannot_be_can_frames_are_skipped_and_named(tmp_path, capsys):
+    msgs = [can.Message(timestamp=10.0 + k * 1e-3, arbitration_id=0x123, is_extended_id=False, data=bytes([k]))
+            for k in range(6)]
+    msgs.insert(3, can.Message(timestamp=10.0025, arbitration_id=0x4444444, is_extended_id=False, data=bytes(8),
+                               check=False))  # as in python-can's own BLF samples
+    path = _write(tmp_path / "odd.blf", msgs)
+    assert cli.main(["jitter", str(path), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["frames"] == 6 and rep["skipped_frames"] == 1 and rep["ids"]["0x123"]["count"] == 6
+    why = "CAN ID 0x4444444 does not fit in 11 bits and the frame is not marked extended"
+    stamp = list(can.LogReader(str(path)))[3].timestamp  # as the BLF stores it
+    assert rep["skipped"] == [{"frame": 4, "time_s": pytest.approx(stamp), "id": "0x4444444", "reason": why}]
+    assert cli.main(["jitter", str(path)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].endswith(", 1 invalid frame skipped")
+    assert lines[1] == f"  skipped 1 frame that cannot be CAN frames: frame 4 at {stamp:.6f} s, ID 0x4444444: {why}"
+    only = _write(tmp_path / "only.blf", msgs[3:4])
+    assert cli.main(["jitter", str(only)]) == 2
+    assert _err(capsys) == [f"error: log {only} holds no CAN data frames: it holds only 1 frame that cannot be "
+                            f"CAN frames: frame 1 at {list(can.LogReader(str(only)))[0].timestamp:.6f} s, "
+                            f"ID 0x4444444: {why}"]
+
+
+def test_a_can_fd_csv_log_without_fd_flags_is_analysed_as_can_fd(tmp_path, capsys):
+    msgs = [can.Message(timestamp=1 + k * 1e-3, arbitration_id=0x300, is_extended_id=False, data=bytes(12), is_fd=True)
+            for k in range(5)]
+    assert cli.main(["jitter", str(_write(tmp_path / "fd.csv", msgs)), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["frames"] == 5 and rep["fd_frames"] == 5 and rep["ids"]["0x300"]["p50_ms"] == pytest.approx(1.0)
+    assert rep["bus_load"]["bits_worst"] == 5 * fd_worst_case_bits(12, brs=False).total
+    assert rep["notes"] == ["5 frames carry more than 8 data bytes without a CAN FD flag (the log format keeps "
+                            "none): counted as CAN FD without bit-rate switch"]
+
+
+def test_stamps_faster_than_the_cycles_with_counters_in_order_are_not_real_time(capsys):
+    # a lock-step run faster than real time, stamped by the wall clock: 4 times the DBC rate, nothing lost
+    fast = analyze(LogFrames.from_messages(_sensor_traffic(n=200, drop=None, foreign=False, period=0.25e-3)),
+                   DbcInfo.load(CONTRACTS["plain"]), 500_000)
+    why = fast["stamps_not_real_time"]
+    assert why.startswith("the stamps are not real time: the frames would need ")
+    assert "0x100 SENS_FRONT comes every 0.250 ms (median) against its 1 ms cycle while its counter SENS_FRONT_CNT " \
+           "lost no frame (and 1 more ID)" in why
+    assert fast["ids"]["0x100"]["counters"]["SENS_FRONT_CNT"]["lost"] == 0 and fast["bus_load"]["exact_pct"] > 100
+    assert fast["notes"][0] == why and fast["summary"].endswith(", the stamps are not real time")
+    lines = report_lines(fast, "fast.log")
+    assert lines[1] == f"  {why}" and "\n" not in why
+    real = analyze(LogFrames.from_messages(_sensor_traffic(n=200, drop=None, foreign=False)),
+                   DbcInfo.load(CONTRACTS["plain"]), 500_000)
+    assert real["stamps_not_real_time"] is None and real["notes"] == []
+
+
+def test_a_bus_load_above_100_percent_alone_says_the_stamps_are_not_real_time():
+    # 8-byte frames (about 120 bits) every 100 us: 50 bits at 500 kbit/s fit in that time
+    msgs = [can.Message(timestamp=k * 100e-6, arbitration_id=0x123, data=bytes(8)) for k in range(50)]
+    rep = analyze(LogFrames.from_messages(msgs), DbcInfo.load(None), 500_000)
+    assert rep["stamps_not_real_time"] == (
+        f"the stamps are not real time: the frames would need {rep['bus_load']['exact_pct']:.1f} % of a 500000 bit/s "
+        "bus (exact stuffing); its periods, missing frames and bus load are not the bus's (a lock-step run "
+        "stamped by the wall clock, a replay too fast, or a faster bus?)")
+    for k, m in enumerate(msgs):  # the same frames on two buses: the sum of two loads says nothing
+        m.channel = f"can{k % 2}"
+    two = analyze(LogFrames.from_messages(msgs), DbcInfo.load(None), 500_000)
+    assert two["stamps_not_real_time"] is None
+    assert two["notes"] == ["the log holds 2 channels (can0, can1), analysed as one bus"]
+
+
+def test_late_frames_that_the_counters_show_were_not_lost(capsys):
+    slow = analyze(LogFrames.from_messages(_sensor_traffic(n=50, drop=None, foreign=False, period=2e-3)),
+                   DbcInfo.load(CONTRACTS["plain"]), 500_000)
+    assert slow["ids"]["0x100"]["missing"] == 49 and slow["stamps_not_real_time"] is None
+    assert slow["notes"] == ["frames missing by the cycle times while the counters lost none (0x100 49, 0x101 49): "
+                             "they came late, none was lost"]
+
+
+def test_histogram_tick_labels_are_plain_milliseconds(tmp_path):
+    # equal 100 ms intervals in epoch seconds: float rounding leaves them 1e-4 ms apart, which matplotlib's
+    # default formatter shows as -0.00010 ... with an offset of +1e2
+    log = _log(tmp_path, [f"({1700000000 + k * 0.1:.6f}) can0 123#00" for k in range(50)]
+               + [f"({1700000000 + k * 2e-3:.6f}) can0 300#{k % 16:02X}" for k in range(200)])
+    fig = histogram_figure(read_frames(log), DbcInfo.load(None))
+    fig.canvas.draw()
+    axes = [ax for ax in fig.axes if ax.get_visible()]
+    assert [ax.get_title() for ax in axes] == ["0x123 (not in DBC)", "0x300 ECU_STATUS"]
+    for ax in axes:
+        assert ax.xaxis.get_offset_text().get_text() == "" and ax.yaxis.get_offset_text().get_text() == ""
+        for label in [*ax.get_xticklabels(), *ax.get_yticklabels()]:
+            text = label.get_text().replace("\u2212", "-")
+            assert text and "e" not in text and "$" not in text, text
+            float(text)
+        assert ax.get_xlabel() == "interval, ms"
+    xs = [float(t.get_text()) for t in axes[0].get_xticklabels()]
+    assert min(xs) > 99 and max(xs) < 101  # around the 100 ms interval, in ms
+
+
+def test_the_text_report_starts_with_a_summary_and_has_units_on_every_column(tmp_path, capsys):
+    log = _log(tmp_path, CANDUMP_L.splitlines())
+    assert cli.main(["jitter", str(log)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0] == (f"hil jitter {log}: 5 frames of 3 IDs over 0.003 s, bus load 39.33 % with worst-case "
+                        "stuffing at 500000 bit/s, 1 frame missing by the DBC cycle times, 0 lost by the alive "
+                        "counters")
+    header, units = lines[2].split(), lines[3].split()
+    assert units == ["frames", "ms", "ms", "ms", "ms", "ms", "ms", "%", "frames", "frames", "%"]
+    assert header[-1] == "wc/ex" and "frames" in header
+    assert cli.main(["jitter", str(log), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["summary"] == lines[0].split(": ", 1)[1]

@@ -127,12 +127,19 @@ def decode_csv(capsys, *argv: str) -> list[dict[str, str]]:
 
 
 def check_rows(codec: Codec, rows: list[dict[str, str]], sent: list[can.Message]) -> None:
+    """Each row is its frame: values as the codec decodes them, a value-table signal by its name
+    (``hil decode`` shows the names by default, as ``cantools decode``)."""
     assert len(rows) == len(sent)
     for row, msg in zip(rows, sent):
         assert int(row["id"], 16) == msg.arbitration_id
-        assert row["message"] == codec.contract.database.get_message_by_frame_id(msg.arbitration_id).name
+        message = codec.contract.database.get_message_by_frame_id(msg.arbitration_id)
+        assert row["message"] == message.name
         for sig, value in expected_signals(codec, msg).items():
-            assert float(row[sig]) == value, (sig, row)
+            choices = message.get_signal_by_name(sig).choices
+            if choices and value in choices:
+                assert row[sig] == str(choices[value]), (sig, row)
+            else:
+                assert float(row[sig]) == value, (sig, row)
 
 
 # -- log -> decode round trips --------------------------------------------------------------

@@ -158,7 +158,8 @@ def test_without_bus_flags_notes_vcan0_and_runs_in_process(tmp_path, capsys):
     captured = capsys.readouterr()
     assert rc == 0
     err = captured.err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("note: ") and "vcan0" in err[0], captured.err
+    assert len(err) == 1 and err[0].startswith("note: ") and err[0].endswith("; running in-process"), captured.err
+    assert "SocketCAN" in err[0] and len(err[0]) <= 125, err[0]
     rep = json.loads(captured.out)
     assert rep == json.loads((tmp_path / "report.json").read_text())
     assert rep["transport"]["interface"] == "virtual" and rep["transport"]["in_process"] is True

@@ -456,7 +456,7 @@ def test_a_bad_value_is_one_error_line_and_nothing_is_simulated(tmp_path, capsys
         raise AssertionError("simulated although a value is bad")
 
     monkeypatch.setattr(paper, "run_offline", never)
-    monkeypatch.setattr(sweep, "close_loop", never)
+    monkeypatch.setattr(sweep, "simulate_batch", never)  # building a loop to size the batch is not simulating
     out = tmp_path / command
     rc = main([command, "--duration", "0.5", "--out", str(out), *argv] + (["--no-progress"] if command == "sweep" else []))
     cap = capsys.readouterr()

@@ -429,8 +429,7 @@ def test_socketcan_probe_messages_with_af_can(fake_socketcan_kernel):
     assert socketcan_available("vcan0") == (True, "socketcan channel 'vcan0' is up")
     ok, msg = socketcan_available("vcan7")
     assert not ok and msg == (
-        "socketcan channel 'vcan7' does not exist; create it with: "
-        "sudo ip link add dev vcan7 type vcan && sudo ip link set up vcan7"
+        "socketcan channel 'vcan7' does not exist; create it with: sudo hil vcan up vcan7"
     )
     ok, msg = socketcan_available("vcan1")
     assert not ok and "is down" in msg and "sudo ip link set up vcan1" in msg

@@ -101,7 +101,7 @@ def test_sweep_library_takes_typed_values_and_reports_progress():
     rep = sweep.sweep([0.0, 2000.0], ["paper"], ["iwm", "iwm"], model="half", duration=0.5, progress=Bar)
     assert rep["dt"] == contract_dt() and rep["values"] == [0.0, 2000.0] and rep["variants"] == ["iwm"]
     assert [(b.total, b.done, b.closed) for b in bars] == [(500, 500, True)]
-    assert len(sweep.summary(rep)) == 1
+    assert len(sweep.summary(rep)) == 2 and sweep.summary(rep)[0].startswith("hil sweep: groundhook c_grd over 2 values")
     for kwargs, match in [({"values": []}, "gain values"), ({"values": [1.0], "roads": []}, "roads"),
                           ({"values": [1.0], "variants": []}, "variants"), ({"values": ["x"]}, "must be a number"),
                           ({"values": [1.0], "model": "full"}, "unknown model")]:

@@ -53,8 +53,7 @@ def test_a_law_in_the_working_folder_is_found_without_pythonpath(tmp_path, monke
     assert "law folder_law:BlendedHook" in first
     assert main(["run", "--in-process", "--duration", "0.05", "--law", "no_such_law:X", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["error: the command line: cannot import control law module 'no_such_law': "
-                   "No module named 'no_such_law'"]
+    assert err == ["error: cannot import control law module 'no_such_law': No module named 'no_such_law'"]
 
 
 def test_the_law_reads_as_text_and_every_metric_has_its_unit():

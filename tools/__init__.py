@@ -14,6 +14,8 @@ import importlib
 import importlib.metadata
 import re
 import logging
+import os
+import select
 import sys
 
 from hil_suspension.dbc.errors import HilError
@@ -108,14 +110,53 @@ def main(argv: list[str] | None = None) -> int:
         format="%(asctime)s %(name)s %(levelname)s: %(message)s",
     )
     try:
-        return int(args.func(args) or 0)
+        status = int(args.func(args) or 0)
+        sys.stdout.flush()  # here, not at exit: a reader gone (| head) is then caught below
+        return status
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError as exc:
+        if not _stdout_closed():
+            return _error(args, exc)  # a pipe to something else: an error like any other
+        return _quiet_exit()
     except (HilError, OSError, ValueError) as exc:
-        if args.debug:
-            raise
-        print(f"error: {one_line(exc)}", file=sys.stderr)
-        return 2
+        return _error(args, exc)
+
+
+def _error(args: argparse.Namespace, exc: Exception) -> int:
+    if args.debug:
+        raise exc
+    print(f"error: {one_line(exc)}", file=sys.stderr)
+    return 2
+
+
+#: exit status when the reader of standard output went away: 128 + SIGPIPE, what a shell reports
+#: for cat, grep or sort killed by SIGPIPE in ``... | head -1`` (seen with ``set -o pipefail``)
+BROKEN_PIPE_STATUS = 128 + 13
+
+
+def _stdout_closed() -> bool:
+    """Whether standard output is a pipe whose reader has gone (poll reports POLLERR for it)."""
+    try:
+        poll = select.poll()
+        poll.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(events & select.POLLERR for _, events in poll.poll(0))
+    except (AttributeError, OSError, ValueError):  # no file descriptor (captured) or no poll
+        return False
+
+
+def _quiet_exit() -> int:
+    """End quietly as cat does when its reader is gone: no message, status 141.
+
+    Python's recipe (the signal module's docs, "Note on SIGPIPE"): what is still buffered for
+    stdout cannot be written, so stdout is pointed at /dev/null, else the flush at exit fails
+    again with "Exception ignored ... BrokenPipeError" on stderr. Dying of SIGPIPE as cat does
+    (SIG_DFL) is not used: hil run must finish writing its results even when its reader is gone.
+    """
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return BROKEN_PIPE_STATUS
 
 

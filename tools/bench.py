@@ -19,8 +19,10 @@ import json
 from pathlib import Path
 from typing import Any, Callable
 
+from hil_suspension.benchmarks import attack, busload, compute, latency, loop, secoc
 from hil_suspension.benchmarks.attack import KINDS as ATTACKS
 from hil_suspension.benchmarks.busload import bench_busload
+from hil_suspension.benchmarks.common import Limit, check_limits
 from hil_suspension.benchmarks.compute import bench_ecu, bench_offline, sensor_cycle_s
 from hil_suspension.benchmarks.latency import bench_latency
 from hil_suspension.benchmarks.loop import bench_loop
@@ -29,114 +31,134 @@ from hil_suspension.cli.vm import missing_on_stderr
 Result = tuple[dict[str, Any], list[str]]
 
 
+def _number(p: argparse.ArgumentParser, flag: str, limit: Limit, default: Any, help_text: str,
+            param: str | None = None, shown: str | None = None) -> None:
+    """A numeric flag whose range (``limit``, the library's) is in its help and checked before the
+    benchmark starts (:func:`_check_flags`); ``param`` is the library argument it sets."""
+    dest = flag.lstrip("-").replace("-", "_")
+    p.add_argument(flag, type=int if limit.whole else float, default=default,
+                   help=f"{help_text}: {limit.describe()} (default {shown or default})")
+    flags = dict(p.get_default("bench_flags") or {})
+    flags[param or dest] = (dest, flag, limit)
+    p.set_defaults(bench_flags=flags)
+
+
+def _check_flags(args: argparse.Namespace) -> dict[str, str]:
+    """Every numeric flag of the chosen benchmark in its range, or one error naming the flag; the
+    flag of each library argument (what the library's own checks call them)."""
+    flags = getattr(args, "bench_flags", None) or {}
+    values = {param: getattr(args, dest) for param, (dest, _, _) in flags.items()}
+    limits = {param: limit for param, (_, _, limit) in flags.items()}
+    names = {param: flag for param, (_, flag, _) in flags.items()}
+    for param, value in check_limits(limits, values, names).items():
+        setattr(args, flags[param][0], value)
+    return names
+
+
 def _offline_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--duration", type=float, default=600.0, help="simulated seconds (default 600)")
-    p.add_argument("--batch", type=int, default=256,
-                   help="scenarios in the batch run: gains x 2 variants x 2 roads (default 256)")
-    p.add_argument("--dt", type=float, default=None, help=f"step, s (default {sensor_cycle_s():g})")
-    p.add_argument("--repeats", type=int, default=3, help="best of this many runs where cheap (default 3)")
-    p.add_argument("--ivp-slice", type=float, default=20.0,
-                   help="longest solve_ivp run, s; longer runs are timed on this slice and scaled (default 20)")
+    lim = compute.OFFLINE_LIMITS
+    _number(p, "--duration", lim["duration"], 600.0, "simulated seconds", shown="600")
+    _number(p, "--batch", lim["batch"], 256, "scenarios in the batch run (gains x 2 variants x 2 roads)")
+    _number(p, "--dt", lim["dt"], None, "step, s", shown=f"{sensor_cycle_s():g}")
+    _number(p, "--repeats", lim["repeats"], 3, "best of this many runs where cheap")
+    _number(p, "--ivp-slice", lim["ivp_slice"], 20.0, "longest solve_ivp run, s; longer runs are timed on this "
+            "slice and scaled", shown="20")
 
 
-def _offline(args: argparse.Namespace) -> Result:
+def _offline(args: argparse.Namespace, names: dict[str, str]) -> Result:
     return bench_offline(duration=args.duration, batch=args.batch, dt=args.dt, repeats=args.repeats,
-                         ivp_slice=args.ivp_slice)
+                         ivp_slice=args.ivp_slice, names=names)
 
 
 def _ecu_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--cycles", type=int, default=20000, help="control cycles timed (default 20000)")
+    _number(p, "--cycles", compute.ECU_LIMITS["cycles"], 20000, "control cycles timed (the first 200 are warm-up)")
     p.add_argument("--law", default="skyhook", help="control law (default skyhook)")
 
 
-def _ecu(args: argparse.Namespace) -> Result:
-    return bench_ecu(cycles=args.cycles, law=args.law)
+def _ecu(args: argparse.Namespace, names: dict[str, str]) -> Result:
+    return bench_ecu(cycles=args.cycles, law=args.law, names=names)
 
 
 def _secoc_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", type=int, default=20000, help="frames protected and verified (default 20000)")
-    p.add_argument("--forgeries", type=int, default=1 << 16, help="random-MAC forgeries verified (default 65536)")
+    _number(p, "--frames", secoc.LIMITS["n"], 20000, "frames protected and verified", param="n")
+    _number(p, "--forgeries", secoc.LIMITS["forgeries"], 1 << 16, "random-MAC forgeries verified")
 
 
-def _secoc(args: argparse.Namespace) -> Result:
-    from hil_suspension.benchmarks.secoc import bench_secoc, format_secoc
-
-    for name in ("frames", "forgeries"):
-        if getattr(args, name) < 1:
-            raise ValueError(f"--{name} must be at least 1, got {getattr(args, name)}")
-    report = bench_secoc(n=args.frames, forgeries=args.forgeries)
-    return report, format_secoc(report)
+def _secoc(args: argparse.Namespace, names: dict[str, str]) -> Result:
+    report = secoc.bench_secoc(n=args.frames, forgeries=args.forgeries, names=names)
+    return report, secoc.format_secoc(report)
 
 
 def _attack_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--frames", type=int, default=100_000, help="forged frames of each kind (default 100000)")
-    p.add_argument("--duration", type=float, default=10.0, help="simulated seconds of each run (default 10)")
+    _number(p, "--frames", attack.LIMITS["frames"], 100_000, "forged frames of each kind")
+    _number(p, "--duration", attack.LIMITS["duration"], 10.0, "simulated seconds of each run", shown="10")
     p.add_argument("--kinds", default=",".join(ATTACKS), help=f"attacks, comma-separated (default all: {','.join(ATTACKS)})")
     p.add_argument("--out", type=Path, default=None, help="folder for the runs (default: a temporary one)")
 
 
-def _attack(args: argparse.Namespace) -> Result:
-    from hil_suspension.benchmarks.attack import bench_attack
-
-    if not args.duration > 0:
-        raise ValueError(f"--duration must be > 0 s, got {args.duration}")
-    return bench_attack(frames=args.frames, kinds=tuple(k for k in args.kinds.split(",") if k),
-                        duration=args.duration, out=args.out)
+def _attack(args: argparse.Namespace, names: dict[str, str]) -> Result:
+    return attack.bench_attack(frames=args.frames, kinds=tuple(k for k in args.kinds.split(",") if k),
+                               duration=args.duration, out=args.out, names=names)
 
 
 def _loop_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--period-us", type=int, default=1000, help="loop period, us (default 1000)")
-    p.add_argument("--loops", type=int, default=5000, help="wake-ups per chunk (default 5000)")
-    p.add_argument("--rounds", type=int, default=4, help="interleaved chunks of each (default 4)")
-    p.add_argument("--priority", type=int, default=80, help="SCHED_FIFO priority for both (0: none; default 80)")
-    p.add_argument("--cpu", type=int, default=None, help="CPU for both (default: the highest one available)")
+    lim = loop.LIMITS
+    _number(p, "--period-us", lim["period_us"], 1000, "loop period, us")
+    _number(p, "--loops", lim["loops"], 5000, "wake-ups per chunk")
+    _number(p, "--rounds", lim["rounds"], 4, "interleaved chunks of each")
+    _number(p, "--priority", lim["priority"], 80, "SCHED_FIFO priority for both, 0 for none")
+    _number(p, "--cpu", lim["cpu"], None, "CPU for both", shown="the highest one available")
     p.add_argument("--no-mlock", action="store_true", help="do not lock memory")
-    p.add_argument("--spin-us", type=int, default=0, help="our clock's spin window, us (default 0, like cyclictest)")
+    _number(p, "--spin-us", lim["spin_us"], 0, "our clock's spin window, us, below the period (0 is like cyclictest)")
 
 
-def _loop(args: argparse.Namespace) -> Result:
+def _loop(args: argparse.Namespace, names: dict[str, str]) -> Result:
     return bench_loop(period_us=args.period_us, loops=args.loops, rounds=args.rounds, priority=args.priority,
-                      cpu=args.cpu, mlock=not args.no_mlock, spin_us=args.spin_us)
+                      cpu=args.cpu, mlock=not args.no_mlock, spin_us=args.spin_us, names=names)
 
 
 def _latency_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--samples", type=int, default=2000, help="requests per round (default 2000)")
-    p.add_argument("--warmup", type=int, default=200, help="requests per round left out at the start (default 200)")
-    p.add_argument("--ecu-requests", type=int, default=14000,
-                   help="requests in the ECU round (default 14000: its Kalman gain reaches the steady DARE gain "
-                        "after ~10000 updates; the steady part is what is compared)")
-    p.add_argument("--period-us", type=int, default=1000, help="request grid, us (default 1000)")
+    lim = latency.LIMITS
+    _number(p, "--samples", lim["samples"], 2000, "requests per round")
+    _number(p, "--warmup", lim["warmup"], 200, "requests per round left out at the start")
+    _number(p, "--ecu-requests", lim["ecu_requests"], 14000,
+            "requests in the ECU round (its Kalman gain reaches the steady gain after some 10000 updates; "
+            "the steady part is what is compared)")
+    _number(p, "--period-us", lim["period_us"], 1000, "request grid, us")
     p.add_argument("-c", "--channel", default="vcan0", help="SocketCAN channel (default vcan0)")
     p.add_argument("--dbc", default=None, help="DBC file (default: the packaged one)")
-    p.add_argument("--vm", action="store_true", help="run the benchmark inside `hil vm` (no SocketCAN here)")
+    p.add_argument("--vm", action="store_true", help="run the benchmark inside 'hil vm' (no SocketCAN here)")
     p.add_argument("--json-out", default=None, help=argparse.SUPPRESS)  # used by --vm
 
 
-def _latency(args: argparse.Namespace) -> Result:
+def _latency(args: argparse.Namespace, names: dict[str, str]) -> Result:
     return bench_latency(samples=args.samples, warmup=args.warmup, ecu_requests=args.ecu_requests,
                          period_us=args.period_us, channel=args.channel, dbc=args.dbc, vm=args.vm,
-                         json_out=args.json_out)
+                         json_out=args.json_out, names=names)
 
 
 def _busload_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--vm", action="store_true", help="run inside 'hil vm' (for hosts without vcan) and read the report back")
     p.add_argument("--channel", default="vcan0", help="vcan interface (default vcan0)")
-    p.add_argument("--bitrate", type=int, default=500_000, help="bit rate given to canbusload, bit/s (default 500000)")
-    p.add_argument("--frames", type=int, default=4000, help="11-bit frames sent (half as many 29-bit ones; default 4000)")
-    p.add_argument("--gap-ms", type=float, default=1.0, help="cangen gap between 11-bit frames, ms (default 1)")
+    lim = busload.LIMITS
+    _number(p, "--bitrate", lim["bitrate"], 500_000, "bit rate given to canbusload, bit/s")
+    _number(p, "--frames", lim["frames"], 4000, "11-bit frames sent (and half as many 29-bit ones)")
+    _number(p, "--gap-ms", lim["gap_ms"], 1.0, "cangen gap between 11-bit frames, ms", shown="1")
     p.add_argument("--out", type=Path, default=Path("out/bench/busload"),
                    help="folder for candump.log, canbusload.txt and report.json (default out/bench/busload)")
 
 
-def _busload(args: argparse.Namespace) -> Result:
+def _busload(args: argparse.Namespace, names: dict[str, str]) -> Result:
     return bench_busload(channel=args.channel, bitrate=args.bitrate, frames=args.frames, gap_ms=args.gap_ms,
-                         out=args.out, vm=args.vm)
+                         out=args.out, vm=args.vm, names=names)
 
 
-#: benchmarks by name: (help, add_args, run)
-# one sub-subcommand per benchmark: name -> (help, add_args, run); add_args(parser) adds its
-# options, run(args) returns (report, lines), a JSON-ready dict and the text printed without --json
-BENCHES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None], Callable[[argparse.Namespace], Result]]] = {
+# Benchmarks by name: (help, add_args, run). Adding a benchmark is one function pair and one dict
+# entry: add_args(parser) adds its options (numeric ones with _number, so their range is checked
+# before it runs), run(args, names) returns (report, lines), a JSON-ready dict and the text printed
+# without --json, its first line a summary of what was measured.
+BENCHES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
+                         Callable[[argparse.Namespace, dict[str, str]], Result]]] = {
     "offline": ("offline closed loop vs solve_ivp and lsim, plus a vectorised batch", _offline_args, _offline),
     "ecu": ("per-cycle ECU compute (decode + estimate + law + encode)", _ecu_args, _ecu),
     "loop": ("periodic loop wake-up lateness vs cyclictest (same CPU, priority, run)", _loop_args, _loop),
@@ -163,8 +185,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    names = _check_flags(args)  # every number in its range before anything runs (or a VM starts)
     with missing_on_stderr():  # --vm: the prerequisites the VM lacks, one a line, as hil vm prints them
-        report, lines = args.bench_run(args)
+        report, lines = args.bench_run(args, names)
     if args.json:
         print(json.dumps({"bench": args.bench, **report}, indent=2, default=float))
     else:

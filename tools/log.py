@@ -1,31 +1,43 @@
-"""``hil log OUT``: record a bus to a candump ``.log``, an ``.asc`` or a ``.blf`` (by suffix).
+"""hil log OUT: record a bus to a candump .log, an .asc or a .blf (by suffix).
 
-The frames go through python-can's writers. The file is flushed to the kernel after every
-batch of frames read from the bus (a batch is whatever is queued, at most 256 frames), so
-a ``.log`` survives SIGKILL up to its last complete line. SIGINT or SIGTERM stop the
-recording: frames already queued are still written, then the file is closed. ``.asc`` is
-flushed the same way but lacks its closing line after a kill; ``.blf`` compresses frames
-in containers and loses the open one on a kill.
+It records until --duration seconds have passed, --count frames were recorded, or SIGINT
+(Ctrl-C) or SIGTERM; frames already received when it stops are still written, then the file
+is closed. The file is written batch by batch as frames arrive, so a .log that was killed
+keeps everything up to its last complete line (an .asc lacks its closing line, a .blf loses
+its last block of frames).
 
-Dropped frames are the ones the kernel counted while recording: on ``socketcan``, the
-socket's receive-queue drops (``SO_MEMINFO``, the counter ``SO_RXQ_OVFL`` reports; python-can
-reads neither) and the interface's ``rx_dropped`` (``/sys/class/net/<ch>/statistics``),
-before and after. Other interfaces report none.
+Dropped frames: on socketcan, the frames the kernel dropped while recording (the recorder's
+socket queue and the interface's rx_dropped) are counted and reported; other interfaces
+report none. A larger --receive-buffer drops fewer frames on a busy machine.
 
-``--decode`` shows the latest value of each message once per ``--view-interval`` seconds
-on stdout, from its own thread: the recording never waits for the display.
+--decode shows the latest decoded value of each message (or of the names given) every
+--view-interval seconds on stdout; the recording never waits for the display. Without it,
+a frame counter runs on stderr when stderr is a terminal.
+
+--sim-time stamps the frames with simulated time instead of the wall clock, for a lock-step
+run of the plant and the ECU (which runs faster or slower than real time): each plant step
+is one SENS_FRONT cycle of the DBC (--dbc) after the first frame, so the log shows the run's
+real rhythm to 'hil jitter', 'hil plot', 'hil replay' and canplayer. --duration stays wall-clock
+seconds of recording.
+
+The last line sums up: frames, seconds, frames per second, the file, the bus, why it stopped
+(duration, count, SIGINT, SIGTERM), what the stamps are and the frames dropped.
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 from hil_suspension.canlog.logio import WRITE_SUFFIXES, load_database, parse_ids
-from hil_suspension.canlog.record import (MAX_RECEIVE_BUFFER_BYTES, RECEIVE_BUFFER_BYTES, LiveView, buffer_note,
-                                          record, view_selection)
+from hil_suspension.canlog.record import (MAX_RECEIVE_BUFFER_BYTES, RECEIVE_BUFFER_BYTES, LiveView,
+                                          SimulatedStamps, buffer_note, record, view_selection)
+from hil_suspension.dbc import Contract
+from hil_suspension.dbc.errors import HilError
+from hil_suspension.dbc.values import ConfigError, one_line
 from hil_suspension.runtime import BusConfig, StopFlag, install_signal_handlers
 from hil_suspension.runtime.bus import add_bus_arguments
 
@@ -60,13 +72,37 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--count", type=_positive(int), default=None, metavar="N", help="stop after N frames")
     p.add_argument("--ids", default=None, metavar="ID,...", help="record only these IDs, e.g. 0x100,0x101")
     p.add_argument("--receive-buffer", type=_receive_buffer, default=RECEIVE_BUFFER_BYTES, metavar="BYTES",
-                   help=f"socket receive buffer to ask the kernel for (default {RECEIVE_BUFFER_BYTES}: "
+                   help=f"socket receive buffer to ask the kernel for, bytes (default {RECEIVE_BUFFER_BYTES}: "
                         "seconds of the contract's traffic); what overflows it is counted as dropped")
+    p.add_argument("--sim-time", action="store_true",
+                   help="stamp the frames with the simulated time of a lock-step run (its DBC: --dbc)")
     p.add_argument("--decode", nargs="?", const="", default=None, metavar="NAME,...",
                    help="live decoded view on stdout: all messages, or these message and signal names")
     p.add_argument("--view-interval", type=_positive(float), default=0.5, metavar="S",
                    help="seconds between two live views (default 0.5)")
     p.set_defaults(func=main)
+
+
+def _sim_stamps(dbc: str | None) -> SimulatedStamps:
+    try:
+        return SimulatedStamps.for_contract(Contract.load(dbc))
+    except HilError as exc:
+        raise ConfigError(f"--sim-time needs the lock-step contract (SENS_FRONT, ACT_CMD) in its DBC "
+                       f"{dbc or '(the packaged one)'}: {one_line(exc)}") from None
+
+
+@contextmanager
+def _counter(show: bool, total: int | None) -> Iterator[Callable[[int], None] | None]:
+    """A frame counter on stderr (a terminal only), updated with the frames written so far."""
+    if not show:
+        yield None
+        return
+    from tqdm import tqdm
+
+    with tqdm(total=total, unit="frame", unit_scale=True, file=sys.stderr, desc="hil log", disable=None) as bar:
+        def update(frames: int) -> None:
+            bar.update(frames - bar.n)
+        yield update
 
 
 def main(args: argparse.Namespace) -> int:
@@ -77,11 +113,18 @@ def main(args: argparse.Namespace) -> int:
         view = LiveView(database, view_selection(database, args.decode), args.view_interval, out=sys.stdout)
     ids = parse_ids(args.ids)
     config = BusConfig.from_args(args)
+    stamps = _sim_stamps(args.dbc) if args.sim_time else None
     # SIGINT/SIGTERM from here on stop the recording cleanly, also one that comes while it starts
-    with install_signal_handlers(StopFlag()) as stop:
+    with install_signal_handlers(StopFlag()) as stop, \
+            _counter(view is None and sys.stderr.isatty(), args.count) as progress:
         rec = record(config, args.out, stop=stop, duration_s=args.duration, count=args.count, ids=ids,
-                     receive_buffer=args.receive_buffer, view=view)
+                     receive_buffer=args.receive_buffer, view=view, stamps=stamps, progress=progress)
     stats = rec.stats
-    print(f"hil log: {stats.frames} frames in {stats.duration_s:.3f} s to {rec.path} from {config.describe()} "
-          f"({stats.reason}); {rec.drops.describe(config.channel)}{buffer_note(rec.receive_buffer, rec.receive_buffer_asked)}")
+    rate = f"{stats.frames / stats.duration_s:.0f}" if stats.duration_s > 0 else "0"
+    how = ("wall-clock stamps" if stamps is None else
+           f"simulated-time stamps ({stamps.step + 1 if stats.frames else 0} steps of {stamps.step_s * 1e3:g} ms)")
+    idle = f"; nothing was received: is anything sending on {config.describe()}?" if not stats.frames else ""
+    print(f"hil log: {stats.frames} frames in {stats.duration_s:.3f} s ({rate} frames/s) to {rec.path} "
+          f"from {config.describe()} ({stats.reason}); {how}; {rec.drops.describe(config.channel)}"
+          f"{buffer_note(rec.receive_buffer, rec.receive_buffer_asked)}{idle}")
     return 0

@@ -3,9 +3,23 @@
 from __future__ import annotations
 
 import argparse
+import functools
+import json
+import sys
 from pathlib import Path
+from typing import Any
 
 from hil_suspension.sim import paper
+
+
+def progress_bar(**kwargs: Any) -> Any:
+    """A tqdm bar on stderr (``leave=False``) when stderr is a terminal, else ``None``: tqdm's own
+    ``disable=None`` test, made before the bar is built, since even a disabled tqdm starts its monitor thread."""
+    if not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(file=sys.stderr, disable=None, leave=False, **kwargs)
 
 
 def add_run_arguments(p: argparse.ArgumentParser, duration: float, per: str = "") -> None:
@@ -31,14 +45,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--c-sky", type=float, default=2500.0, help="sky-hook gain, N s/m (default 2500)")
     p.add_argument("--inertia", type=float, default=None, help="half-car pitch inertia, kg m^2 (default ms*lf*lr)")
     p.add_argument("--window", type=float, default=10.0, help="seconds shown in the figures (default 10)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON (the files are written too)")
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
+    progress = functools.partial(progress_bar, unit="step", desc="paper")
     report = paper.reproduce(
         args.out, roads=tuple(args.roads or paper.DEFAULT_ROADS), duration=args.duration, dt=args.dt,
         seed=args.seed, speed=args.speed, c_grd_quarter=args.c_grd_quarter, c_grd_half=args.c_grd_half,
-        c_sky=args.c_sky, inertia=args.inertia, window=args.window)
+        c_sky=args.c_sky, inertia=args.inertia, window=args.window, progress=progress)
+    if args.json:
+        print(json.dumps(report, indent=2, default=float))
+        return 0
+    print(paper.headline(report))
+    print()
     print(paper.format_table(report))
-    print(f"\nwrote {args.out / 'paper.json'}, {args.out / 'paper.txt'} and {len(report['figures'])} figures")
+    print(f"\nwrote {args.out / 'paper.json'}, {args.out / 'paper.txt'} and {len(report['figures'])} figures "
+          f"(PNG) in {args.out}")
     return 0

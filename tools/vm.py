@@ -2,16 +2,20 @@
 
 For containers and CI runners whose kernel has no SocketCAN.  The VM is
 virtme-ng (vng) booting a distribution kernel under qemu, sharing this file
-system (the current project folder writable), with vcan0 (and any interface
-named by --vcan) up.  Returns the command's exit status.
+system (the current folder writable), with vcan0 (and any interface named by
+--vcan) up.  Returns the command's exit status.
+
+vng comes with the package's extra "vm": pip install 'hil-suspension[vm]', or
+from a source folder pip install -e '.[vm]'; the other prerequisites below are
+Debian packages.
 
 hil vm --check checks the prerequisites below and prints one line per missing
 one with its install line (exit status 2), or ok with what it found.
 hil vm --missing apt (or pip) prints just the Debian packages (or pip
-requirements) that are missing, one a line, nothing when all are present: that
-is what tests/run.sh installs.  --scope vcan narrows both to what the vcan suite
-needs on a kernel that has vcan itself (can-utils); the default, --scope vm,
-is everything the VM path needs.
+requirements) that are missing, one a line, nothing when all are present, for
+scripts: apt-get install $(hil vm --missing apt).  --scope vcan narrows both to
+what the project's vcan tests need on a kernel that has vcan itself
+(can-utils); the default, --scope vm, is everything hil vm needs.
 
 Under software emulation (the default, --kvm to try hardware virtualisation)
 the guest runs Python about 10x and numpy about 20x slower than the host, with
@@ -46,8 +50,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description=__doc__ + "\n" + vm.prerequisites_help(),
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--vcan", action="append", metavar="NAME", help="vcan interface to create (repeatable; default vcan0)")
-    p.add_argument("--cpus", type=int, default=2)
-    p.add_argument("--memory", default="2G")
+    p.add_argument("--cpus", type=int, default=2, help="virtual CPUs of the VM (default 2)")
+    p.add_argument("--memory", default="2G", help="memory of the VM, as qemu takes it: 2G, 512M (default 2G)")
     p.add_argument("--kvm", action="store_true", help="use hardware virtualisation (default: software emulation)")
     p.add_argument("--kernel", default=None, help="kernel image (default: newest /boot/vmlinuz-* with vcan)")
     what = p.add_mutually_exclusive_group()
@@ -57,7 +61,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     what.add_argument("--missing", choices=["apt", "pip"], default=None,
                       help="print the missing Debian packages (apt) or pip requirements (pip), one a line")
     p.add_argument("--scope", choices=list(vm.SCOPES), default=None,
-                   help="with --check or --missing: vcan (what the vcan suite needs on a kernel with vcan) "
+                   help="with --check or --missing: vcan (what the project's vcan tests need on a kernel with vcan) "
                         "or vm (everything hil vm needs; the default)")
     p.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND [ARGS...]")
     p.set_defaults(func=main)

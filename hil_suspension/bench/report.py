@@ -106,13 +106,15 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
     ecu = np.load(out / "ecu.npz")
     prep, erep = json.loads(str(plant["report"])), json.loads(str(ecu["report"]))
     dt = prep["dt"]
-    law = make_law(ecu_config.law, **ecu_config.gains)
-    road = make_road(pc.road, speed=pc.speed, seed=pc.seed)
-    off = run_offline(pc.vehicle(), law, road, prep["steps"] * dt, dt, Actuator(pc.force_limit, pc.actuator_tau))
-    can_m = prep["metrics"]
+    can_m = prep["metrics"]  # empty when no step ran: nothing to compare
+    off = None
+    if prep["steps"]:
+        law = make_law(ecu_config.law, **ecu_config.gains)
+        road = make_road(pc.road, speed=pc.speed, seed=pc.seed)
+        off = run_offline(pc.vehicle(), law, road, prep["steps"] * dt, dt, Actuator(pc.force_limit, pc.actuator_tau))
     compare = {}
     for key, value in can_m.items():
-        ref = off.metrics.get(key) if off.metrics else None
+        ref = off.metrics.get(key) if off is not None and off.metrics else None
         compare[key] = {"can": value, "offline": ref,
                         "relative_difference": (value / ref - 1) if ref else None}
     timing = {**prep["timing"], **erep["timing"]}
@@ -122,7 +124,7 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
                      "bias_mg": pc.bias_mg, "vehicle_params": dict(pc.params)},
         "transport": {"interface": bus.interface, "channel": bus.channel, "in_process": in_process,
                       "timings_representative": not in_process},
-        "offline_stable": off.stable,
+        "offline_stable": off.stable if off is not None else None,
         "metrics": compare,
         "estimator": {"error": estimator_error(plant, ecu, dt), "consistency": erep["estimator_consistency"],
                       "bias_estimate_mps2": dict(zip(("body_front", "body_rear", "wheel_front", "wheel_rear"),
@@ -162,13 +164,23 @@ def law_text(law: Mapping[str, Any]) -> str:
     return f"{name} ({', '.join(params)})" if params else str(name)
 
 
+def stopped_text(stopped: Mapping[str, Any]) -> str:
+    """``stopped by SIGTERM after 12.3 s of 30 s`` (simulated seconds)."""
+    return f"stopped by {stopped['reason']} after {stopped['after_s']:.1f} s of {stopped['of_s']:g} s"
+
+
 def format_report(rep: dict[str, Any]) -> str:
     s, t = rep["scenario"], rep["transport"]
     lines = [f"hil run: {s['vehicle']} half car, law {law_text(s['law'])}, {s['road']}, {s['duration_s']:g} s, "
              f"mode {s['mode']}",
              f"  bus {t['interface']}:{t['channel']}" + (" (in-process: results real, timings NOT representative)"
                                                          if t["in_process"] else " (separate processes)")]
-    lines.append(f"  {'metric':34s} {'unit':7s} {'over CAN':>12s} {'offline ideal':>14s} {'diff':>8s}")
+    if rep.get("stopped"):
+        lines.insert(1, f"  STOPPED EARLY: {stopped_text(rep['stopped'])}; the report covers what ran")
+    if not rep["metrics"]:
+        lines.append("  metrics: none (no steps run)")
+    else:
+        lines.append(f"  {'metric':34s} {'unit':7s} {'over CAN':>12s} {'offline ideal':>14s} {'diff':>8s}")
     for key, v in rep["metrics"].items():
         diff = f"{100 * v['relative_difference']:+.2f}%" if v["relative_difference"] is not None else "-"
         ref = f"{v['offline']:14.6g}" if v["offline"] is not None else f"{'unstable':>14s}"
@@ -226,8 +238,17 @@ def format_report(rep: dict[str, Any]) -> str:
                      + (f"LOST {', '.join(lost)}" if lost else
                         ("0 dropped by the kernel" if counted else "in-process bus, nothing can drop"))
                      + buffer_note(r.get("receive_buffer_bytes"), r.get("receive_buffer_asked_bytes") or 0) + ")")
+        if r.get("stamps"):
+            lines.append("  run.log stamps: " + ("simulated time (lock-step)" if r["stamps"] == "simulated"
+                                                 else "wall clock (time of reception)"))
     else:
         lines.append(f"  log: {rep['log']}")
+    if rep.get("png"):
+        lines.append(f"  response plot: {rep['png']}")
+    elif rep.get("png_error"):
+        lines.append(f"  response plot: not written ({rep['png_error']})")
+    if rep.get("node_output"):
+        lines.append(f"  the nodes printed something: {', '.join(rep['node_output'])}")
     return "\n".join(lines)
 
 
@@ -298,6 +319,17 @@ class RunReport:
     @property
     def in_process(self) -> bool:
         return bool(self._data["transport"]["in_process"])
+
+    @property
+    def stopped(self) -> dict[str, Any] | None:
+        """How the run was stopped early (``reason`` such as ``'SIGTERM'``, ``after_s`` and ``of_s``
+        simulated seconds), ``None`` when it ran to the end."""
+        return copy.deepcopy(self._data.get("stopped"))
+
+    @property
+    def png(self) -> Path | None:
+        """The response plot the run wrote (None: ``png=False``, or see the report's ``png_error``)."""
+        return Path(self._data["png"]) if self._data.get("png") else None
 
     @property
     def log_path(self) -> Path:

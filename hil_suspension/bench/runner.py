@@ -20,13 +20,16 @@ import json
 import sys
 import threading
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 
-from hil_suspension.canlog.record import BackgroundRecorder
+from hil_suspension.canlog.plot import plot_run
+from hil_suspension.canlog.record import BackgroundRecorder, SimulatedStamps
 from hil_suspension.dbc import Contract
 from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
 from hil_suspension.dbc.secoc import generate_key_file
 from hil_suspension.dbc.errors import HilError
+from hil_suspension.dbc.values import one_line
 from hil_suspension.ecu.config import EcuConfig
 from hil_suspension.ecu.node import EcuNode
 from hil_suspension.plant.config import PlantConfig
@@ -36,6 +39,7 @@ from hil_suspension.runtime.canbits import bus_load_report
 from hil_suspension.runtime.cli import write_node_file
 from hil_suspension.runtime.process import NodeProcess, NodeProcessError, Stall, preload
 
+from .live import Progress, StatusWatcher
 from .report import RunReport, build_report
 from .scenario import RunSettings, Scenario
 
@@ -50,32 +54,69 @@ class RunError(HilError, RuntimeError):
     """A node process failed or the run could not complete."""
 
 
-def choose_bus(run: RunSettings) -> tuple[BusConfig, bool]:
-    """The bus to run on, and whether it is the in-process fallback."""
+class RunStopped(RunError):
+    """The run was stopped (SIGTERM, SIGINT) before the plant's first step: nothing to report.
+
+    Attributes
+    ----------
+    reason
+        The stop flag's reason, e.g. ``'SIGTERM'``.
+    """
+
+    def __init__(self, message: str, reason: str) -> None:
+        super().__init__(message)
+        self.reason = reason
+
+
+def _virtual(cfg: BusConfig) -> BusConfig:
+    return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}", emulate_bitrate=cfg.emulate_bitrate)
+
+
+def choose_bus(run: RunSettings, notes: list[str] | None = None) -> tuple[BusConfig, bool]:
+    """The bus to run on, and whether it is the in-process fallback.
+
+    Falling back (no bus named, no usable vcan0) adds a one-line note to ``notes``, for the
+    caller to show once the whole run has been checked; with ``notes`` None it is printed
+    to stderr at once."""
     cfg = BusConfig.from_args(run)
     if run.in_process:
         if cfg.explicit and cfg.interface != "virtual":
             raise RunError("--in-process runs over the 'virtual' interface; drop -i/-c or use -i virtual")
-        return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}", emulate_bitrate=cfg.emulate_bitrate), True
+        return _virtual(cfg), True
     if cfg.interface == "socketcan":
         ok, why = socketcan_available(cfg.channel)
         if not ok:
             if cfg.explicit:
                 raise RunError(why)
-            print(f"note: {why}; running both nodes in this process over python-can's 'virtual' interface "
-                  f"(create vcan0 with: sudo hil vcan up, which also sets the CAN FD MTU 72)",
-                  file=sys.stderr)
-            return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}", emulate_bitrate=cfg.emulate_bitrate), True
+            note = f"note: {why}; running in-process"
+            if notes is None:
+                print(note, file=sys.stderr)
+            else:
+                notes.append(note)
+            return _virtual(cfg), True
     if cfg.interface == "virtual":
         return cfg, True  # a virtual bus only exists inside one process
     return cfg, False
 
 
-def run_in_process(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig) -> None:
-    """Both nodes in this process, the ECU in a thread, until the plant is done."""
-    stop_ecu = StopFlag()
+def _as_run_error(node: str, exc: BaseException) -> RunError:
+    """A node's failure as one line naming the node: ``ECU: control law ... returned 3 values``
+    (an error not of ours, a bug, also names its type)."""
+    text = one_line(exc) if isinstance(exc, (HilError, OSError)) else f"{type(exc).__name__}: {one_line(exc)}"
+    return RunError(f"{node}: {text}")
+
+
+def run_in_process(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig, stop: StopFlag | None = None,
+                   nodes: tuple[EcuNode, PlantNode] | None = None) -> None:
+    """Both nodes in this process, the ECU in a thread, until the plant is done or ``stop``.
+
+    ``nodes``: the two nodes already built (:func:`build_nodes`), else they are built here. A node
+    that fails stops the other and is raised as a :class:`RunError` naming it (the ECU failing
+    at a step ends the plant's wait for that step's answer at once)."""
+    ecu, plant = nodes if nodes is not None else build_nodes(pcfg, ecfg, bus)
+    stop = stop if stop is not None else StopFlag()
+    stop_ecu, stop_plant = StopFlag(), StopFlag()
     errors: list[BaseException] = []
-    ecu = EcuNode(ecfg, bus)  # bad law or DBC fails here, before anything is opened
     ready = threading.Event()
 
     def serve() -> None:
@@ -84,69 +125,137 @@ def run_in_process(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig) -> None:
                 ecu.run(stop_ecu, ready=ready.set)
         except BaseException as exc:  # re-raised on the caller below
             errors.append(exc)
+            stop_plant.set("the ECU failed")
             ready.set()
 
+    def relay() -> None:  # the caller's stop (a signal) stops the plant too
+        while not stop_plant.wait(0.05):
+            if stop:
+                stop_plant.set(stop.reason or "requested")
+
     thread = threading.Thread(target=serve, name="ecu", daemon=True)
+    watcher = threading.Thread(target=relay, name="stop-relay", daemon=True)
     try:
         thread.start()
         ready.wait(10.0)
         if errors:
-            raise errors[0]
-        with PlantNode(pcfg, bus) as plant:
-            plant.run(StopFlag())
+            raise _as_run_error("ECU", errors[0]) from errors[0]
+        watcher.start()
+        try:
+            with plant:
+                plant.run(stop_plant)
+        except Exception as exc:
+            if errors:  # the plant's error (its wait for an answer) follows from the ECU's
+                raise _as_run_error("ECU", errors[0]) from errors[0]
+            raise _as_run_error("plant", exc) from exc
     finally:
         stop_ecu.set()
+        stop_plant.set("done")
         thread.join(10.0)
+        if watcher.is_alive():
+            watcher.join(1.0)
     if errors:
-        raise errors[0]
+        raise _as_run_error("ECU", errors[0]) from errors[0]
+
+
+def build_nodes(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig) -> tuple[EcuNode, PlantNode]:
+    """The two nodes of an in-process run, built (a bad law, DBC or road fails here, as the
+    configuration error it is) but not started."""
+    return EcuNode(ecfg, bus), PlantNode(pcfg, bus)
+
+
+def node_failure(name: str, status: int | None, output: Path) -> RunError:
+    """A node process that exited with ``status``, as one line with the cause it printed last
+    (its ``error: ...`` line, or the last line of a traceback) from its ``output`` file."""
+    last = ""
+    try:
+        lines = [line.strip() for line in output.read_text(errors="replace").splitlines() if line.strip()]
+    except OSError:
+        lines = []
+    for line in reversed(lines):
+        for prefix in ("error: hil plant: ", "error: hil ecu: ", "hil plant: error: ", "hil ecu: error: "):
+            if line.startswith(prefix):  # the node's own one-line error (runtime.cli), or argparse's
+                last = line[len(prefix):]
+                break
+        if last:
+            break
+    else:
+        last = lines[-1] if lines else ""
+    if last:
+        return RunError(f"{name}: {last}")
+    return RunError(f"{name} process exited with status {status} (no output; see {output})")
 
 
 def run_processes(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig, out: Path,
-                  recorder: BackgroundRecorder) -> None:
+                  recorder: BackgroundRecorder, stop: StopFlag | None = None) -> None:
     """The ECU, then the plant, each its own OS process (forked from the preloaded server of
-    :mod:`runtime.process`), until the plant is done.
+    :mod:`runtime.process`), until the plant is done or ``stop`` (then both are stopped
+    cleanly: they write their results).
 
     No fixed time limit: a node is waited for as long as it makes progress (CPU time while it
-    starts, frames on the bus while it runs); ``STALL_S`` seconds of neither is an error.
+    starts, frames on the bus while it runs); ``STALL_S`` seconds of neither is an error. Each
+    node's output goes to ``plant.stderr`` / ``ecu.stderr`` in ``out``; a node that fails is one
+    line with the cause it printed (:func:`node_failure`).
     """
+    stop = stop if stop is not None else StopFlag()
     ready = out / "run.ready"
     ecu_file = write_node_file(out / "ecu.json", ecfg, bus)
     plant_file = write_node_file(out / "plant.json", pcfg, bus)
+    ecu_err, plant_err = out / "ecu.stderr", out / "plant.stderr"
     ecu = NodeProcess("hil_suspension.ecu.__main__", ["--config", str(ecu_file), "--ready-file", str(ready)],
-                      ready_file=ready)
-    plant = NodeProcess("hil_suspension.plant.__main__", ["--config", str(plant_file)])
+                      ready_file=ready, stderr=ecu_err)
+    plant = NodeProcess("hil_suspension.plant.__main__", ["--config", str(plant_file)], stderr=plant_err)
+    status: int | None = None
     try:
         ecu.start()
         try:
             ecu.wait_ready(stall_s=STALL_S)
         except NodeProcessError as exc:
+            if ecu.returncode not in (None, 0):
+                raise node_failure("ECU", ecu.returncode, ecu_err) from None
             raise RunError(str(exc).replace("ecu process", "ECU process")) from None
+        if stop:
+            return
         plant.start()
         frames, stall = recorder.frames, Stall(STALL_S)
         while plant.wait(0.1) is None:
+            if stop:
+                break
             moved = recorder.frames != frames or plant.used_cpu()
             frames = recorder.frames
             if stall.check(moved):
                 raise RunError(f"the run made no progress for {STALL_S:g} s (no frame on the bus, no CPU time "
                                f"used by the plant); stopped")
             if not ecu.alive():
-                raise RunError(f"ECU process exited with status {ecu.returncode} while the plant ran")
+                raise node_failure("ECU", ecu.returncode, ecu_err)
+        if stop:
+            plant.stop()
         if plant.returncode != 0:
-            raise RunError(f"plant process exited with status {plant.returncode}")
+            if not ecu.alive() and ecu.returncode not in (0, -15):
+                raise node_failure("ECU", ecu.returncode, ecu_err)  # the plant's timeout follows from it
+            raise node_failure("plant", plant.returncode, plant_err)
     finally:
         plant.stop()
         status = ecu.stop()
     if status not in (0, -15):
-        raise RunError(f"ECU process exited with status {status}")
+        raise node_failure("ECU", status, ecu_err)
 
 
 def contract_of(scenario: Scenario) -> Contract:
-    """The contract a scenario runs: its DBC, the packaged secured one, or the plain one (``--no-secoc``)."""
+    """The contract a scenario runs: its DBC, the packaged secured one, or the plain one (``--no-secoc``).
+
+    A signal with a scale of 0 is refused here, before a node starts (no value could be encoded
+    or decoded: the nodes would fail at their first frame)."""
     if scenario.run.no_secoc and scenario.plant.dbc is None:
         return Contract.load_plain()
     contract = Contract.load(scenario.plant.dbc)
     if scenario.run.no_secoc and contract.secured:
         raise RunError(f"--no-secoc runs a plain contract, but the DBC {scenario.plant.dbc} is secured (SecOC)")
+    for name in contract.message_names:
+        for sig in contract.message(name).signals:
+            if not sig.scale:
+                raise RunError(f"DBC {contract.source}: signal {sig.name} of {name} has a scale of 0, "
+                               f"so no value can be sent in it; give it its resolution (the factor in (factor,offset))")
     return contract
 
 
@@ -180,11 +289,26 @@ def secoc_section(contract: Contract, key: str | None, rep: dict) -> dict:
             "mac_bits": first.profile.mac_bits, "freshness_bits": first.profile.fv_bits, "refused": refused}
 
 
-def execute(scenario: Scenario) -> RunReport:
-    """Run ``scenario``; write the log, the nodes' results and ``report.json`` to its ``out``
-    folder, and return the report."""
+#: files of an earlier run in the same folder that this run replaces (a stale one would mislead)
+_REPLACED = ("plant.npz", "ecu.npz", "response.png", "plant.status.json", "ecu.status.json", "plant.stderr",
+             "ecu.stderr", "report.json")
+
+
+def execute(scenario: Scenario, *, stop: StopFlag | None = None, watch: Callable[[Progress], None] | None = None,
+            png: bool = False) -> RunReport:
+    """Run ``scenario``; write the log, the nodes' results, the response picture (``png``) and
+    ``report.json`` to its ``out`` folder, and return the report.
+
+    ``stop`` (set by the caller's signal handlers, :func:`runtime.install_signal_handlers`) ends
+    the run early and cleanly: the nodes write what they ran and the report says it was stopped
+    (:attr:`RunReport.stopped`). ``watch`` is called a few times a second from another thread with
+    the nodes' latest status (:class:`~hil_suspension.bench.live.Progress`), and once at the end.
+    A note for the user (the fallback to the in-process bus) goes to stderr only once the run's
+    contract, bus load and nodes have been checked."""
     run = scenario.run
-    bus, in_process = choose_bus(run)
+    stop = stop if stop is not None else StopFlag()
+    notes: list[str] = []
+    bus, in_process = choose_bus(run, notes)
     contract = contract_of(scenario)
     data_rate = contract.bitrates()[1]
     if data_rate:  # the CAN FD data phase's rate is the DBC's (BaudRateCANFD)
@@ -193,27 +317,61 @@ def execute(scenario: Scenario) -> RunReport:
                                data_bitrate=bus.emulate_data_bitrate)
     out = Path(run.out)
     out.mkdir(parents=True, exist_ok=True)
-    for f in ("plant.npz", "ecu.npz"):
+    for f in _REPLACED:
         (out / f).unlink(missing_ok=True)
     pcfg, ecfg = secure(scenario, out, contract)
     pcfg = dataclasses.replace(pcfg, result=str(out / "plant.npz"))
     ecfg = dataclasses.replace(ecfg, result=str(out / "ecu.npz"))
-    recorder = BackgroundRecorder(bus, out / "run.log", STALL_S)
+    nodes = build_nodes(pcfg, ecfg, bus) if in_process else None
+    for note in notes:
+        print(note, file=sys.stderr)
+    stamps = SimulatedStamps.for_contract(contract) if pcfg.mode == "lockstep" else None
+    recorder = BackgroundRecorder(bus, out / "run.log", STALL_S, stamps=stamps)
+    watcher = StatusWatcher(out, watch) if watch is not None else None
     try:
+        if watcher is not None:
+            watcher.start()
         if in_process:
-            run_in_process(pcfg, ecfg, bus)
+            run_in_process(pcfg, ecfg, bus, stop, nodes)
         else:
-            run_processes(pcfg, ecfg, bus, out, recorder)
+            run_processes(pcfg, ecfg, bus, out, recorder, stop)
     except BaseException:
+        if watcher is not None:
+            watcher.close(final=False)
         try:
             recorder.close()
         except HilError:
             pass  # the run's own error is the one to report; the log keeps what was recorded
         raise
+    if watcher is not None:
+        watcher.close()
     recorded = recorder.close()
+    if stop and not (out / "plant.npz").exists():
+        raise RunStopped(f"stopped by {stop.reason} before the plant's first step: nothing to report "
+                         f"(the log is {out / 'run.log'})", stop.reason or "requested")
     rep = build_report(pcfg, ecfg, out, bus, in_process)
     rep["recorder"] = recorded
     rep["bus_load"] = bus_load
     rep["secoc"] = secoc_section(contract, pcfg.secoc_key, rep)
+    if stop:
+        rep["stopped"] = {"reason": stop.reason, "after_s": rep["scenario"]["duration_s"], "of_s": pcfg.duration}
+    rep["node_output"] = [str(f) for f in (out / "plant.stderr", out / "ecu.stderr")
+                          if f.exists() and f.stat().st_size]
+    rep["png"] = None
     (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
+    if png:
+        picture(out, rep)
+        (out / "report.json").write_text(json.dumps(rep, indent=2) + "\n")
     return RunReport(rep, out)
+
+
+def picture(out: Path, rep: dict) -> None:
+    """The response plot (``plot_run``) into ``out/response.png``, named in ``rep["png"]``; a run
+    with no step, or a plot that fails, says why in ``rep["png_error"]`` (the report stands)."""
+    if not rep["plant"]["steps"]:
+        rep["png"], rep["png_error"] = None, "no steps run"
+        return
+    try:
+        rep["png"] = str(plot_run(out).path)
+    except (HilError, OSError, ValueError) as exc:
+        rep["png"], rep["png_error"] = None, one_line(exc)

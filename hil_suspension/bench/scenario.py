@@ -236,6 +236,9 @@ class Scenario:
     source: str = "<defaults>"
     name: str | None = None
     description: str | None = None
+    #: where each value was set, by flag destination, as an error names it: ``'--duration'``,
+    #: ``'s.toml: run.duration'``; a value without one is named by its key after :attr:`source`
+    origins: Mapping[str, str] = field(default_factory=dict, repr=False, compare=False)
     plant: PlantConfig = field(init=False, repr=False, compare=False)
     ecu: EcuConfig = field(init=False, repr=False, compare=False)
     run: RunSettings = field(init=False, repr=False, compare=False)
@@ -248,6 +251,7 @@ class Scenario:
             for target in _BY_DEST[dest].targets:
                 part, name = target.split(".")
                 changes[part][name] = value
+        self._check_each()
         if changes["rt"]:
             rt = dataclasses.replace(RtConfig(), **changes["rt"])
             changes["plant"]["rt"] = changes["ecu"]["rt"] = rt
@@ -255,7 +259,39 @@ class Scenario:
             for part in ("plant", "ecu", "run"):
                 object.__setattr__(self, part, dataclasses.replace(BASE[part], **changes[part]))
         except (HilError, ValueError, TypeError) as exc:
-            raise ScenarioError(f"{self.source}: {exc}") from None
+            # several values together (a law and its gains): the command line alone needs no name
+            where = "" if self.source == "the command line" else f"{self.source}: "
+            raise ScenarioError(f"{where}{exc}") from None
+        self._check_duration()
+
+    def origin(self, dest: str) -> str:
+        """Where the value of ``dest`` was set, as an error names it (``--duration``, ``s.toml: run.duration``)."""
+        return self.origins.get(dest) or f"{self.source}: {_BY_DEST[dest].key if dest in _BY_DEST else dest}"
+
+    def _check_each(self) -> None:
+        """Each value alone by its field's own check, so that an error names the flag or key that set it."""
+        for dest, value in self.values.items():
+            for target in _BY_DEST[dest].targets:
+                part, name = target.split(".")
+                check = getattr(_PARTS.get(part), "CHECKS", {}).get(name)
+                try:
+                    if check is not None:
+                        check(value, getattr(_PARTS[part], "LABELS", {}).get(name, name))
+                except (HilError, ValueError) as exc:
+                    raise ScenarioError(f"{self.origin(dest)}: {exc}") from None
+
+    def _check_duration(self) -> None:
+        """A run of at least one control cycle: the DBC's step (its metrics need one sample)."""
+        from hil_suspension.dbc.errors import DbcError
+        from hil_suspension.sim.offline import contract_dt
+
+        try:
+            step = contract_dt(self.plant.dbc)
+        except DbcError:
+            return  # the run says what is wrong with the DBC, naming it
+        if round(self.plant.duration / step) < 1:
+            raise ScenarioError(f"{self.origin('duration')}: duration must be at least one control cycle, "
+                                f"{step:g} s (the DBC's SENS_FRONT cycle time), got {self.plant.duration:g} s")
 
     # ------------------------------------------------------------------ reading
     @classmethod
@@ -284,27 +320,31 @@ class Scenario:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> Scenario:
         """Read the keys of a scenario (the parsed TOML, or the same as a dict)."""
-        values, meta = values_from_dict(data, source)
-        return cls(values, source, meta.get("name"), meta.get("description"))
+        values, meta, origins = _read_keys(data, source)
+        return cls(values, source, meta.get("name"), meta.get("description"), origins)
 
     # ------------------------------------------------------------------ combining
-    def updated(self, values: Mapping[str, Any], source: str) -> Scenario:
-        """This scenario with typed ``values`` on top (repeatable options add up); checked as a whole."""
+    def updated(self, values: Mapping[str, Any], source: str, origins: Mapping[str, str] | None = None) -> Scenario:
+        """This scenario with typed ``values`` on top (repeatable options add up); checked as a whole.
+
+        ``origins``: where each of ``values`` was set (see :attr:`origins`); default its key after ``source``."""
         merged = dict(self.values)
+        where = dict(self.origins)
         for dest, value in values.items():
             merged[dest] = _add(dest, merged.get(dest), value) if dest in _REPEATABLE else value
+            where[dest] = (origins or {}).get(dest) or f"{source}: {_BY_DEST[dest].key if dest in _BY_DEST else dest}"
         joined = source if self.source == "<defaults>" else f"{self.source} + {source}"
-        return Scenario(merged, joined, self.name, self.description)
+        return Scenario(merged, joined, self.name, self.description, where)
 
     def merged(self, over: Scenario) -> Scenario:
         """This scenario with ``over``'s values on top (repeatable options add up)."""
-        out = self.updated(over.values, over.source)
+        out = self.updated(over.values, over.source, over.origins)
         return dataclasses.replace(out, name=over.name or self.name, description=over.description or self.description)
 
     def with_keys(self, source: str = "keyword arguments", **data: Any) -> Scenario:
         """This scenario with the keys of a scenario file on top (``duration=2.0``, ``law={...}``)."""
-        values, _ = values_from_dict(data, source)
-        return self.updated(values, source)
+        values, _, origins = _read_keys(data, source)
+        return self.updated(values, source, origins)
 
     def with_values(self, source: str = "<python>", **values: Any) -> Scenario:
         """This scenario with values set by flag destination (``out=...``, ``in_process=True``)."""
@@ -331,13 +371,21 @@ class Scenario:
 
 def values_from_dict(data: Mapping[str, Any], source: str) -> tuple[dict[str, Any], dict[str, str]]:
     """The typed values (by flag destination) and the name/description a scenario's keys set."""
+    values, meta, _ = _read_keys(data, source)
+    return values, meta
+
+
+def _read_keys(data: Mapping[str, Any], source: str) -> tuple[dict[str, Any], dict[str, str], dict[str, str]]:
+    """:func:`values_from_dict` and where each value was set (``'s.toml: run.duration'``)."""
     values: dict[str, Any] = {}
     where_set: dict[str, str] = {}
+    origins: dict[str, str] = {}
     unknown: list[str] = []
     meta: dict[str, str] = {}
 
     def put(key: Key, value: Any, where: str) -> None:
         typed = _convert(key, value, f"{source}: {where}")
+        origins[key.dest] = f"{source}: {where}"
         if key.dest in _REPEATABLE:
             values[key.dest] = _add(key.dest, values.get(key.dest), typed)
             return
@@ -368,7 +416,7 @@ def values_from_dict(data: Mapping[str, Any], source: str) -> tuple[dict[str, An
             unknown.append(top)
     if unknown:
         raise ScenarioError(f"{source}: unknown keys {unknown}; " + _known_hint(unknown))
-    return values, meta
+    return values, meta, origins
 
 
 def _add(dest: str, base: Any, over: Any) -> Any:
@@ -434,7 +482,9 @@ def given_values(args: argparse.Namespace) -> dict[str, Any]:
 def command_line(scenario: str | None, args: argparse.Namespace) -> Scenario:
     """The scenario of a ``hil run`` command line: the file (or the defaults), then the flags."""
     base = Scenario.load(scenario) if scenario else Scenario()
-    return base.updated(given_values(args), "the command line")
+    given = given_values(args)
+    flags = run_flags()
+    return base.updated(given, "the command line", {dest: flags[dest] for dest in given})
 
 
 def field_targets() -> set[str]:

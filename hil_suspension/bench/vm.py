@@ -425,6 +425,9 @@ def guest_script(command: list[str], interfaces: list[str], cwd: Path) -> str:
 
 def run_in_vm(command: list[str], interfaces: list[str], cpus: int = 2, memory: str = "2G",
               kvm: bool = False, kernel: str | None = None, workdir: Path | None = None) -> int:
+    """``command`` in a VM with ``interfaces`` up; its exit status. Checks the VM's size first,
+    then the prerequisites (:func:`check_prerequisites`), before anything starts."""
+    check_vm_size(cpus, memory)
     vng, image = check_prerequisites(kernel)
     cwd = Path.cwd()
     rw = (workdir or cwd).resolve()
@@ -443,6 +446,18 @@ def run_in_vm(command: list[str], interfaces: list[str], cpus: int = 2, memory: 
         return subprocess.run(argv, env=env).returncode
     finally:
         script.unlink(missing_ok=True)
+
+
+_MEMORY = re.compile(r"[1-9][0-9]*[KMGT]?")
+
+
+def check_vm_size(cpus: Any, memory: Any) -> None:
+    """A VM qemu can start: ``cpus`` a whole number >= 1, ``memory`` as qemu's -m takes it
+    (``2G``, ``512M``, a number of MiB); else one :class:`VmError` naming the flag."""
+    if isinstance(cpus, bool) or not isinstance(cpus, int) or cpus < 1:
+        raise VmError(f"--cpus must be a whole number >= 1, got {cpus!r}")
+    if not isinstance(memory, str) or not _MEMORY.fullmatch(memory):
+        raise VmError(f"--memory must be a size such as 2G or 512M (K, M, G, T; a plain number is MiB), got {memory!r}")
 
 
 def hil_executable() -> Path:

@@ -40,7 +40,11 @@ from hil_suspension.bench.scenario import Scenario
 from hil_suspension.dbc import Contract
 from hil_suspension.dbc.secoc import SecOcSender
 
+from hil_suspension.benchmarks.common import Limit, check_limits
+
 KINDS = ("forged", "random-mac", "replay", "replay-restart", "remote", "classical")
+#: ranges of :func:`bench_attack`'s arguments (a run of at least 10 steps of 1 ms)
+LIMITS = {"frames": Limit(1, 10_000_000, "frames"), "duration": Limit(0.01, 3600.0, "s", whole=False)}
 
 
 class Attacker(threading.Thread):
@@ -153,13 +157,16 @@ def _refused(rep: dict[str, Any]) -> dict[str, int]:
 
 
 def bench_attack(frames: int = 100_000, kinds: tuple[str, ...] = KINDS, duration: float = 10.0,
-                 out: Path | None = None) -> tuple[dict[str, Any], list[str]]:
-    """Each kind of attack, ``frames`` forged frames against a lock-step run of ``duration`` s."""
+                 out: Path | None = None, names: dict[str, str] | None = None) -> tuple[dict[str, Any], list[str]]:
+    """Each kind of attack, ``frames`` forged frames against a lock-step run of ``duration`` s; the
+    numbers checked against :data:`LIMITS` first (an error names them as ``names`` says)."""
+    given = check_limits(LIMITS, {"frames": frames, "duration": duration}, names)
+    frames, duration = given["frames"], given["duration"]
+    if not kinds:
+        raise ValueError(f"no attack given; choose from {list(KINDS)}")
     for kind in kinds:
         if kind not in KINDS:
             raise ValueError(f"unknown attack {kind!r}; choose from {list(KINDS)}")
-    if frames < 1:
-        raise ValueError(f"frames must be at least 1, got {frames}")
     base = Path(out) if out is not None else Path(tempfile.mkdtemp(prefix="hil-attack-"))
     key_dir = base / "pair"
     key_dir.mkdir(parents=True, exist_ok=True)

@@ -43,10 +43,16 @@ from hil_suspension.runtime.canbits import exact_bits, worst_case_bits
 from hil_suspension.runtime.process import Stall
 
 from hil_suspension.bench.vm import run_hil_in_vm_json
-from hil_suspension.benchmarks.common import verdict
+from hil_suspension.benchmarks.common import Limit, check_limits, verdict
 
 #: agreement target, percentage points
 TOLERANCE_PP = 1.0
+#: ranges of :func:`bench_busload`'s arguments (canbusload needs whole seconds of traffic: 100 frames at least)
+LIMITS = {
+    "bitrate": Limit(10_000, 1_000_000, "bit/s"),
+    "frames": Limit(100, 1_000_000, "frames"),
+    "gap_ms": Limit(0.01, 1000.0, "ms", whole=False),
+}
 
 _LINE = re.compile(r"^\s*(?P<dev>\S+)@(?P<rate>\S+)\s+(?P<frames>\d+)\s+(?P<bits>\d+)\s+(?P<payload>\d+)"
                    r"(?:\s+\d+)?\s+(?P<pct>\d+)%")
@@ -101,7 +107,7 @@ def compare(rows: list[dict[str, int]], t: np.ndarray, bits: np.ndarray, bitrate
 
 def _lines(rep: dict[str, Any]) -> list[str]:
     c = rep["comparison"]
-    lines = [f"bus load on {rep['channel']} @ {rep['bitrate']} bit/s: {rep['frames']} frames "
+    lines = [f"hil bench busload: bus load on {rep['channel']} @ {rep['bitrate']} bit/s: {rep['frames']} frames "
              f"({rep['traffic']}), measured {rep['where']}"]
     for p in c["intervals"]:
         lines.append(f"  interval {p['interval']:2d}: {p['frames']:5d} frames  canbusload -e {p['canbusload_pct']:6.2f} % "
@@ -157,11 +163,15 @@ def _wait_bound(channel: str, receivers: int, procs: list[subprocess.Popen], sta
 
 
 def bench_busload(channel: str = "vcan0", bitrate: int = 500_000, frames: int = 4000, gap_ms: float = 1.0,
-                  out: str | Path = Path("out/bench/busload"), vm: bool = False) -> tuple[dict[str, Any], list[str]]:
+                  out: str | Path = Path("out/bench/busload"), vm: bool = False,
+                  names: dict[str, str] | None = None) -> tuple[dict[str, Any], list[str]]:
     """``frames`` 11-bit frames every ``gap_ms`` (and half as many 29-bit ones every ``2 * gap_ms``)
     on vcan ``channel``, measured by canbusload at ``bitrate`` and by us from candump's log;
     logs and ``report.json`` in ``out``. ``vm``: run it inside ``hil vm`` and read the report back.
-    Returns the report and its lines."""
+    Returns the report and its lines. The numbers are checked against :data:`LIMITS` first
+    (an error names them as ``names`` says)."""
+    given = check_limits(LIMITS, dict(bitrate=bitrate, frames=frames, gap_ms=gap_ms), names)
+    bitrate, frames, gap_ms = given["bitrate"], given["frames"], given["gap_ms"]
     out = Path(out)
     if vm:
         return _in_vm(channel, bitrate, frames, gap_ms, out)
@@ -174,8 +184,6 @@ def bench_busload(channel: str = "vcan0", bitrate: int = 500_000, frames: int = 
 
 
 def _measure(channel: str, bitrate: int, frames: int, gap_ms: float, out: Path) -> tuple[dict[str, Any], list[str]]:
-    if bitrate <= 0 or frames < 100 or not gap_ms > 0:
-        raise ValueError(f"need --bitrate > 0, --frames >= 100, --gap-ms > 0; got {bitrate}, {frames}, {gap_ms}")
     ok, why = socketcan_available(channel)
     if not ok:
         raise BusloadBenchError(f"this benchmark needs vcan: {why.split('; ')[0]}; run 'hil bench busload --vm'")

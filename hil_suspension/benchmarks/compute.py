@@ -33,7 +33,7 @@ from hil_suspension.dbc import Axle, Codec, Contract, SensorFrame
 from hil_suspension.sim.batch import metric_outputs, output_matrices, simulate_batch
 from hil_suspension.sim.offline import close_loop, road_delays, road_velocity, simulate
 
-from hil_suspension.benchmarks.common import percentiles_us, verdict
+from hil_suspension.benchmarks.common import BenchArgumentError, Limit, check_limits, percentiles_us, verdict
 
 #: targets of ``hil bench offline``
 TARGET_RTF = 2000.0
@@ -42,6 +42,20 @@ TARGET_BATCH_RTF = 100_000.0
 AGREE_TOL = 0.01  # relative difference of body accel RMS counted as agreement
 
 CHECK_OUTPUTS = ("body_accel", "tire_deflection_front", "tire_deflection_rear")
+
+#: ranges of :func:`bench_offline`'s arguments
+OFFLINE_LIMITS = {
+    "duration": Limit(0.0, 3600.0, "s", whole=False, above=True),
+    "batch": Limit(1, 4096, "scenarios"),
+    "dt": Limit(1e-4, 0.1, "s", whole=False),
+    "repeats": Limit(1, 100, "runs"),
+    "ivp_slice": Limit(0.0, 3600.0, "s", whole=False, above=True),
+}
+#: most steps of one offline run: its outputs (some 20 series of 8 bytes a step) are kept in memory
+MAX_OFFLINE_STEPS = 4_000_000
+#: ranges of :func:`bench_ecu`'s arguments: the first 200 cycles are warm-up; 200 000 cycles of
+#: prepared frames (plain and signed, some 2 kB a cycle) are about 0.4 GB
+ECU_LIMITS = {"cycles": Limit(1000, 200_000, "cycles")}
 
 
 def _best_of(fn: Callable[[], Any], repeats: int, budget: float) -> tuple[float, Any]:
@@ -78,26 +92,34 @@ def sensor_cycle_s(dbc: str | Path | None = None) -> float:
 
 
 def bench_offline(duration: float = 600.0, batch: int = 256, dt: float | None = None, repeats: int = 3,
-                  ivp_slice: float = 20.0) -> tuple[dict[str, Any], list[str]]:
+                  ivp_slice: float = 20.0, names: dict[str, str] | None = None) -> tuple[dict[str, Any], list[str]]:
     """``duration`` simulated seconds at step ``dt`` (default :func:`sensor_cycle_s`), the best of
     ``repeats`` where cheap, solve_ivp timed on at most ``ivp_slice`` s; a batch of ``batch``
-    scenarios. Returns the report and its lines."""
+    scenarios. Returns the report and its lines.
+
+    Each argument is checked against :data:`OFFLINE_LIMITS` first (a
+    :class:`~hil_suspension.benchmarks.common.BenchArgumentError` naming it, as ``names`` calls it)."""
     from scipy.integrate import solve_ivp
     from scipy.signal import lsim
 
-    duration, dt = float(duration), float(sensor_cycle_s() if dt is None else dt)
-    if not duration > 0 or not dt > 0:
-        raise ValueError(f"--duration and --dt must be > 0, got {duration!r} and {dt!r}")
-    if batch < 1:
-        raise ValueError(f"--batch must be >= 1, got {batch}")
+    given = check_limits(OFFLINE_LIMITS, dict(duration=duration, batch=batch, dt=dt, repeats=repeats,
+                                              ivp_slice=ivp_slice), names)
+    duration, batch, repeats, ivp_slice = given["duration"], given["batch"], given["repeats"], given["ivp_slice"]
+    dt = float(sensor_cycle_s() if given["dt"] is None else given["dt"])
     n = int(round(duration / dt))
+    if n > MAX_OFFLINE_STEPS or n < 2:
+        name = (names or {}).get
+        raise BenchArgumentError(f"{name('duration', 'duration')} {duration:g} s at {name('dt', 'dt')} {dt:g} s "
+                                 f"is {n} steps; allowed: 2 to {MAX_OFFLINE_STEPS} (each step's outputs are "
+                                 f"kept in memory)")
     fs = 1.0 / dt
     params = HALF_CARS["iwm"]
     law = make_law("groundhook", c_grd=5000.0)
     road = make_road("paper", speed=20.0, seed=0)
     zr = road.profiles(dt, n, road_delays(params, road.speed))
     model = build_model(params)
-    lines = [f"half car, IWM, groundhook c_grd=5000, {road.label}, {duration:g} s at dt = {dt * 1e3:g} ms"]
+    lines = [f"hil bench offline: half car, IWM, groundhook c_grd = 5000 N s/m, {road.label}, {duration:g} s "
+             f"at dt = {dt * 1e3:g} ms; batch of {batch} scenarios"]
     rep: dict[str, Any] = {"duration": duration, "dt": dt, "scenario": "half/iwm/groundhook c_grd=5000/paper"}
 
     # --- ours: close_loop + simulate + metrics
@@ -133,7 +155,7 @@ def bench_offline(duration: float = 600.0, batch: int = 256, dt: float | None = 
     # the right-hand side sees the piecewise-linear road zr(t) (continuous) rather than its
     # velocity, which jumps every step and would be smeared by RK45 steps that straddle a jump:
     #   xa' = Ac xa + (Ac Br) zr(t) + (Bc Kr) w(t),   x = xa + Br zr   (Br: plant road input)
-    n_ivp = min(n, int(round(float(ivp_slice) / dt)))
+    n_ivp = max(2, min(n, int(round(float(ivp_slice) / dt))))  # at least two samples to integrate between
     Wt, Zt = W[:, :n_ivp], zr[:, :n_ivp + 1]
     Br = plant.Br
     AcBr, BcKr = Ac @ Br, plant.Bc @ loop.Kr
@@ -241,13 +263,15 @@ def _ecu_times(codec: Codec, law: str, frames: list, guard: Any = None, signer: 
     return times, ecu
 
 
-def bench_ecu(cycles: int = 20000, law: str = "skyhook") -> tuple[dict[str, Any], list[str]]:
+def bench_ecu(cycles: int = 20000, law: str = "skyhook",
+              names: dict[str, str] | None = None) -> tuple[dict[str, Any], list[str]]:
     """Per-cycle ECU compute over ``cycles`` cycles of ``law``: decode two sensor frames + Kalman +
     law + encode the command; then the same cycles with SecOC (verify both sensor frames first,
     sign the command) in the same run.
 
     The frames are made beforehand by the plant core (IWM half car, paper road),
     so only the ECU's work is timed, one cycle at a time with time.perf_counter_ns.
+    ``cycles`` is checked against :data:`ECU_LIMITS` first (named as ``names`` says).
     """
     import tempfile
 
@@ -255,7 +279,8 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook") -> tuple[dict[str, Any]
     from hil_suspension.dbc.secoc import generate_key_file
     from hil_suspension.plant.core import PlantCore
 
-    n = cycles
+    n = check_limits(ECU_LIMITS, {"cycles": cycles}, names)["cycles"]
+    make_law(law)  # an unknown law fails before the frames are made
     codec = Codec()
     dt = codec.contract.cycle_time_s("SENS_FRONT")
     p = HALF_CARS["iwm"]
@@ -301,7 +326,7 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook") -> tuple[dict[str, Any]
         return (f"  {name:28s} {st['cycles']:6d} cycles  p50 {st['p50_us']:7.1f} us  p99 {st['p99_us']:7.1f} us  "
                 f"p99.9 {st['p99_9_us']:7.1f} us  max {st['max_us']:7.1f} us")
 
-    lines = [f"ECU cycle (decode 2 frames + Kalman update/predict + law + encode), law {law}, "
+    lines = [f"hil bench ecu: ECU cycle (decode 2 frames + Kalman update/predict + law + encode), law {law}, "
              f"Kalman gain steady from cycle {steady_at}:",
              line("all (after 200 warm-up)", overall), line("converging gain (full KF)", converging),
              line("steady gain (filterpy ss)", steady),

@@ -38,9 +38,16 @@ from hil_suspension.runtime.errors import RuntimeConfigError
 from hil_suspension.runtime.process import NodeProcess, NodeProcessError, preload
 
 from hil_suspension.bench.vm import run_hil_in_vm_json
-from hil_suspension.benchmarks.common import percentiles_us, verdict, where
+from hil_suspension.benchmarks.common import Limit, check_limits, percentiles_us, verdict, where
 
 TARGET_RATIO = 1.5
+#: ranges of :func:`bench_latency`'s arguments (at most some 20 minutes of requests a round)
+LIMITS = {
+    "samples": Limit(1, 100_000, "requests"),
+    "warmup": Limit(0, 100_000, "requests"),
+    "ecu_requests": Limit(1, 1_000_000, "requests"),
+    "period_us": Limit(100, 1_000_000, "us"),
+}
 
 preload("hil_suspension.benchmarks.latency", "hil_suspension.ecu.__main__")
 
@@ -153,13 +160,18 @@ def _responder(kind: str, channel: str, contract: Contract, dbc: str | Path | No
 
 def bench_latency(samples: int = 2000, warmup: int = 200, ecu_requests: int = 14000, period_us: int = 1000,
                   channel: str = "vcan0", dbc: str | Path | None = None, vm: bool = False,
-                  json_out: str | Path | None = None) -> tuple[dict[str, Any], list[str]]:
+                  json_out: str | Path | None = None,
+                  names: dict[str, str] | None = None) -> tuple[dict[str, Any], list[str]]:
     """Rounds echo, ECU, echo on SocketCAN ``channel``: ``samples`` requests per round on a grid of
     ``period_us`` (the echo's after ``warmup`` more; the ECU's the last of ``ecu_requests``).
 
     ``vm``: run it inside ``hil vm`` and read the report back. ``json_out``: also write the report
     and its lines there as JSON (what the run inside the VM does). Returns the report and its lines.
+    The numbers are checked against :data:`LIMITS` first (an error names them as ``names`` says).
     """
+    given = check_limits(LIMITS, dict(samples=samples, warmup=warmup, ecu_requests=ecu_requests,
+                                      period_us=period_us), names)
+    samples, warmup, ecu_requests, period_us = (given[k] for k in ("samples", "warmup", "ecu_requests", "period_us"))
     if vm:
         return _in_vm(samples, warmup, ecu_requests, period_us, channel, dbc)
     ok, why = socketcan_available(channel)
@@ -212,7 +224,7 @@ def bench_latency(samples: int = 2000, warmup: int = 200, ecu_requests: int = 14
               "echo_rounds": [_stats(ns) for kind, ns, _ in rounds if kind == "echo"],
               "lost": {f"{kind}{i}": lost for i, (kind, _, lost) in enumerate(rounds)},
               "p50_ratio": ratio50, "p99_ratio": ratio99, "target_ratio": TARGET_RATIO, "pass": passed}
-    lines = [f"bench latency ({report['where']}, {channel}): SENS_REAR sent -> answer received, "
+    lines = [f"hil bench latency ({report['where']}, {channel}): SENS_REAR sent -> answer received, "
              f"{samples} requests per round (echo: after {warmup} warm-up; ECU: the last of "
              f"{ecu_requests}, steady Kalman gain from update {steady_at}: "
              f"{'all' if window_steady else 'NOT all'} of them on it)",

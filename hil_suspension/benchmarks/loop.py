@@ -26,9 +26,20 @@ from hil_suspension.runtime import MonotonicClock, PeriodicLoop, TimingRecorder
 from hil_suspension.runtime.errors import RuntimeConfigError
 from hil_suspension.runtime.rt import RtConfig, apply_rt, restore_scheduling, saved_scheduling
 
-from hil_suspension.benchmarks.common import verdict, where
+from hil_suspension.benchmarks.common import BenchArgumentError, Limit, check_limits, verdict, where
 
 TARGET_RATIO = 2.0
+#: ranges of :func:`bench_loop`'s arguments (cyclictest's -i is at least a few tens of us)
+LIMITS = {
+    "period_us": Limit(50, 1_000_000, "us"),
+    "loops": Limit(1, 1_000_000, "wake-ups"),
+    "rounds": Limit(1, 100, "rounds"),
+    "priority": Limit(0, 99, ""),
+    "cpu": Limit(0, 4095, ""),
+    "spin_us": Limit(0, 1_000_000, "us"),
+}
+#: longest run of both loops together, s
+MAX_SECONDS = 3600.0
 QUANTILES = (0.5, 0.99, 0.999)
 
 
@@ -131,11 +142,30 @@ def run_ours(loops: int, period_us: int, rt: RtConfig, spin_us: int = 0) -> tupl
 
 
 def bench_loop(period_us: int = 1000, loops: int = 5000, rounds: int = 4, priority: int | None = 80,
-               cpu: int | None = None, mlock: bool = True, spin_us: int = 0) -> tuple[dict[str, Any], list[str]]:
+               cpu: int | None = None, mlock: bool = True, spin_us: int = 0,
+               names: dict[str, str] | None = None) -> tuple[dict[str, Any], list[str]]:
     """``rounds`` interleaved chunks of ``loops`` wake-ups every ``period_us`` of ours and of
     cyclictest, both on ``cpu`` (default: the highest one available) at SCHED_FIFO ``priority``
-    (0 or None: none), memory locked if ``mlock``; the report and its lines."""
-    cpu = cpu if cpu is not None else max(os.sched_getaffinity(0))
+    (0 or None: none), memory locked if ``mlock``; the report and its lines. The numbers are
+    checked against :data:`LIMITS` first (an error names them as ``names`` says)."""
+    given = check_limits(LIMITS, dict(period_us=period_us, loops=loops, rounds=rounds, priority=priority,
+                                      cpu=cpu, spin_us=spin_us), names)
+    period_us, loops, rounds, priority, cpu, spin_us = (given[k] for k in ("period_us", "loops", "rounds", "priority",
+                                                                            "cpu", "spin_us"))
+    name = (names or {}).get
+    seconds = 2 * rounds * loops * period_us / 1e6
+    if seconds > MAX_SECONDS:
+        raise BenchArgumentError(f"{name('rounds', 'rounds')} {rounds} x 2 x {name('loops', 'loops')} {loops} x "
+                                 f"{name('period_us', 'period_us')} {period_us} us is {seconds:g} s of wake-ups; "
+                                 f"at most {MAX_SECONDS:g} s")
+    if spin_us >= period_us:
+        raise BenchArgumentError(f"{name('spin_us', 'spin_us')} must be below {name('period_us', 'period_us')} "
+                                 f"({period_us} us), got {spin_us} us")
+    available = sorted(os.sched_getaffinity(0))
+    if cpu is not None and cpu not in available:
+        raise BenchArgumentError(f"{name('cpu', 'cpu')} {cpu} is not a CPU this process may run on; "
+                                 f"choose from {available}")
+    cpu = cpu if cpu is not None else max(available)
     prio = priority or None
     rt = RtConfig(prio, frozenset({cpu}), mlock)
     ours_h = np.zeros(1, dtype=np.int64)
@@ -159,7 +189,7 @@ def bench_loop(period_us: int = 1000, loops: int = 5000, rounds: int = 4, priori
               "ours": {**ours, "missed_periods": missed}, "cyclictest": ref,
               "p99_ratio": ratio, "target_ratio": TARGET_RATIO, "pass": ok}
     granted = rt_rep.get("granted", {})
-    lines = [f"bench loop ({report['where']}): wake-up lateness, {rounds} x {loops} wake-ups of "
+    lines = [f"hil bench loop ({report['where']}): wake-up lateness, {rounds} x {loops} wake-ups of "
              f"{period_us} us each, CPU {cpu}, requested FIFO {prio}, granted "
              f"{granted.get('policy')} {granted.get('priority')}",
              *(f"  NOT granted: {n}" for n in rt_rep.get("notes", [])),

@@ -20,7 +20,10 @@ import numpy as np
 
 from hil_suspension.dbc.secoc import SecOcProfile, SecOcReceiver, SecOcSender, SecOcStatus, authenticator
 
-from hil_suspension.benchmarks.common import percentiles_us
+from hil_suspension.benchmarks.common import Limit, check_limits, percentiles_us
+
+#: ranges of :func:`bench_secoc`'s arguments (each frame and forgery is kept until the end)
+LIMITS = {"n": Limit(1, 1_000_000, "frames"), "forgeries": Limit(1, 10_000_000, "forged frames")}
 
 
 def _timed(fn, items) -> np.ndarray:
@@ -33,8 +36,12 @@ def _timed(fn, items) -> np.ndarray:
     return us
 
 
-def bench_secoc(n: int = 20_000, forgeries: int = 1 << 16, payload_bytes: int = 4, seed: int = 1) -> dict[str, Any]:
-    """Per-frame protect/verify times (µs) of ``n`` frames and ``forgeries`` forged frames' acceptance."""
+def bench_secoc(n: int = 20_000, forgeries: int = 1 << 16, payload_bytes: int = 4, seed: int = 1,
+                names: dict[str, str] | None = None) -> dict[str, Any]:
+    """Per-frame protect/verify times (µs) of ``n`` frames and ``forgeries`` forged frames' acceptance;
+    both checked against :data:`LIMITS` first (an error names them as ``names`` says)."""
+    given = check_limits(LIMITS, {"n": n, "forgeries": forgeries}, names)
+    n, forgeries = given["n"], given["forgeries"]
     rng = np.random.default_rng(seed)
     key = os.urandom(16)
     profile = SecOcProfile()
@@ -92,7 +99,7 @@ def format_secoc(rep: dict[str, Any]) -> list[str]:
     p, v, f = rep["protect_us"], rep["verify_us"], rep["verify_forged_us"]
     m = rep["prefix_match_rate"]
     return [
-        f"SecOC {rep['profile']['mac_bits']}-bit MAC, {rep['profile']['fv_bits']}-bit FV, "
+        f"hil bench secoc: SecOC {rep['profile']['mac_bits']}-bit MAC, {rep['profile']['fv_bits']}-bit FV, "
         f"{rep['payload_bytes']}-byte payload, {rep['frames']} frames",
         f"  protect  mean {p['mean_us']:.2f} us  p50 {p['p50_us']:.2f}  p99 {p['p99_us']:.2f}",
         f"  verify   mean {v['mean_us']:.2f} us  p50 {v['p50_us']:.2f}  p99 {v['p99_us']:.2f}  "

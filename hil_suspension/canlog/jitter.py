@@ -1,40 +1,30 @@
 """Period statistics, alive-counter gaps and bus load of a recorded CAN log: ``hil jitter``'s library.
 
-Any log ``can.LogReader`` reads (ours or another tool's) is analysed per message ID: the
-intervals against the DBC's ``GenMsgCycleTime`` (:func:`interval_stats`: percentiles, rate
-error, cycle-to-cycle jitter, late and missing frames), the gaps of each alive counter (a
-``*_CNT`` signal or the contract's E2E counter; :func:`counter_gaps`), and the bus load with
-worst-case and exact bit stuffing (:mod:`runtime.canbits`; :func:`bus_load`); CAN FD frames
-count with their FD lengths, the data phase of those with bit-rate switch at the data bit
-rate. An ID the DBC does not know gets interval statistics without a cycle.
-
-The analysis functions (:func:`interval_stats`, :func:`counter_gaps`, :func:`bus_load`,
-:func:`analyze`) take arrays and return JSON-ready dicts; :func:`read_frames` and
-:func:`DbcInfo.load` read the files, :func:`analyse_log` does all of it for one log,
-:func:`format_report` gives ``hil jitter``'s text and :func:`plot_histograms` its PNG.
+Any log :func:`logio.read_log` reads is analysed per message ID: intervals against the DBC's
+cycle times (:func:`interval_stats`), the gaps of each alive counter (:func:`counter_gaps`,
+:func:`counter_report`) and the bus load with worst-case and exact stuffing, CAN FD data phases
+at the data bit rate (:mod:`runtime.canbits`; :func:`bus_load`). :func:`analyze` returns a
+JSON-ready dict; :mod:`hil_suspension.canlog.jitter_report` reads a log and gives
+``hil jitter``'s text and PNG.
 """
 
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import can
-import cantools
 import numpy as np
 
 from hil_suspension.dbc.guard import check_frame, receiver_for
-from hil_suspension.dbc.secoc import load_key
-from hil_suspension.dbc import Contract
-from hil_suspension.dbc.errors import DbcError, HilError
-from hil_suspension.dbc.values import one_line
+from hil_suspension.dbc.errors import HilError
 from hil_suspension.runtime.canbits import (DEFAULT_DATA_BITRATE, FrameBits, exact_bits, fd_exact_bits,
                                             fd_worst_case_bits, worst_case_bits)
 
-from hil_suspension.canlog.logio import read_log
-from hil_suspension.canlog.plot import new_figure, save_figure
+from hil_suspension.canlog.logio import load_database, read_log
 
 #: an interval longer than this many cycles makes the frame late
 LATE_FACTOR = 1.5
@@ -134,13 +124,39 @@ def bus_load(t_s: np.ndarray, ids: np.ndarray, bits_worst: np.ndarray, bits_exac
 
 # -- log and DBC --------------------------------------------------------------------------------
 
+SKIPPED_LISTED = 100  #: at most this many skipped frames are listed one by one (the rest only counted)
+
+
+def id_label(ident: int, extended: bool) -> str:
+    """``0x100`` (11-bit) or ``0x001ABCDE`` (29-bit): how the report names an ID."""
+    return f"0x{ident:08X}" if extended else f"0x{ident:03X}"
+
+
+def frame_problem(timestamp: float, ident: int, extended: bool, fd: bool, dlc: int, n_data: int) -> str | None:
+    """Why a logged frame cannot have been a CAN frame (its ID, DLC or length, a stamp that is no
+    number), or ``None`` when it can."""
+    if not np.isfinite(timestamp):
+        return "its time stamp is not a number"
+    if extended and not 0 <= ident <= 0x1FFFFFFF:
+        return f"extended CAN ID 0x{ident:X} does not fit in 29 bits"
+    if not extended and not 0 <= ident <= 0x7FF:
+        return f"CAN ID 0x{ident:X} does not fit in 11 bits and the frame is not marked extended"
+    if fd:
+        return None if n_data <= 64 else f"CAN FD carries at most 64 data bytes; got {n_data}"
+    if not 0 <= dlc <= 15:
+        return f"DLC {dlc} is not 0..15"
+    return None if n_data <= 8 else f"classical CAN carries at most 8 data bytes; got {n_data}"
+
 
 @dataclass
 class LogFrames:
-    """Data frames of a log as arrays (error frames are counted, not kept).
+    """Data frames of a log as arrays (error frames are counted, not kept; frames that cannot be
+    CAN frames, :func:`frame_problem`, counted and the first :data:`SKIPPED_LISTED` listed in
+    ``skipped``: ``{"frame": number in the file from 1, "time_s", "id", "reason"}``).
 
-    ``fd``, ``brs``, ``esi``: per frame, CAN FD, bit-rate switch, error state indicator
-    (``None``: all classical); ``fd_frames`` counts the CAN FD frames.
+    ``fd``, ``brs``, ``esi``: per frame, CAN FD, bit-rate switch, error state indicator; of the
+    ``fd_frames``, ``inferred_fd`` are CAN FD for their length alone (over 8 bytes in a format
+    without a CAN FD flag, python-can's ``.csv``: they count without bit-rate switch).
     """
 
     t: np.ndarray  # s
@@ -151,46 +167,108 @@ class LogFrames:
     data: list[bytes]
     error_frames: int = 0
     fd_frames: int = 0
-    fd: np.ndarray | None = None
+    fd: np.ndarray | None = None  # None: all classical
     brs: np.ndarray | None = None
     esi: np.ndarray | None = None
+    skipped_frames: int = 0
+    skipped: list[dict[str, Any]] = field(default_factory=list)
+    inferred_fd: int = 0
+    channels: tuple[str, ...] = ()
+    warnings: list[str] = field(default_factory=list)  # e.g. the log is truncated
 
     @classmethod
     def from_messages(cls, messages: Any) -> LogFrames:
-        t, ids, ext, rtr, dlc, data = [], [], [], [], [], []
-        fd, brs, esi = [], [], []
-        errors = 0
-        for m in messages:
+        rows: list[tuple[Any, ...]] = []
+        errors = inferred = bad = 0
+        skipped: list[dict[str, Any]] = []
+        channels: set[str] = set()
+        for number, m in enumerate(messages, 1):
             if m.is_error_frame:
                 errors += 1
                 continue
-            fd.append(bool(m.is_fd))
-            brs.append(bool(m.is_fd and m.bitrate_switch))
-            esi.append(bool(m.is_fd and m.error_state_indicator))
-            t.append(m.timestamp)
-            ids.append(m.arbitration_id)
-            ext.append(bool(m.is_extended_id))
-            rtr.append(bool(m.is_remote_frame))
-            dlc.append(int(m.dlc))
-            data.append(b"" if m.is_remote_frame else bytes(m.data or b"")[: m.dlc])
-        return cls(np.asarray(t, dtype=np.float64), np.asarray(ids, dtype=np.int64), np.asarray(ext, dtype=bool),
-                   np.asarray(rtr, dtype=bool), np.asarray(dlc, dtype=np.int64), data, errors, int(sum(fd)),
-                   np.asarray(fd, dtype=bool), np.asarray(brs, dtype=bool), np.asarray(esi, dtype=bool))
+            payload = b"" if m.is_remote_frame else bytes(m.data or b"")[: max(int(m.dlc), 0)]
+            # CAN FD has no remote frames: one marked CAN FD (python-can reads Vector's CANFD lines so) is
+            # classical; more than 8 bytes without the flag (.csv keeps none) can only be CAN FD
+            is_fd = not m.is_remote_frame and (bool(m.is_fd) or 8 < len(payload) <= 64)
+            problem = frame_problem(float(m.timestamp), int(m.arbitration_id), bool(m.is_extended_id), is_fd,
+                                    int(m.dlc), len(payload))
+            if problem is not None:
+                bad += 1
+                if len(skipped) < SKIPPED_LISTED:
+                    skipped.append({"frame": number, "time_s": float(m.timestamp),
+                                    "id": id_label(int(m.arbitration_id), bool(m.is_extended_id)), "reason": problem})
+                continue
+            inferred += is_fd and not m.is_fd
+            channels.update([str(m.channel)] if m.channel is not None else [])
+            rows.append((m.timestamp, m.arbitration_id, bool(m.is_extended_id), bool(m.is_remote_frame), int(m.dlc),
+                         payload, is_fd, bool(is_fd and m.bitrate_switch), bool(is_fd and m.error_state_indicator)))
+        t, ids, ext, rtr, dlc, data, fd, brs, esi = (list(c) for c in zip(*rows)) if rows else ([],) * 9
+        arrays = [np.asarray(c, dtype=d) for c, d in ((t, np.float64), (ids, np.int64), (ext, bool), (rtr, bool),
+                                                       (dlc, np.int64))]
+        return cls(*arrays, data, errors, int(sum(fd)), *(np.asarray(c, dtype=bool) for c in (fd, brs, esi)),
+                   bad, skipped, int(inferred), tuple(sorted(channels)))
 
     def flags(self, k: int) -> tuple[bool, bool, bool]:
         """``(fd, brs, esi)`` of frame ``k``."""
-        if self.fd is None:
-            return False, False, False
-        return bool(self.fd[k]), bool(self.brs[k]), bool(self.esi[k])  # type: ignore[index]
+        return ((False, False, False) if self.fd is None or self.brs is None or self.esi is None
+                else (bool(self.fd[k]), bool(self.brs[k]), bool(self.esi[k])))
 
 
-def read_frames(path: str | Path) -> LogFrames:
+def skipped_text(frames: LogFrames, listed: int = 3) -> str:
+    """``'2 frames that cannot be CAN frames: frame 1 at 12.000000 s, ID 0x4444444: why; ...'``."""
+    more = frames.skipped_frames - min(listed, len(frames.skipped))
+    return f"{_n(frames.skipped_frames, 'frame')} that cannot be CAN frames: " + "; ".join(
+        f"frame {s['frame']} at {s['time_s']:.6f} s, ID {s['id']}: {s['reason']}" for s in frames.skipped[:listed]
+    ) + (f"; and {more} more" if more else "")
+
+
+def read_frames(path: str | Path, progress: Callable[[Iterable[Any]], Iterable[Any]] | None = None) -> LogFrames:
     """Every frame of the log at ``path`` (:func:`logio.read_log`: a killed ``.log`` up to its last
-    complete line); one-line errors."""
-    frames = LogFrames.from_messages(read_log(path))
+    complete line; ``progress`` wraps the frames as they are read, e.g. ``tqdm``); one-line errors."""
+    warnings: list[str] = []  # a truncated log: what was read before the cut is analysed, and said so
+    messages = read_log(path, warnings.append)
+    frames = LogFrames.from_messages(progress(messages) if progress is not None else messages)
+    frames.warnings = warnings
     if frames.t.size == 0:
-        raise JitterError(f"log {path} holds no CAN data frames")
+        why = (f": it holds only {skipped_text(frames)}" if frames.skipped_frames
+               else f" (only {frames.error_frames} error frames)" if frames.error_frames else "")
+        raise JitterError(f"log {path} holds no CAN data frames{why}")
     return frames
+
+
+class CounterSignal(NamedTuple):
+    """An alive counter: its signal, ``modulo = 2 ** bits``, why it serves as one, and for a
+    multiplexed signal the multiplexer's name and the values that select it."""
+
+    name: str
+    modulo: int
+    bits: int
+    source: str
+    multiplexer: tuple[str, tuple[int, ...]] | None = None
+
+
+def _choices(names: Iterable[str], most: int = 30) -> str:
+    names = sorted(set(names))
+    return ", ".join(names[:most]) + (f", ... ({len(names)} in all)" if len(names) > most else "")
+
+
+def named_counters(db: Any, names: Iterable[str], source: str) -> dict[str, set[str]]:
+    """``{message: {signal, ...}}`` for names ``SIGNAL`` (in every message carrying it) or
+    ``MESSAGE.SIGNAL``; an unknown name is a :class:`JitterError` naming the choices."""
+    by_msg = {m.name: m for m in db.messages}
+    out: dict[str, set[str]] = {}
+    for text in names:
+        msg_name, dot, sig = text.strip().rpartition(".")
+        if dot and msg_name not in by_msg:
+            raise JitterError(f"--counter {text}: no message {msg_name!r} in {source}; choose from {_choices(by_msg)}")
+        within = [by_msg[msg_name]] if dot else list(db.messages)
+        hits = [m.name for m in within if sig in {s.name for s in m.signals}]
+        if not hits:
+            raise JitterError(f"--counter {text}: no signal {sig!r} in {f'message {msg_name}' if dot else source}; "
+                              f"choose from {_choices(s.name for m in within for s in m.signals)}")
+        for name in hits:
+            out.setdefault(name, set()).add(sig)
+    return out
 
 
 @dataclass
@@ -199,38 +277,31 @@ class DbcInfo:
 
     messages: dict[tuple[int, bool], Any] = field(default_factory=dict)  # cantools messages
     cycle_s: dict[tuple[int, bool], float] = field(default_factory=dict)
-    counters: dict[tuple[int, bool], list[tuple[str, int]]] = field(default_factory=dict)  # (signal, modulo)
+    counters: dict[tuple[int, bool], list[CounterSignal]] = field(default_factory=dict)
     secoc: dict[tuple[int, bool], Any] = field(default_factory=dict)  # SecOcLayout of the secured messages
 
     @classmethod
-    def load(cls, path: Path | None) -> DbcInfo:
-        """The packaged contract (``None``) or any DBC; E2E counters from :class:`dbc.Contract` when it loads."""
-        contract = None
-        if path is None:
-            contract = Contract.load()
-            db = contract.database
-        else:
-            try:
-                contract = Contract.load(path)
-                db = contract.database
-            except DbcError:  # not our contract: any DBC still gives cycle times and *_CNT signals
-                try:
-                    db = cantools.database.load_file(str(path), database_format="dbc", strict=False)
-                except Exception as exc:  # cantools raises many types for bad syntax
-                    raise DbcError(f"cannot load DBC {path}: {one_line(exc)}") from exc
+    def load(cls, path: Path | None, counters: Iterable[str] = ()) -> DbcInfo:
+        """The packaged contract (``None``) or any DBC, strictly (:func:`logio.load_database`); alive
+        counters: ``*_CNT`` signals, the contract's E2E counters and ``counters`` (:func:`named_counters`)."""
+        database = load_database(path)
+        contract = database.codec.contract if database.codec is not None else None
+        named = named_counters(database.db, counters, database.source)
         info = cls()
-        for m in db.messages:
+        for m in database.db.messages:
             key = (int(m.frame_id), bool(m.is_extended_frame))
             info.messages[key] = m
-            cycle = m.cycle_time
-            if contract is not None:
-                cycle = contract.cycle_time_s(m.name) * 1e3
+            cycle = contract.cycle_time_s(m.name) * 1e3 if contract is not None else m.cycle_time
             if cycle:
                 info.cycle_s[key] = float(cycle) / 1e3
-            names = {s.name for s in m.signals if s.name.upper().endswith("_CNT")}
+            why = {s.name: "name ends in _CNT" for s in m.signals if s.name.upper().endswith("_CNT")}
             if contract is not None and contract.is_protected(m.name):
-                names.add(f"{m.name}_CNT")
-            sigs = [(s.name, 1 << s.length) for s in m.signals if s.name in names]
+                why[f"{m.name}_CNT"] = "E2E counter of the contract"
+            why.update(dict.fromkeys(named.get(m.name, ()), "named by --counter"))
+            sigs = [CounterSignal(s.name, 1 << s.length, int(s.length), why[s.name],
+                                  None if s.multiplexer_ids is None
+                                  else (str(s.multiplexer_signal), tuple(int(v) for v in s.multiplexer_ids)))
+                    for s in m.signals if s.name in why]
             if sigs:
                 info.counters[key] = sigs
             if contract is not None and contract.secoc(m.name) is not None:
@@ -238,7 +309,7 @@ class DbcInfo:
         return info
 
 
-def _check_bitrate(bitrate: int, data_bitrate: int = DEFAULT_DATA_BITRATE) -> None:
+def check_bitrate(bitrate: int, data_bitrate: int = DEFAULT_DATA_BITRATE) -> None:
     if bitrate <= 0:
         raise JitterError(f"--bitrate must be > 0 bit/s; got {bitrate}")
     if data_bitrate <= 0:
@@ -258,20 +329,46 @@ def secoc_statuses(layout: Any, key: Any, frames: list[can.Message]) -> dict[str
     """The SecOC status of each frame of one secured message, in log order, by a receiver that
     starts from freshness 0 (the log's first frame on): counts by status."""
     receiver = receiver_for(key, layout)
-    counts = Counter(check_frame(layout, receiver, msg).name for msg in frames)
-    return dict(sorted(counts.items()))
+    return dict(sorted(Counter(check_frame(layout, receiver, msg).name for msg in frames).items()))
+
+
+def counter_report(msg: Any, sigs: list[CounterSignal], payloads: Iterable[bytes]) -> dict[str, Any]:
+    """The gaps (:func:`counter_gaps`) of each counter of one message over its frames' payloads (raw,
+    cantools; ``undecodable`` frames left out); a multiplexed counter counts only in the frames whose
+    multiplexer selects it (``not_selected``: frames that decoded but selected another page)."""
+    values: dict[str, list[int]] = {c.name: [] for c in sigs}
+    undecodable = decoded_frames = 0
+    for payload in payloads:
+        try:
+            decoded = msg.decode(payload, decode_choices=False, scaling=False)
+        except Exception:  # cantools raises DecodeError, ValueError, ... on a short frame
+            undecodable += 1
+            continue
+        decoded_frames += 1
+        for name, got in values.items():
+            if name in decoded:
+                got.append(int(decoded[name]))
+    out = {}
+    for c in sigs:
+        entry = {**counter_gaps(np.asarray(values[c.name], dtype=np.int64), c.modulo), "bits": c.bits,
+                 "source": c.source, "undecodable": undecodable}
+        if c.multiplexer is not None:
+            entry.update(multiplexer={"signal": c.multiplexer[0], "values": list(c.multiplexer[1])},
+                         not_selected=decoded_frames - len(values[c.name]))
+        out[c.name] = entry
+    return out
 
 
 def analyze(frames: LogFrames, dbc: DbcInfo, bitrate: int, data_bitrate: int = DEFAULT_DATA_BITRATE,
             secoc_key: Any = None) -> dict[str, Any]:
     """The whole report of :func:`analyse_log` (without file names) from frames and a DBC;
     CAN FD data phases (bit-rate switch) at ``data_bitrate``; with ``secoc_key``, each secured
-    message's frames counted by SecOC status."""
-    _check_bitrate(bitrate, data_bitrate)
+    message's frames counted by SecOC status. ``summary`` is its first line, ``notes`` what a
+    reader must know (skipped frames, stamps that cannot be real time, ...)."""
+    check_bitrate(bitrate, data_bitrate)
     order = np.argsort(frames.t, kind="stable")
     t = frames.t[order] - frames.t[order][0]
-    ids, ext, rtr = frames.ids[order], frames.extended[order], frames.remote[order]
-    dlc = frames.dlc[order]
+    ids, ext, rtr, dlc = (a[order] for a in (frames.ids, frames.extended, frames.remote, frames.dlc))
     data = [frames.data[k] for k in order]
     cache: dict[tuple[Any, ...], tuple[FrameBits, FrameBits]] = {}
     exact, worst, data_exact, data_worst = (np.empty(t.size, dtype=np.int64) for _ in range(4))
@@ -288,45 +385,33 @@ def analyze(frames: LogFrames, dbc: DbcInfo, bitrate: int, data_bitrate: int = D
     for kk in np.unique(keys):
         sel = keys == kk
         fid, is_ext = int(kk) & 0x1FFFFFFF, bool(kk >> 29)
-        label = f"0x{fid:08X}" if is_ext else f"0x{fid:03X}"
         msg = dbc.messages.get((fid, is_ext))
-        cycle = dbc.cycle_s.get((fid, is_ext))
         entry = {"id": fid, "extended": is_ext, "name": msg.name if msg is not None else None,
-                 **interval_stats(t[sel], cycle),
+                 **interval_stats(t[sel], dbc.cycle_s.get((fid, is_ext))),
                  "load_worst_pct": _to_pct(load["per_id"][int(kk)]["worst"]),
-                 "load_exact_pct": _to_pct(load["per_id"][int(kk)]["exact"])}
-        counters = {}
+                 "load_exact_pct": _to_pct(load["per_id"][int(kk)]["exact"]), "counters": {}}
+        idx = np.flatnonzero(sel)
         if msg is not None and (fid, is_ext) in dbc.counters:
-            idx = np.flatnonzero(sel)
-            values: dict[str, list[int]] = {name: [] for name, _ in dbc.counters[(fid, is_ext)]}
-            undecodable = 0
-            for k in idx:
-                try:
-                    decoded = msg.decode(data[k], decode_choices=False, scaling=False)
-                except Exception:  # cantools raises DecodeError, ValueError, ... on a short frame
-                    undecodable += 1
-                    continue
-                for name in values:
-                    values[name].append(int(decoded[name]))
-            for name, modulo in dbc.counters[(fid, is_ext)]:
-                counters[name] = {**counter_gaps(np.asarray(values[name]), modulo), "undecodable": undecodable}
-        entry["counters"] = counters
+            entry["counters"] = counter_report(msg, dbc.counters[(fid, is_ext)], (data[k] for k in idx))
         layout = dbc.secoc.get((fid, is_ext))
         if secoc_key is not None and layout is not None:
-            idx = np.flatnonzero(sel)
             entry["secoc"] = secoc_statuses(layout, secoc_key, [
                 can.Message(arbitration_id=fid, is_extended_id=is_ext, is_remote_frame=bool(rtr[k]), data=data[k],
                             dlc=int(dlc[k]), is_fd=frames.flags(int(order[k]))[0], check=False) for k in idx])
-        per_id[label] = entry
+        per_id[id_label(fid, is_ext)] = entry
     bus = {"worst_pct": _to_pct(load["worst"]), "exact_pct": _to_pct(load["exact"]),
            "bits_worst": load["bits_worst"], "bits_exact": load["bits_exact"],
            "stuffing": "worst case (Davis et al. 2007) and exact (can-utils CFL_EXACT), IFS included"}
     rep = {"frames": int(t.size), "span_s": load["span_s"], "error_frames": frames.error_frames,
-           "fd_frames": frames.fd_frames, "bitrate": int(bitrate), "bus_load": bus, "ids": per_id}
+           "fd_frames": frames.fd_frames, "bitrate": int(bitrate), "bus_load": bus, "ids": per_id,
+           "skipped_frames": frames.skipped_frames, "skipped": frames.skipped, "channels": list(frames.channels)}
     if frames.fd_frames:  # a classical log's report stays as it was
         rep["data_bitrate"] = int(data_bitrate)
         bus.update(data_bits_worst=int(data_worst.sum()), data_bits_exact=int(data_exact.sum()),
                    stuffing=bus["stuffing"] + "; CAN FD per ISO 11898-1:2015, data phase at the data bit rate")
+    rep["stamps_not_real_time"] = stamps_not_real_time(rep)
+    rep["notes"] = _notes(rep, frames)
+    rep["summary"] = _summary(rep)
     return rep
 
 
@@ -334,96 +419,70 @@ def _to_pct(x: float | None) -> float | None:
     return None if x is None else 100.0 * x
 
 
-# -- output -------------------------------------------------------------------------------------
+FAST_FACTOR = 0.5  #: a median interval below this many cycles, with a counter that lost nothing, is no bus
 
 
-def _f(x: float | None, fmt: str = "8.3f") -> str:
-    if x is not None:
-        return f"{x:{fmt}}"
-    width = fmt.split(".")[0].lstrip("+")
-    return f"{'-':>{width}}" if width else "-"
+def stamps_not_real_time(rep: dict[str, Any], listed: int = 1) -> str | None:
+    """``'the stamps are not real time: ...'`` when the stamps cannot be a bus's clock, else ``None``:
+    over 100 % bus load with exact stuffing, or IDs whose median interval is below :data:`FAST_FACTOR`
+    cycles while their counter lost nothing (no frame sent extra): a lock-step run's wall clock, say."""
+    why, exact = [], rep["bus_load"]["exact_pct"]
+    if exact is not None and exact > 100.0 and len(rep["channels"]) <= 1:  # several buses add up
+        why.append(f"the frames would need {exact:.1f} % of a {rep['bitrate']} bit/s bus (exact stuffing)")
+    fast = [f"{label} {e['name']} comes every {e['p50_ms']:.3f} ms (median) against its {e['cycle_ms']:g} ms cycle "
+            f"while its counter {c} lost no frame" for label, e in rep["ids"].items()
+            for c, g in list(e["counters"].items())[:1]
+            if e["cycle_ms"] and e["p50_ms"] is not None and e["p50_ms"] < FAST_FACTOR * e["cycle_ms"]
+            and g["frames"] > 1 and g["lost"] == 0 and g["in_order"] >= 0.9 * (g["frames"] - 1)]
+    if fast:
+        why.append("; ".join(fast[:listed]) + (f" (and {_n(len(fast) - listed, 'more ID')})" if fast[listed:] else ""))
+    return None if not why else ("the stamps are not real time: " + "; ".join(why) + "; its periods, missing frames "
+                                 "and bus load are not the bus's (a lock-step run stamped by the wall clock, a "
+                                 "replay too fast, or a faster bus?)")
 
 
-def format_report(rep: dict[str, Any], log: str) -> str:
-    b = rep["bus_load"]
-    fd = (f" ({rep['fd_frames']} CAN FD frames, data phase at {rep['data_bitrate']} bit/s)"
-          if rep.get("fd_frames") else "")
-    lines = [f"hil jitter {log}: {rep['frames']} frames over {rep['span_s']:.3f} s",
-             f"  bus load at {rep['bitrate']} bit/s{fd}: {_f(b['worst_pct'], '.2f')} % worst-case stuffing, "
-             f"{_f(b['exact_pct'], '.2f')} % exact stuffing (IFS included)",
-             f"  {'ID':10s} {'name':14s} {'frames':>7s} {'cycle':>6s} {'p50':>8s} {'p99':>8s} {'p99.9':>8s} "
-             f"{'max':>8s} {'jit p99':>8s} {'rate err':>8s} {'late':>5s} {'miss':>5s} {'load wc/ex %':>13s}",
-             f"  {'':10s} {'':14s} {'':>7s} {'ms':>6s} {'ms':>8s} {'ms':>8s} {'ms':>8s} {'ms':>8s} {'ms':>8s} "
-             f"{'%':>8s}"]
-    for label, e in rep["ids"].items():
-        late = "-" if e["late"] is None else str(e["late"])
-        miss = "-" if e["missing"] is None else str(e["missing"])
-        lines.append(
-            f"  {label:10s} {(e['name'] or '(not in DBC)')[:14]:14s} {e['count']:7d} {_f(e['cycle_ms'], '6.1f')} "
-            f"{_f(e['p50_ms'])} {_f(e['p99_ms'])} {_f(e['p99_9_ms'])} {_f(e['max_ms'])} {_f(e['jitter_p99_ms'])} "
-            f"{_f(e['rate_error_pct'], '+8.3f')} {late:>5s} {miss:>5s} "
-            f"{_f(e['load_worst_pct'], '6.2f')}/{_f(e['load_exact_pct'], '6.2f')}")
+def _notes(rep: dict[str, Any], frames: LogFrames) -> list[str]:
+    notes = [rep["stamps_not_real_time"]] if rep["stamps_not_real_time"] else []
+    notes += [f"skipped {skipped_text(frames)}"] if frames.skipped_frames else []
+    if frames.inferred_fd:
+        notes.append(f"{frames.inferred_fd} frames carry more than 8 data bytes without a CAN FD flag (the log format "
+                     "keeps none): counted as CAN FD without bit-rate switch")
+    if len(frames.channels) > 1:
+        notes.append(f"the log holds {len(frames.channels)} channels ({', '.join(frames.channels)}), "
+                     "analysed as one bus")
+    late = []
     for label, e in rep["ids"].items():
         for name, c in e["counters"].items():
-            lines.append(f"  counter {name} ({label}): {c['frames']} frames, {c['gaps']} gaps, {c['lost']} lost, "
-                         f"{c['repeated']} repeated" + (f", {c['undecodable']} undecodable" if c["undecodable"] else ""))
-    for label, e in rep["ids"].items():
-        if "secoc" in e:
-            lines.append(f"  SecOC {label} ({e['name']}): " + ", ".join(f"{k} {v}" for k, v in e["secoc"].items()))
-    if rep["error_frames"]:
-        lines.append(f"  skipped: {rep['error_frames']} error frames")
-    return "\n".join(lines)
+            if "multiplexer" in c and c["frames"] == 0 and c["not_selected"]:
+                notes.append(f"counter {name} of {label} not checked: {c['multiplexer']['signal']} never selects it "
+                             f"(needs {', '.join(map(str, c['multiplexer']['values']))})")
+        counted = [c for c in e["counters"].values() if c["frames"] == e["count"]]
+        if e["missing"] and counted and not any(c["lost"] for c in counted):
+            late.append(f"{label} {e['missing']}")
+    if late and not rep["stamps_not_real_time"]:
+        notes.append(f"frames missing by the cycle times while the counters lost none ({', '.join(late)}): "
+                     "they came late, none was lost")
+    return notes
 
 
-def plot_histograms(frames: LogFrames, dbc: DbcInfo, out: Path) -> Path:
-    """One histogram of the intervals per ID (ms, log counts), the DBC cycle marked."""
-    keys = frames.ids + np.where(frames.extended, 1 << 29, 0)
-    uniq = list(np.unique(keys))
-    ncol = min(3, len(uniq))
-    nrow = -(-len(uniq) // ncol)
-    fig, axes = new_figure(nrow, ncol, figsize=(4.2 * ncol, 3.0 * nrow))
-    for ax, kk in zip(axes.flat, uniq):
-        fid, is_ext = int(kk) & 0x1FFFFFFF, bool(int(kk) >> 29)
-        t = np.sort(frames.t[keys == kk])
-        iv = np.diff(t) * 1e3
-        msg = dbc.messages.get((fid, is_ext))
-        title = f"0x{fid:X} {msg.name if msg is not None else '(not in DBC)'}"
-        if iv.size:
-            ax.hist(iv, bins=60, log=True, color="tab:blue")
-        cycle = dbc.cycle_s.get((fid, is_ext))
-        if cycle:
-            ax.axvline(cycle * 1e3, color="tab:red", lw=1, label=f"cycle {cycle * 1e3:g} ms")
-            ax.legend(fontsize=7)
-        ax.set_title(title, fontsize=9)
-        ax.set_xlabel("interval, ms")
-        ax.set_ylabel("frames")
-    for ax in list(axes.flat)[len(uniq):]:
-        ax.set_visible(False)
-    save_figure(fig, out, dpi=100)
-    return out
+def _n(count: int, word: str) -> str:
+    return f"{count} {word}{'' if count == 1 else 's'}"
 
 
-def analyse_log(path: str | Path, dbc: str | Path | None = None, bitrate: int = 500_000,
-                png: str | Path | None = None, data_bitrate: int = DEFAULT_DATA_BITRATE,
-                key: str | Path | None = None) -> dict[str, Any]:
-    """The report of the log at ``path``: :func:`analyze` with the cycle times and counters of
-    ``dbc`` (the packaged contract when None) at ``bitrate`` bit/s (CAN FD data phases at
-    ``data_bitrate``), and ``"log"`` its name; with
-    ``png``, the histograms (:func:`plot_histograms`) are written there too and ``"png"`` names them.
+def _summary(rep: dict[str, Any]) -> str:
+    b, ids = rep["bus_load"], rep["ids"].values()
+    parts = [f"{_n(rep['frames'], 'frame')} of {_n(len(rep['ids']), 'ID')} over {rep['span_s']:.3f} s",
+             "no bus load (the frames span no time)" if b["worst_pct"] is None
+             else f"bus load {b['worst_pct']:.2f} % with worst-case stuffing at {rep['bitrate']} bit/s"]
+    if any(e["missing"] is not None for e in ids):
+        parts.append(f"{_n(sum(e['missing'] or 0 for e in ids), 'frame')} missing by the DBC cycle times")
+    if any(e["counters"] for e in ids):
+        parts.append(f"{sum(c['lost'] for e in ids for c in e['counters'].values())} lost by the alive counters")
+    if rep["skipped_frames"]:
+        parts.append(f"{_n(rep['skipped_frames'], 'invalid frame')} skipped")
+    if rep["stamps_not_real_time"]:
+        parts.append("the stamps are not real time")
+    return ", ".join(parts)
 
-    Raises
-    ------
-    JitterError
-        A bit rate <= 0 (before anything is read) or a log without data frames.
-    LogFileError, DbcError
-        A log or DBC that cannot be read.
-    """
-    _check_bitrate(bitrate, data_bitrate)
-    secret = load_key(key) if key is not None else None
-    frames = read_frames(path)
-    info = DbcInfo.load(None if dbc is None else Path(dbc))
-    rep = analyze(frames, info, bitrate, data_bitrate, secret)
-    rep["log"] = str(path)
-    if png is not None:
-        rep["png"] = str(plot_histograms(frames, info, Path(png)))
-    return rep
+
+# -- output -------------------------------------------------------------------------------------

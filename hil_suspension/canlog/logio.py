@@ -12,10 +12,14 @@
 
 from __future__ import annotations
 
+import gzip
+import io
+import re
+import sqlite3
 import struct
 import sys
 import zlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,7 +43,11 @@ __all__ = [
     "check_writable",
     "open_writer",
     "read_log",
+    "log_format",
+    "FORMATS",
+    "FD_UNRECORDED",
     "load_database",
+    "DATABASE_FORMATS",
     "Database",
     "DecodedFrame",
     "Decoder",
@@ -97,67 +105,223 @@ class _BLFWriter(can.BLFWriter):
         super().on_message_received(msg)
 
 
-class _CompleteLines:
-    """A text file seen as its complete lines only: a last line without ``\\n`` (cut by a kill) is
-    left out. Lines that are not candump ``-L`` lines (plain ``candump`` output) are one clear error."""
+#: what each suffix python-can reads holds, as the errors name it
+FORMATS = {".log": "candump -L", ".asc": "Vector ASC", ".blf": "Vector BLF", ".csv": "python-can CSV",
+           ".trc": "PEAK TRC", ".db": "python-can SQLite", ".mf4": "ASAM MF4"}
+_TEXT = (".log", ".asc", ".csv", ".trc")
+#: log formats whose frames do not say whether they were CAN FD (python-can writes no such column)
+FD_UNRECORDED = (".csv", ".db")
 
-    def __init__(self, path: Path | None) -> None:
-        self._name = str(path) if path is not None else "-"
-        self._file = (path.open("r", encoding="ascii", errors="replace", newline="") if path is not None
-                      else sys.stdin)
-        self._own = path is not None
-        self.incomplete = False
 
-    def __iter__(self) -> Iterator[str]:
-        for number, line in enumerate(self._file, 1):
-            if not line.endswith("\n") and self._own:
-                self.incomplete = bool(line.strip())
-                return
-            if line.strip() and not line.lstrip().startswith("("):
-                raise LogFileError(f"malformed log {self._name}: line {number} is not a candump -L line "
-                                   f"('(time) channel ID#DATA'): "
-                                   f"{line.strip()[:60]!r}; record with candump -L or hil log")
-            yield line
+def log_format(path: str | Path) -> tuple[str, bool]:
+    """``(suffix, gzipped)`` of a log python-can reads: ``x.asc.gz`` is ``('.asc', True)``; ``'-'``
+    (standard input) is candump ``-L`` text. Else :class:`LogFileError` with the choices."""
+    if str(path) == "-":
+        return ".log", False
+    suffixes = [s.lower() for s in Path(path).suffixes]
+    gz = bool(suffixes) and suffixes[-1] == ".gz"
+    suffix = suffixes[-2] if gz and len(suffixes) >= 2 else ("" if gz else _suffix(path))
+    if suffix not in can.io.player.MESSAGE_READERS or (gz and suffix not in (*_TEXT, ".blf")):
+        given = "".join(suffixes[-2:]) if gz else suffix
+        raise LogFileError(f"cannot read {str(path)!r}: unknown log suffix {given!r}; choose from "
+                           f"{sorted(can.io.player.MESSAGE_READERS)} or one of {[*_TEXT, '.blf']} + '.gz'")
+    return suffix, gz
+
+
+class _Gunzip(io.RawIOBase):
+    """A ``.gz`` file's bytes, decompressed as read. A stream that ends before its end-of-stream
+    marker (a cut file) ends there with :attr:`cut` set, so what it held is still read."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__()
+        self._raw = path.open("rb")
+        self._z = zlib.decompressobj(zlib.MAX_WBITS | 16)
+        self._buf = b""
+        self._started = False
+        self.cut = False
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b: Any) -> int:
+        while not self._buf:
+            chunk = self._raw.read(1 << 16)
+            if not chunk:
+                self.cut = self._started and not self._z.eof
+                return 0
+            self._started = True
+            while chunk:  # one member after the other (concatenated .gz files)
+                if self._z.eof:
+                    self._z = zlib.decompressobj(zlib.MAX_WBITS | 16)
+                self._buf += self._z.decompress(chunk)
+                chunk = self._z.unused_data if self._z.eof else b""
+        n = min(len(b), len(self._buf))
+        b[:n], self._buf = self._buf[:n], self._buf[n:]
+        return n
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
+class _Lines:
+    """A text log line by line for python-can's readers: numbered (for the errors), binary bytes
+    refused, for candump (``.log``) anything but ``-L`` lines refused. A last line without ``\\n`` (a
+    recording cut by a kill) is left out and noted in :attr:`cut`; so is an ASC file whose
+    ``Begin Triggerblock`` has no ``End TriggerBlock``."""
+
+    def __init__(self, text: Any, name: str, suffix: str, own: bool) -> None:
+        self._text, self._name, self._suffix, self._own = text, name, suffix, own
+        self.number = 0
+        self.last = ""
+        self.cut: str | None = None
+        self._blocks = 0
+
+    def __iter__(self) -> _Lines:
+        return self
+
+    def __next__(self) -> str:
+        line = next(self._text)
+        self.number += 1
+        self.last = line
+        if "\x00" in line or line.count("\ufffd") * 4 > len(line):
+            raise LogFileError(f"malformed log {self._name}: line {self.number} holds binary bytes, not "
+                               f"{FORMATS[self._suffix]} text")
+        if not line.endswith(("\n", "\r")) and self._own:
+            if line.strip():
+                self.cut = f"its last line ({self.number}) ends without a newline, so it was left out"
+            raise StopIteration
+        if self._suffix == ".log" and line.strip() and not line.lstrip().startswith("("):
+            raise LogFileError(f"malformed log {self._name}: line {self.number} is not a candump -L line "
+                               f"('(time) channel ID#DATA'): {line.strip()[:60]!r}; record with candump -L or hil log")
+        if self._suffix == ".asc":
+            word = line.strip().lower()
+            self._blocks += word.startswith("begin triggerblock") - word.startswith("end triggerblock")
+        return line
+
+    def end(self) -> str | None:
+        """Why the text looks cut, or None."""
+        if self.cut is None and self._blocks > 0:
+            return "its Begin Triggerblock has no End TriggerBlock line (a recording that was not closed)"
+        return self.cut
 
     def close(self) -> None:
         if self._own:
-            self._file.close()
+            self._text.close()
 
 
-def read_log(path: str | Path) -> Iterator[can.Message]:
-    """The frames of a log in file order, through ``can.LogReader`` (any suffix it reads).
+class _Reads(io.RawIOBase):
+    """A binary file whose short reads are counted: python-can's BLF reader stops quietly at a
+    cut object, which shows here as a read that got less than it asked for before the end."""
 
-    A candump ``.log`` whose last line has no newline (a recording killed mid-write) is read
-    up to its last complete line.
+    def __init__(self, raw: Any) -> None:
+        super().__init__()
+        self._raw = raw
+        self.short: list[tuple[int, int]] = []
+
+    def readable(self) -> bool:
+        return True
+
+    def read(self, n: int = -1) -> bytes:
+        data = self._raw.read(n)
+        if n > 0 and len(data) < n:
+            self.short.append((n, len(data)))
+        return data
+
+    def cut(self) -> bool:
+        """A short read with data, or more than the single empty one at the clean end."""
+        return len(self.short) > 1 or any(got for _, got in self.short)
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
+def _open_reader(p: Path | None, suffix: str, gz: bool) -> tuple[Any, Any, _Gunzip | None]:
+    """``(reader, watch, gunzip)``: the python-can reader, the :class:`_Lines` or :class:`_Reads` it
+    reads through (None for SQLite/MF4), the decompressor of a ``.gz``."""
+    cls = can.io.player.MESSAGE_READERS[suffix]
+    gunzip = _Gunzip(p) if gz and p is not None else None
+    if suffix in _TEXT:
+        if p is None:
+            text: Any = sys.stdin
+        elif gunzip is not None:
+            text = io.TextIOWrapper(io.BufferedReader(gunzip), encoding="utf-8", errors="replace", newline="")
+        else:
+            text = p.open("r", encoding="utf-8", errors="replace", newline="")
+        watch: Any = _Lines(text, "-" if p is None else str(p), suffix, p is not None)
+        return cls(watch), watch, gunzip
+    if suffix == ".blf":
+        watch = _Reads(gunzip if gunzip is not None else p.open("rb"))  # type: ignore[union-attr]
+        return cls(watch), watch, gunzip
+    return cls(str(p)), None, None
+
+
+def _cut(p: Path | None, reader: Any, watch: Any, gunzip: _Gunzip | None) -> str | None:
+    """Why the file just read looks truncated, or None."""
+    if gunzip is not None and gunzip.cut:
+        return "its compressed data ends before the end-of-stream marker"
+    if isinstance(watch, _Lines):
+        return watch.end()
+    if isinstance(watch, _Reads):
+        size = p.stat().st_size if p is not None and gunzip is None else None
+        if size is not None and getattr(reader, "file_size", 0) > size:
+            return f"its header says {reader.file_size} bytes, the file has {size}"
+        if watch.cut():
+            return "its last object is cut off"
+    return None
+
+
+def read_log(path: str | Path, on_truncated: Callable[[str], None] | None = None) -> Iterator[can.Message]:
+    """The frames of a log in file order, through python-can's readers (any suffix ``can.LogReader``
+    reads, also gzip-compressed: ``.asc.gz``, ``.log.gz``, ...). ``'-'``: candump ``-L`` lines on
+    standard input.
+
+    A truncated file (a recording killed mid-write, a file cut in a copy: a text log's last line
+    without newline, an ASC file without its ``End TriggerBlock``, a BLF file cut inside an object
+    or shorter than its header says, a ``.gz`` cut before its end) is read up to the cut; then
+    ``on_truncated`` gets one line saying so (when given; else the cut goes unsaid, as before).
 
     Raises
     ------
     LogFileError
-        Unknown suffix, missing file, or a frame that does not parse (with its index).
+        Unknown suffix, missing file, binary bytes in a text log, or a frame that does not parse
+        (with its line or frame number); all in one line.
     """
-    p = Path(path)
-    suffix = ".log" if str(path) == "-" else _suffix(p)  # "-": candump -L lines on standard input
-    if suffix not in can.io.player.MESSAGE_READERS:
-        raise LogFileError(f"cannot read {str(path)!r}: unknown log suffix {suffix!r}; "
-                           f"choose from {sorted(can.io.player.MESSAGE_READERS)}")
-    if str(path) != "-" and not p.is_file():
+    suffix, gz = log_format(path)
+    p = None if str(path) == "-" else Path(path)
+    if p is not None and not p.is_file():
         raise LogFileError(f"cannot read log {path}: no such file")
+    fmt = FORMATS[suffix] + (" (gzip)" if gz else "")
     index = -1
+    reader: Any = None
+    watch: Any = None
     try:
-        if suffix == ".log":
-            reader: Any = can.io.CanutilsLogReader(_CompleteLines(None if str(path) == "-" else p))
-        else:
-            reader = can.LogReader(str(p))
+        reader, watch, gunzip = _open_reader(p, suffix, gz)
         with reader:
             for index, msg in enumerate(reader):  # noqa: B007 - index used in the error
                 yield msg
+            why = _cut(p, reader, watch, gunzip)
+    except HilError:
+        raise
+    except (zlib.error, gzip.BadGzipFile) as exc:
+        where = f" after frame {index + 1}" if index >= 0 else ""
+        raise LogFileError(f"malformed log {path}: its gzip data is corrupt{where} (or it is not gzip-compressed)") from exc
+    except sqlite3.Error as exc:
+        raise LogFileError(f"malformed log {path}: not a {fmt} file ({_one_line(exc)})") from exc
     except (ValueError, IndexError, KeyError, struct.error, EOFError, can.CanError, OSError,
-            can.io.blf.BLFParseError, zlib.error) as exc:  # a corrupt .blf raises its own (not a ValueError)
-        if isinstance(exc, HilError):
-            raise
-        raise LogFileError(f"malformed log {path}: frame {index + 2}: {_one_line(exc)}") from exc
-    if index < 0 and str(path) != "-" and p.stat().st_size > 0:  # the .asc and .trc readers skip what they cannot parse
-        raise LogFileError(f"malformed log {path}: no CAN frame found in it")
+            can.io.blf.BLFParseError, NotImplementedError, ImportError) as exc:
+        if isinstance(watch, _Lines) and watch.number:
+            raise LogFileError(f"malformed log {path}: line {watch.number} is not a {fmt} frame line: "
+                               f"{watch.last.strip()[:60]!r}") from exc
+        what = _one_line(exc) if str(exc) else "corrupt data"
+        raise LogFileError(f"malformed log {path}: {fmt} frame {index + 2} unreadable: {what}") from exc
+    if index < 0 and p is not None and p.stat().st_size > 0:
+        # the .asc and .trc readers skip what they cannot parse
+        raise LogFileError(f"malformed log {path}: no CAN frame found in it "
+                           + (f"({why})" if why else f"(is it a {fmt} file?)"))
+    if why is not None and on_truncated is not None:
+        on_truncated(f"log {path} is truncated: {why}; the {index + 1} frames before the cut were read")
 
 
 @dataclass(frozen=True)
@@ -169,28 +333,67 @@ class Database:
     source: str
 
 
+#: database formats cantools reads besides DBC, by suffix (``.xml``: cantools tells ARXML from KCD)
+DATABASE_FORMATS = {".kcd": "kcd", ".sym": "sym", ".arxml": "arxml", ".xml": None}
+
+
+_SG_LINE = re.compile(r"^\s*SG_\s+(\w*)")
+
+
+def _check_signal_lines(path: Path, db: cantools.database.can.Database) -> None:
+    """cantools skips a ``SG_`` line it cannot parse, quietly, strict or not: such a DBC would
+    decode without that signal. One :class:`DbcError` naming the line instead."""
+    lines = path.read_text(encoding="cp1252", errors="replace").splitlines()
+    sg, independent = [], False
+    for n, line in enumerate(lines, 1):
+        if line.startswith("BO_ "):  # Vector's pseudo message of signals sent in no message: cantools drops it
+            independent = "VECTOR__INDEPENDENT_SIG_MSG" in line
+        elif _SG_LINE.match(line) and not independent:
+            sg.append((n, line))
+    if len(sg) <= sum(len(m.signals) for m in db.messages):
+        return
+    known = {s.name for m in db.messages for s in m.signals}
+    n, line = next(((n, line) for n, line in sg if _SG_LINE.match(line).group(1) not in known), sg[-1])  # type: ignore[union-attr]
+    raise DbcError(f"malformed DBC {path}: line {n} is not a signal definition cantools can read: {line.strip()[:60]!r}")
+
+
 def load_database(path: str | Path | None = None) -> Database:
-    """Load ``path`` (the packaged contract when None) strictly.
+    """Load ``path`` (the packaged contract when None) strictly, in any format cantools reads:
+    ``.kcd``, ``.sym``, ``.arxml`` (``.xml``) by suffix, DBC otherwise.
 
     A DBC that cantools reads but that is not this project's contract (other messages) is
-    decoded generically, without E2E checks.
+    decoded generically, without E2E checks; so is every other format. A database without
+    messages or signals loads (its frames then decode as unknown IDs or without signals).
 
     Raises
     ------
     DbcError
-        Missing file or malformed DBC.
+        Missing file or malformed database, in one line naming the file and its format.
     """
     if path is None:
         contract = Contract.load()
         return Database(contract.database, Codec(contract), f"packaged {PACKAGED_DBC}")
-    db = read_dbc(Path(path))
-    if not db.messages:
-        raise DbcError(f"malformed DBC {path}: no message (BO_) in it")
+    p = Path(path)
+    suffix = _suffix(p)
+    if suffix not in DATABASE_FORMATS:
+        db = read_dbc(p)
+        _check_signal_lines(p, db)
+        try:
+            codec: Codec | None = Codec(Contract(db, str(path)))
+        except DbcError:
+            codec = None
+        return Database(db, codec, str(path))
+    if not p.is_file():
+        raise DbcError(f"cannot read {suffix[1:].upper()} database {path}: no such file")
+    fmt = DATABASE_FORMATS[suffix] or ("arxml" if b"AUTOSAR" in p.read_bytes()[:4096] else "kcd")
+    kind = fmt.upper()
     try:
-        codec: Codec | None = Codec(Contract(db, str(path)))
-    except DbcError:
-        codec = None
-    return Database(db, codec, str(path))
+        db = cantools.database.load_file(str(p), database_format=fmt, strict=True)
+    except Exception as exc:  # cantools raises many types for bad syntax or layout
+        raise DbcError(f"malformed {kind} database {path}: {_one_line(exc)}") from exc
+    if not isinstance(db, cantools.database.can.Database):
+        raise DbcError(f"malformed {kind} database {path}: not a CAN database")
+    return Database(db, None, str(path))
 
 
 def parse_ids(text: str | None) -> list[int] | None:
@@ -227,16 +430,18 @@ def _names(text: str | None) -> list[str]:
 
 
 def select(db: cantools.database.can.Database, messages: str | None = None,
-           signals: str | None = None) -> dict[str, tuple[str, ...]]:
+           signals: str | None = None, empty_ok: bool = False) -> dict[str, tuple[str, ...]]:
     """Which signals of which messages to show: ``{message: (signal, ...)}`` in DBC order.
 
     ``messages`` and ``signals`` are comma-separated names (None: all). A signal name selects
-    the messages that carry it.
+    the messages that carry it. With ``empty_ok`` (``hil decode``) a message without signals is
+    kept (with no signal), and a database with no message or signal selects what it has
+    (possibly nothing); only names given that match nothing are an error.
 
     Raises
     ------
     SelectionError
-        A name not in the DBC, with the valid choices.
+        A name not in the DBC, with the valid choices; or nothing to show.
     """
     by_name = {m.name: m for m in db.messages}
     wanted_msgs = _names(messages)
@@ -253,9 +458,9 @@ def select(db: cantools.database.can.Database, messages: str | None = None,
         if wanted_msgs and m.name not in wanted_msgs:
             continue
         sigs = tuple(s.name for s in m.signals if not wanted_sigs or s.name in wanted_sigs)
-        if sigs:
+        if sigs or (empty_ok and not wanted_sigs):
             out[m.name] = sigs
-    if not out:
+    if not out and (wanted_sigs or not empty_ok):
         raise SelectionError(f"none of the signals {wanted_sigs} is in the messages {wanted_msgs}" if wanted_sigs
                              else "the DBC defines no signal in these messages")
     return out
@@ -282,6 +487,11 @@ class DecodedFrame:
         The SecOC status of a secured message's frame when the decoder has the key (``'OK'``,
         ``'BAD_MAC'``, ``'REPLAYED'``, ...), else None. A frame that fails it gets no E2E status:
         as in the nodes, it never reaches the E2E check.
+    kind
+        ``'data'``; ``'error'`` for an error frame (``name`` None); ``'remote'`` for a remote
+        request (RTR: ``name`` its message's when the DBC knows the ID, no signals); ``'mismatch'``
+        for a frame whose ID length or CAN FD-ness differs from its DBC message (``name`` that
+        message, ``error`` why, not decoded as it).
     """
 
     msg: can.Message
@@ -290,6 +500,7 @@ class DecodedFrame:
     e2e: E2EStatus | None
     error: str | None = None
     secoc: str | None = None
+    kind: str = "data"
 
 
 class Decoder:
@@ -300,9 +511,13 @@ class Decoder:
     counter ``REPEATED``, a bad CRC ``WRONG_CRC``.
     """
 
-    def __init__(self, database: Database, decode_choices: bool = False, key: Any = None) -> None:
+    def __init__(self, database: Database, decode_choices: bool = False, key: Any = None,
+                 fd_known: bool = True) -> None:
         self.database = database
         self.decode_choices = decode_choices
+        #: False for logs that do not record CAN FD (:data:`FD_UNRECORDED`): a frame of 8 bytes or
+        #: less is then not taken for classic CAN (a classic frame of more is still a mismatch)
+        self.fd_known = fd_known
         self._by_id = {(m.frame_id, bool(m.is_extended_frame)): m for m in database.db.messages}
         self._receivers: dict[str, E2EReceiver] = {}
         #: per secured message, a SecOC receiver from freshness 0 (the log's first frames onwards)
@@ -315,10 +530,26 @@ class Decoder:
                     self._secoc[name] = (lay, receiver_for(key, lay))
 
     def decode(self, msg: can.Message) -> DecodedFrame:
-        m = None if msg.is_error_frame or msg.is_remote_frame else self._by_id.get(
-            (msg.arbitration_id, bool(msg.is_extended_id)))
+        if msg.is_error_frame:
+            return DecodedFrame(msg, None, {}, None, kind="error")
+        extended = bool(msg.is_extended_id)
+        m = self._by_id.get((msg.arbitration_id, extended))
         if m is None:
-            return DecodedFrame(msg, None, {}, None)
+            other = self._by_id.get((msg.arbitration_id, not extended))
+            if other is not None:  # the same number as the other ID length: another ID on the bus
+                why = (f"{'29' if extended else '11'}-bit ID, the DBC's {other.name} is "
+                       f"{'11' if extended else '29'}-bit")
+                return DecodedFrame(msg, other.name, {}, None, why, kind="mismatch")
+            return DecodedFrame(msg, None, {}, None, kind="remote" if msg.is_remote_frame else "data")
+        if msg.is_remote_frame:
+            return DecodedFrame(msg, m.name, {}, None, "remote request (RTR): no data", kind="remote")
+        fd = bool(msg.is_fd) or len(msg.data or b"") > 8  # more than 8 bytes: FD, whatever the format kept
+        # a message longer than 8 bytes can only be CAN FD, whatever its database says (cantools' variable_dlc.dbc)
+        db_fd = bool(m.is_fd) or m.length > 8
+        if fd != db_fd and (self.fd_known or fd):
+            why = "CAN FD frame, the DBC's message is classic CAN" if fd else \
+                "classic CAN frame, the DBC's message is CAN FD"
+            return DecodedFrame(msg, m.name, {}, None, why, kind="mismatch")
         data = bytes(msg.data or b"")
         e2e = None
         secoc = None

@@ -5,18 +5,17 @@
 - :class:`Recorder`: the loop itself on a bus and a writer the caller owns.
 - :class:`BackgroundRecorder`: the same recorder in a thread (``hil run``'s ``run.log``).
 - :class:`LiveView`: the latest decoded value of each message, shown from its own thread.
+- :class:`SimulatedStamps`: stamps a lock-step run's frames with simulated time (``hil log
+  --sim-time``, ``hil run``'s lock-step ``run.log``), so the log shows the run's real rhythm.
 
-The frames go through python-can's writers. The file is flushed to the kernel after every
-batch of frames read from the bus (a batch is whatever is queued, at most 256 frames), so
-a ``.log`` survives SIGKILL up to its last complete line. A stop (the caller's signal
-handlers set the flag) ends the recording: frames already queued are still written, then the
-file is closed. ``.asc`` is flushed the same way but lacks its closing line after a kill;
-``.blf`` compresses frames in containers and loses the open one on a kill.
+The file is flushed to the kernel after every batch read from the bus (what is queued, at
+most 256 frames): a ``.log`` survives SIGKILL up to its last complete line (an ``.asc`` lacks
+its closing line, a ``.blf`` loses its open container). A stop (the caller's signal handlers
+set the flag) still writes the frames already queued, then closes the file.
 
-Dropped frames are the ones the kernel counted while recording: on ``socketcan``, the
-socket's receive-queue drops (``SO_MEMINFO``, the counter ``SO_RXQ_OVFL`` reports; python-can
-reads neither) and the interface's ``rx_dropped`` (``/sys/class/net/<ch>/statistics``),
-before and after (:class:`Drops`). Other interfaces report none.
+Dropped frames are the ones the kernel counted while recording (:class:`Drops`): on
+``socketcan`` the socket's receive-queue drops (``SO_MEMINFO``, the counter ``SO_RXQ_OVFL``
+reports; python-can reads neither) and the interface's ``rx_dropped``. Others report none.
 """
 
 from __future__ import annotations
@@ -26,14 +25,16 @@ import struct
 import sys
 import threading
 import time
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
 import can
 
+from hil_suspension.dbc.codec import Contract
 from hil_suspension.dbc.errors import HilError
-from hil_suspension.dbc.values import check_int, check_number, one_line
+from hil_suspension.dbc.values import ConfigError, check_int, check_number, one_line
 from hil_suspension.runtime import BusConfig, Clock, MonotonicClock, Node, StopFlag, open_bus
 from hil_suspension.runtime.process import Stall
 
@@ -45,6 +46,9 @@ MAX_BATCH = 256
 
 #: seconds a blocking ``recv`` waits before the stop flag and the deadline are looked at again
 POLL_S = 0.1
+
+#: least seconds between two calls of a recorder's ``progress``
+PROGRESS_S = 0.25
 
 #: receive buffer a recorder asks for: the contract's ~3000 frames/s for several seconds of a stalled
 #: reader (a frame costs about 1 KiB of socket memory), so a busy machine does not overflow it
@@ -222,6 +226,97 @@ def view_selection(database: Database, names: str) -> dict[str, tuple[str, ...]]
     return select(database.db, ",".join(messages) or None)
 
 
+# -- simulated time stamps -----------------------------------------------------------------
+
+
+class SimulatedStamps:
+    """Stamps the frames of a lock-step run with simulated time instead of the wall clock.
+
+    A lock-step run goes as fast as the machine allows, so wall-clock stamps misstate its rhythm
+    (jitter, bus load, replay). One step: the plant's step frames (``SENS_FRONT``, ``SENS_REAR``
+    or its ``STEP_END`` stand-in), its slower frames (``PLANT_TRUTH_F/R``, ``SENS_HEIGHT``, which
+    the ECU's answer may overtake), the ECU's answer ``ACT_CMD``, then its other frames of the
+    cycle (``ECU_STATUS``, maybe after the next step's first frames); the plant sends the next
+    step only once it has the answer. So the step ``k`` starts at 0 and goes up by one at the
+    first ``plant_ids`` frame after a ``step_end_id`` frame. A frame gets ``t0 + k * step_s``
+    (``t0``: the wall-clock stamp of the first frame, so the stamps still read as dates): a plant
+    frame and the answer with the current ``k``, any other frame with the ``k`` of the last answer.
+
+    Parameters
+    ----------
+    step_s
+        The plant's step, s (the contract's ``SENS_FRONT`` cycle time).
+    step_end_id
+        The 11-bit ID of the frame that ends a step: the ECU's answer, ``ACT_CMD`` (not the
+        ``STEP_END`` message, which only stands in for a ``SENS_REAR`` that a fault removed).
+    plant_ids
+        The 11-bit IDs of the plant's frames that open a step (sent every step or on event:
+        ``SENS_FRONT``, ``SENS_REAR``, ``STEP_END``).
+    trailer_ids
+        The 11-bit IDs of the plant's slower frames, sent after a step's frames every few steps
+        (``PLANT_TRUTH_F/R``, ``SENS_HEIGHT``): stamped with the current step, never opening one.
+
+    :meth:`for_contract` derives them from a contract. One instance per recording (it counts steps).
+    """
+
+    def __init__(self, step_s: float, step_end_id: int, plant_ids: Collection[int], *,
+                 trailer_ids: Collection[int] = ()) -> None:
+        self.step_s = check_number(step_s, "step_s", unit="s", positive=True)
+        self.step_end_id = check_int(step_end_id, "step_end_id", low=0, high=0x7FF)
+        self.plant_ids = frozenset(check_int(i, "plant_ids", low=0, high=0x7FF) for i in plant_ids)
+        if not self.plant_ids:
+            raise ConfigError("simulated time stamps need the IDs of the plant's step frames, got none")
+        self.trailer_ids = frozenset(check_int(i, "trailer_ids", low=0, high=0x7FF) for i in trailer_ids)
+        both = ({self.step_end_id} & self.plant_ids) | ((self.plant_ids | {self.step_end_id}) & self.trailer_ids)
+        if both:
+            raise ConfigError(f"frame 0x{min(both):03X} has two roles in a lock-step step "
+                              "(a step's end, its opening frames and the plant's slower frames are distinct)")
+        #: the step of the frames stamped last (counted from the first frame seen)
+        self.step = 0
+        self.t0: float | None = None
+        self._ended = False
+        self._answered: int | None = None  # the step of the last answer
+
+    @classmethod
+    def for_contract(cls, contract: Contract) -> SimulatedStamps:
+        """The stamps of a lock-step run of ``contract``: its ``SENS_FRONT`` cycle as the step,
+        ``ACT_CMD`` as the end of a step, the messages the ``PLANT`` sends every step or on event
+        (``GenMsgCycleTime`` 0 or the step) as the ones that open one, and its other messages
+        (a longer cycle) as its slower frames.
+
+        Raises
+        ------
+        DbcError
+            The contract lacks ``SENS_FRONT`` or ``ACT_CMD`` (not a lock-step contract).
+        """
+        step_s = contract.cycle_time_s("SENS_FRONT")
+        answer = contract.frame_id("ACT_CMD")
+        plant = [n for n in contract.message_names if contract.sender(n) == "PLANT"]
+        opening = [n for n in plant if contract.cycle_time_s(n) <= step_s]
+        return cls(step_s, answer, [contract.frame_id(n) for n in opening],
+                   trailer_ids=[contract.frame_id(n) for n in plant if n not in opening])
+
+    def __call__(self, msg: can.Message) -> can.Message:
+        """``msg`` itself, its ``timestamp`` replaced by the simulated time of its step."""
+        if self.t0 is None:
+            self.t0 = msg.timestamp
+        step = self.step if self._answered is None else self._answered
+        if not msg.is_extended_id and not msg.is_error_frame:
+            fid = msg.arbitration_id
+            if fid == self.step_end_id:
+                self._ended, self._answered = True, self.step
+                step = self.step
+            elif fid in self.plant_ids:
+                if self._ended:
+                    self.step += 1
+                    self._ended = False
+                step = self.step
+            elif fid in self.trailer_ids:
+                step = self.step
+        msg.timestamp = self.t0 + step * self.step_s
+        return msg
+
+
 # -- recording -----------------------------------------------------------------------------
 
 
@@ -248,11 +343,21 @@ class Recorder:
         Optional :class:`LiveView` offered every frame.
     max_batch
         Most frames written between two flushes.
+    stamps
+        Optional: each frame goes through it before it is written (and offered to ``view``), e.g.
+        :class:`SimulatedStamps`; None keeps the bus's wall-clock stamps.
+    progress
+        Optional: called with the frames written so far, at most every :data:`PROGRESS_S` seconds
+        while recording and once at the end (e.g. to update a progress bar).
     """
 
     def __init__(self, bus: can.BusABC, writer: can.io.generic.MessageWriter, clock: Clock | None = None,
-                 view: LiveView | None = None, max_batch: int = MAX_BATCH) -> None:
+                 view: LiveView | None = None, max_batch: int = MAX_BATCH,
+                 stamps: Callable[[can.Message], can.Message] | None = None,
+                 progress: Callable[[int], None] | None = None) -> None:
         self.bus = bus
+        self.stamps = stamps
+        self.progress = progress
         self.writer = writer
         self.clock = clock if clock is not None else MonotonicClock()
         self.view = view
@@ -264,6 +369,8 @@ class Recorder:
         self._flush = file.flush if isinstance(writer, can.io.generic.TextIOMessageWriter) and file else None
 
     def _write(self, msg: can.Message) -> None:
+        if self.stamps is not None:
+            msg = self.stamps(msg)
         self.writer.on_message_received(msg)
         self.frames += 1
         if self.view is not None:
@@ -284,6 +391,7 @@ class Recorder:
         deadline = None if duration_s is None else start + int(duration_s * 1e9)
         reason = "stopped"
         left = count if count is not None else -1
+        shown = start
         while True:
             if stop:
                 reason = stop.reason or "stopped"
@@ -307,6 +415,9 @@ class Recorder:
                 left -= 1
                 batch += 1
             self.flush()
+            if self.progress is not None and self.clock.now_ns() - shown >= PROGRESS_S * 1e9:
+                shown = self.clock.now_ns()
+                self.progress(self.frames)
             if left == 0:
                 reason = "count"
                 break
@@ -318,6 +429,8 @@ class Recorder:
                 write(msg)
                 left -= 1
         self.flush()
+        if self.progress is not None:
+            self.progress(self.frames)
         return RecordStats(self.frames, (self.clock.now_ns() - start) * 1e-9, self.flushes, reason)
 
 
@@ -364,14 +477,18 @@ def _open_recording_bus(config: BusConfig, receive_buffer: int,
 
 def record(bus_config: BusConfig, path: str | Path, *, stop: StopFlag | None = None, duration_s: float | None = None,
            count: int | None = None, ids: list[int] | None = None, receive_buffer: int = RECEIVE_BUFFER_BYTES,
-           view: LiveView | None = None, clock: Clock | None = None) -> Recording:
+           view: LiveView | None = None, clock: Clock | None = None,
+           stamps: Callable[[can.Message], can.Message] | None = None,
+           progress: Callable[[int], None] | None = None) -> Recording:
     """Record ``bus_config``'s bus to ``path`` until ``stop`` is set, ``duration_s`` seconds or
     ``count`` frames, whichever comes first (none of them: until ``stop``).
 
     ``path``'s suffix picks the format (:data:`logio.WRITE_SUFFIXES`); it is checked before the bus
     is opened, and the file is created only once the bus is. ``ids`` records only those IDs (a
     kernel filter); ``receive_buffer`` is the socket receive buffer asked for; ``view`` (not started)
-    is started for the recording, offered every frame and stopped after it. Install the signal
+    is started for the recording, offered every frame and stopped after it; ``stamps`` (e.g.
+    :class:`SimulatedStamps`) restamps every frame before it is written; ``progress`` is the
+    :class:`Recorder`'s (frames written so far, now and then). Install the signal
     handlers that set ``stop`` before calling, so that a signal during the start also stops cleanly.
 
     Raises
@@ -392,7 +509,7 @@ def record(bus_config: BusConfig, path: str | Path, *, stop: StopFlag | None = N
     bus, granted, before = _open_recording_bus(bus_config, receive_buffer, ids)
     try:
         writer = open_writer(path)
-        recorder = Recorder(bus, writer, clock=clock, view=view)
+        recorder = Recorder(bus, writer, clock=clock, view=view, stamps=stamps, progress=progress)
         try:
             if view is not None:
                 view.start()
@@ -421,9 +538,13 @@ class BackgroundRecorder:
     ``hil log``'s recorder: flushed after every batch, so even a killed run keeps its log up to the
     last complete line. On socketcan its receive buffer is sized for the traffic
     (:data:`RECEIVE_BUFFER_BYTES`) and the kernel's drop counters are read before and
-    after, so a frame lost by the recorder is counted in the report, never silent."""
+    after, so a frame lost by the recorder is counted in the report, never silent.
 
-    def __init__(self, bus_config: BusConfig, path: Path, stall_s: float = 120.0) -> None:
+    ``stamps`` restamps every frame before it is written: :class:`SimulatedStamps` for a lock-step
+    run (None: the wall-clock stamps of the bus)."""
+
+    def __init__(self, bus_config: BusConfig, path: Path, stall_s: float = 120.0,
+                 stamps: Callable[[can.Message], can.Message] | None = None) -> None:
         self._config = BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate)  # no emulation
         self.bus, self.receive_buffer, self._drops_before = _open_recording_bus(self._config, RECEIVE_BUFFER_BYTES)
         try:
@@ -432,7 +553,7 @@ class BackgroundRecorder:
             self.bus.shutdown()
             raise
         self._stop = StopFlag()
-        self._recorder = Recorder(self.bus, self.writer)
+        self._recorder = Recorder(self.bus, self.writer, stamps=stamps)
         self.stall_s = stall_s
         self._error: BaseException | None = None
         self._thread = threading.Thread(target=self._record, name="recorder", daemon=True)
@@ -453,8 +574,8 @@ class BackgroundRecorder:
         """Write what is still queued, close the log and the bus; raise what the recorder hit.
 
         Returns what was recorded: frames, the kernel's drop counts while recording (None where
-        the interface reports none: python-can's virtual bus queues without limit) and the
-        receive buffer granted."""
+        the interface reports none: python-can's virtual bus queues without limit), the
+        receive buffer granted and what the stamps are (``"simulated"`` or ``"wall"``)."""
         self._stop.set()
         # it writes what was queued before the stop (seconds of traffic on a slow machine): waited
         # for as long as it writes, given up after stall_s without a frame written
@@ -472,4 +593,5 @@ class BackgroundRecorder:
             raise RecordError(f"recording run.log failed: {self._error}") from self._error
         return {"frames": self._recorder.frames, "dropped_socket": drops.socket,
                 "dropped_interface": drops.interface, "receive_buffer_bytes": self.receive_buffer,
-                "receive_buffer_asked_bytes": RECEIVE_BUFFER_BYTES}
+                "receive_buffer_asked_bytes": RECEIVE_BUFFER_BYTES,
+                "stamps": "wall" if self._recorder.stamps is None else "simulated"}

@@ -20,7 +20,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -31,9 +31,13 @@ from hil_suspension.plant.road import make_road
 
 from hil_suspension.sim.figures import pyplot, save
 from hil_suspension.sim.offline import OfflineRun, check_run, run_offline
+from hil_suspension.sim.sweep import check_steps
 
 DEFAULT_ROADS = ("paper", "iso:C")
 PAPER_HALF_CAR_C_GRD = 10_000.0
+#: most steps of one case: every case's outputs (some 30 series of 8 bytes a step) are kept until the
+#: figures are drawn, a dozen cases or more, so 500 000 steps (500 s at 1 ms) are some 1.5 GB
+MAX_CASE_STEPS = 500_000
 
 #: claim thresholds: "barely changes" = within 10 %, "near normal" = at most 10 % above,
 #: "worsens" / "improves" = by more than 5 %.
@@ -156,6 +160,7 @@ class PaperSetup:
         if not roads:
             raise ConfigError("roads: expected at least one road spec, got none")
         duration, dt, speed, seed = check_run(self.duration, self.dt, speed=self.speed, seed=self.seed)
+        check_steps(duration, dt, MAX_CASE_STEPS, "every case's outputs are kept until the figures are drawn")
         checked: dict[str, Any] = {"roads": roads, "duration": duration, "dt": dt, "speed": speed, "seed": seed}
         for name in ("c_grd_quarter", "c_grd_half", "c_sky"):
             checked[name] = check_number(getattr(self, name), name, unit="N s/m", nonnegative=True)
@@ -166,9 +171,10 @@ class PaperSetup:
             object.__setattr__(self, name, value)
 
 
-def run_paper(setup: PaperSetup) -> tuple[dict[str, Any], dict[tuple[str, str, str], OfflineRun]]:
+def run_paper(setup: PaperSetup, progress: Callable[[int], object] | None = None,
+              ) -> tuple[dict[str, Any], dict[tuple[str, str, str], OfflineRun]]:
     """Every case of :func:`cases` on every road: the JSON-ready report and the runs by
-    ``(model, road spec, case name)``."""
+    ``(model, road spec, case name)``; ``progress(1)`` after each case."""
     vehicles = {"quarter": QUARTER_CARS, "half": HALF_CARS}
     if setup.inertia is not None:
         vehicles["half"] = {k: replace(v, inertia=setup.inertia) for k, v in HALF_CARS.items()}
@@ -189,6 +195,8 @@ def run_paper(setup: PaperSetup) -> tuple[dict[str, Any], dict[tuple[str, str, s
                 law = make_law(case.law, **case.gains)
                 run = run_offline(vehicles[model][case.variant], law, road, duration, dt)
                 runs[(model, spec, case.name)] = run
+                if progress is not None:
+                    progress(1)
                 res[case.name] = {
                     "variant": case.variant, "law": case.law, "gains": case.gains, "seed": seed,
                     "stability": run.loop.stability.to_dict(),
@@ -217,7 +225,10 @@ def _slug(spec: str) -> str:
     return "".join(ch if ch.isalnum() else "_" for ch in spec).strip("_")
 
 
-def write_figures(out: Path, roads: list[str], runs: dict[tuple[str, str, str], OfflineRun], window: float) -> list[str]:
+def write_figures(out: Path, roads: list[str], runs: dict[tuple[str, str, str], OfflineRun], window: float,
+                  progress: Callable[[int], object] | None = None) -> list[str]:
+    """The figures of :data:`FIGURES` for each road as PNGs in ``out``; their file names.
+    ``progress(1)`` after each."""
     plt = pyplot()
     written = []
     for fig_id, model, output, names, title in FIGURES:
@@ -240,7 +251,24 @@ def write_figures(out: Path, roads: list[str], runs: dict[tuple[str, str, str], 
             path = out / f"figure_{fig_id}_{_slug(spec)}.png"
             save(fig, path)
             written.append(path.name)
+            if progress is not None:
+                progress(1)
     return written
+
+
+def headline(report: dict[str, Any]) -> str:
+    """One line: how many of the paper's claims hold, on what runs."""
+    n_hold = sum(c["holds"] for c in report["claims"])
+    cases = sum(len(r["cases"]) for roads in report["models"].values() for r in roads.values())
+    roads = sorted({spec for roads in report["models"].values() for spec in roads})
+    return (f"hil paper: {n_hold} of {len(report['claims'])} claims of the paper hold; {cases} cases "
+            f"(quarter and half car) on {len(roads)} road(s) ({', '.join(roads)}), {report['duration']:g} s each "
+            f"at dt {report['dt'] * 1e3:g} ms and {report['speed']:g} m/s")
+
+
+def case_count(setup: PaperSetup) -> int:
+    """Cases :func:`run_paper` simulates for ``setup`` (every road)."""
+    return sum(len(c) for c in cases(setup.c_grd_quarter, setup.c_grd_half, setup.c_sky).values()) * len(setup.roads)
 
 
 def format_table(report: dict[str, Any]) -> str:
@@ -261,6 +289,7 @@ def format_table(report: dict[str, Any]) -> str:
                     continue
                 lines.append(f"  {name:28s} {gains:18s} {stable:7s} {m['body_accel_rms']:9.4f} {m['body_accel_wk_rms']:8.4f}"
                              + "".join(f" {m[t] * 1000:13.3f} mm" for t in tires))
+            lines.append("  (body acc and Wk acc: RMS, m/s²; gains in N s/m)")
             lines.append("")
     lines.append("Claims of the paper")
     for c in report["claims"]:
@@ -271,19 +300,27 @@ def format_table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def reproduce(out_dir: str | Path, setup: PaperSetup | None = None, **options: Any) -> dict[str, Any]:
+def reproduce(out_dir: str | Path, setup: PaperSetup | None = None, *,
+              progress: Callable[..., Any] | None = None, **options: Any) -> dict[str, Any]:
     """Run the paper (:func:`run_paper`) and write its figures, ``paper.txt`` (:func:`format_table`)
     and ``paper.json`` into ``out_dir``; the report, with the figures' file names under ``figures``.
 
     ``options`` are fields of :class:`PaperSetup` (over ``setup``, or the defaults), e.g.
     ``reproduce("out/paper", duration=10.0, window=2.0)``. Every value is checked before
-    anything is simulated.
+    anything is simulated. ``progress``, if given, is called as ``progress(total=cases + figures)``
+    and returns a bar with ``update(n)`` and ``close()`` (e.g. ``functools.partial(tqdm.tqdm, unit="step")``).
     """
     setup = replace(setup, **options) if setup is not None else PaperSetup(**options)
-    report, runs = run_paper(setup)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    report["figures"] = write_figures(out, list(setup.roads), runs, setup.window)
+    bar = progress(total=case_count(setup) + len(FIGURES) * len(setup.roads)) if progress is not None else None
+    step = bar.update if bar is not None else None
+    try:
+        report, runs = run_paper(setup, step)
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        report["figures"] = write_figures(out, list(setup.roads), runs, setup.window, step)
+    finally:
+        if bar is not None:
+            bar.close()
     (out / "paper.txt").write_text(format_table(report) + "\n")
     (out / "paper.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
     return report

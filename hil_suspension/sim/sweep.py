@@ -27,17 +27,87 @@ from hil_suspension.plant.model import build_model
 from hil_suspension.plant.params import HALF_CARS, QUARTER_CARS
 from hil_suspension.plant.road import make_road
 
-from hil_suspension.sim.batch import batch_metrics, metric_outputs, simulate_batch
+from hil_suspension.sim.batch import DEFAULT_CHUNK, batch_metrics, closed_loop_matrices, metric_outputs, simulate_batch
 from hil_suspension.sim.figures import pyplot, save
-from hil_suspension.sim.offline import check_run, close_loop, road_delays
+from hil_suspension.sim.offline import check_run, close_loop, contract_dt, road_delays
 
 VEHICLES = {"quarter": QUARTER_CARS, "half": HALF_CARS}
 DEFAULT_ROADS = ("paper", "iso:C")
 DEFAULT_VARIANTS = ("normal", "iwm")
 
 
+#: working memory one batch of the sweep may take, bytes: every loop of a batch is simulated at
+#: once, each holding its chunk of states and outputs (:func:`scenario_bytes`), so the number of
+#: gain values is limited to what fits in this (:func:`max_values`)
+MAX_BATCH_BYTES = 1 << 30
+
+
 class SweepError(ConfigError):
     """A bad sweep specification."""
+
+
+def _check_model(model: str, variants: Sequence[str]) -> dict[str, Any]:
+    if model not in VEHICLES:
+        raise SweepError(f"unknown model {model!r}; choose from {sorted(VEHICLES)}")
+    cars = VEHICLES[model]
+    for v in variants:
+        if v not in cars:
+            raise SweepError(f"unknown variant {v!r}; choose from {sorted(cars)}")
+    return cars
+
+
+#: most steps of one offline run: 10 million steps (2.8 h at 1 ms) of a road profile are 80 MB a
+#: wheel, and a paper case keeps some 30 output series of that length
+MAX_STEPS = 10_000_000
+
+
+def check_steps(duration: float, dt: float, limit: int = MAX_STEPS,
+                why: str = "every step of the road is kept in memory") -> int:
+    """The steps of ``duration`` s at ``dt`` s, or one :class:`SweepError` (ending with ``why``) when
+    they are more than ``limit``."""
+    n = int(round(duration / dt))
+    if n > limit:
+        raise SweepError(f"duration {duration:g} s at dt {dt:g} s is {n} steps; at most {limit} "
+                         f"({limit * dt:g} s at this dt): {why}")
+    return n
+
+
+def scenario_bytes(model: str = "quarter") -> int:
+    """Working memory of one loop in :func:`hil_suspension.sim.batch.simulate_batch`, bytes (an upper
+    bound): its chunk of states and road inputs, three chunks of outputs (the outputs, a product and
+    the Wk filter's), its matrices. About 0.3 MB for the quarter car, 0.7 MB for the half car."""
+    loop = close_loop(build_model(_check_model(model, ())["normal"]), make_law("passive"), contract_dt())
+    a, b = closed_loop_matrices(loop)
+    n, nw, p, chunk = a.shape[0], b.shape[1], len(metric_outputs(loop)), DEFAULT_CHUNK
+    return 8 * ((chunk + 1) * (n + nw) + 3 * chunk * p + chunk + n * (n + nw) + (n + nw) * p)
+
+
+def _largest_batch(model: str, variants: Sequence[str], speed: float) -> int:
+    """Variants simulated in one batch at most (those with the same wheel delays share the road)."""
+    cars = _check_model(model, variants)
+    groups: dict[tuple[float, ...], int] = {}
+    for v in dict.fromkeys(variants):
+        key = tuple(road_delays(cars[v], speed))
+        groups[key] = groups.get(key, 0) + 1
+    return max(groups.values(), default=1)
+
+
+def max_values(model: str = "quarter", variants: Sequence[str] = DEFAULT_VARIANTS, speed: float = 20.0) -> int:
+    """Most gain values one sweep takes: each value is one loop per variant of a batch (plus the
+    passive car's), and a batch stays within :data:`MAX_BATCH_BYTES` (:func:`scenario_bytes`)."""
+    per_value = scenario_bytes(model) * _largest_batch(model, variants, speed)
+    return max(1, MAX_BATCH_BYTES // per_value - 1)
+
+
+def too_many_values(count: int, model: str, variants: Sequence[str], speed: float = 20.0) -> str | None:
+    """Why ``count`` gain values are too many for this sweep (one sentence), or ``None``."""
+    limit = max_values(model, variants, speed)
+    if count <= limit:
+        return None
+    group = _largest_batch(model, variants, speed)
+    return (f"{count} values is more than a {model}-car sweep takes ({limit}): the {group} variant(s) of a batch "
+            f"are simulated together, about {scenario_bytes(model) / 1e6:.1f} MB a value and variant, and a batch "
+            f"is kept under {MAX_BATCH_BYTES / 2 ** 30:g} GiB; sweep fewer values or in parts")
 
 
 def tire_key(model: str) -> tuple[str, str]:
@@ -61,21 +131,19 @@ def sweep(values: Sequence[float], roads: Sequence[str] = DEFAULT_ROADS,
     :class:`hil_suspension.dbc.values.ConfigError` (or :class:`SweepError`) raised before
     anything is simulated.
     """
-    given = values.tolist() if isinstance(values, np.ndarray) else list(values)
-    values = np.array([check_number(v, f"swept gain {gain}", nonnegative=True) for v in given], dtype=float)
     roads, variants = ([items] if isinstance(items, str) else list(dict.fromkeys(items)) for items in (roads, variants))
+    cars = _check_model(model, variants)
+    duration, dt, speed, seed = check_run(duration, dt, speed=speed, seed=seed)
+    n = check_steps(duration, dt)
+    given = values.tolist() if isinstance(values, np.ndarray) else list(values)
+    why = too_many_values(len(given), model, variants or DEFAULT_VARIANTS, speed)
+    if why:
+        raise SweepError(f"gain values: {why}")
+    values = np.array([check_number(v, f"swept gain {gain}", nonnegative=True) for v in given], dtype=float)
     for what, items in (("gain values", values), ("roads", roads), ("variants", variants)):
         if len(items) == 0:
             raise SweepError(f"{what}: expected at least one, got none")
-    duration, dt, speed, seed = check_run(duration, dt, speed=speed, seed=seed)
-    if model not in VEHICLES:
-        raise SweepError(f"unknown model {model!r}; choose from {sorted(VEHICLES)}")
-    cars = VEHICLES[model]
-    for v in variants:
-        if v not in cars:
-            raise SweepError(f"unknown variant {v!r}; choose from {sorted(cars)}")
     built = {spec: make_road(spec, speed=speed, seed=seed) for spec in roads}  # all checked first
-    n = int(round(duration / dt))
     # loops per variant: the swept gains, then the passive car
     loops: dict[str, list] = {}
     for v in variants:
@@ -123,9 +191,16 @@ def sweep(values: Sequence[float], roads: Sequence[str] = DEFAULT_ROADS,
 
 
 def summary(report: dict[str, Any]) -> list[str]:
-    """One line per road and variant: the passive car, the gain of the lowest tyre metric, unstable gains."""
+    """A first line saying what was swept (values, vehicle, roads, run, unstable values), then one
+    line per road and variant: the passive car, the gain of the lowest tyre metric, unstable gains."""
     key, gain = report["x_metric"], report["gain"]
-    lines = []
+    vals = report["values"]
+    unstable = sum(len(d["unstable_values"]) for e in report["roads"].values() for d in e["variants"].values())
+    runs = sum(len(e["variants"]) for e in report["roads"].values()) * len(vals)
+    lines = [f"hil sweep: {report['law']} {gain} over {len(vals)} values from {min(vals):g} to {max(vals):g}, "
+             f"{report['model']} car ({', '.join(report['variants'])}) on {len(report['roads'])} road(s), "
+             f"{report['duration']:g} s each at dt {report['dt'] * 1e3:g} ms and {report['speed']:g} m/s: "
+             f"{unstable} of {runs} loops unstable (not simulated)"]
     for spec, entry in report["roads"].items():
         for v, data in entry["variants"].items():
             pm = data["passive"]["metrics"]
