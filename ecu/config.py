@@ -44,9 +44,9 @@ class EcuConfig:
     nis_limit: float | None = option(None, flag="--nis-limit",
                                      help="innovation NIS above which a set is implausible (none: off)")
     nis_cycles: int = option(2, flag="--nis-cycles", kind="int", help="cycles in a row above --nis-limit")
-    body_density: float = option(BODY_NOISE_DENSITY, flag="--body-noise", unit="g/sqrt(Hz)",
+    body_density: float = option(BODY_NOISE_DENSITY, flag="--body-noise", unit="g/sqrt(Hz)", metavar="NOISE",
                                  help="assumed body accelerometer noise")
-    wheel_density: float = option(WHEEL_NOISE_DENSITY, flag="--wheel-noise", unit="g/sqrt(Hz)",
+    wheel_density: float = option(WHEEL_NOISE_DENSITY, flag="--wheel-noise", unit="g/sqrt(Hz)", metavar="NOISE",
                                   help="assumed wheel accelerometer noise")
     road_std: float = option(ROAD_STD, flag="--road-std", unit="m", help="assumed road height std")
     road_tau: float = option(ROAD_TAU, flag="--road-tau", unit="s",

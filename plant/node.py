@@ -47,6 +47,7 @@ from hil_suspension.dbc import Axle, Codec, CommandFrame, Contract, E2EReceiver,
 from hil_suspension.dbc.frames import StepEndFrame
 from hil_suspension.dbc.guard import guard_for
 from hil_suspension.dbc.errors import HilError
+from hil_suspension.dbc.values import ConfigError
 from hil_suspension.runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from hil_suspension.runtime.bus import add_bus_arguments
 from hil_suspension.runtime.node import recent_p99_us
@@ -105,6 +106,9 @@ class PlantNode(BusNode):
         self.params = config.vehicle()
         self.road = make_road(config.road, speed=config.speed, seed=config.seed)
         n = int(round(config.duration / dt))
+        if n < 1:  # hil run checks it against the contract before starting; a node started alone does here
+            raise ConfigError(f"--duration: duration must be at least one control cycle, {dt:g} s (the DBC's "
+                              f"SENS_FRONT cycle time), got {config.duration:g} s")
         zr = self.road.profiles(dt, n, wheel_delays(self.params.wheelbase, self.road.speed))
         bias = config.bias_mg * 1e-3 * GRAVITY
         sensors = SensorConfig(config.body_noise, config.wheel_noise, bias, bias, config.sensor_seed)

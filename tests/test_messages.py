@@ -188,6 +188,9 @@ def test_hil_keys_and_vcan_errors_are_one_line_with_the_cause(capsys, tmp_path):
     (["ecu", "--gain", "c_grd=2"],
      "error: hil ecu: control law 'skyhook' has no gain 'c_grd'; its gains: c_sky, semi_active, f_max"),
     (["plant", "--bogus"], "error: hil plant: unrecognized arguments: --bogus (see hil plant --help)"),
+    (["plant", "--duration", "0.0001", "-i", "virtual", "--dbc", str(ROOT / "dbc" / "suspension-plain.dbc")],
+     "error: hil plant: --duration: duration must be at least one control cycle, 0.001 s (the DBC's SENS_FRONT "
+     "cycle time), got 0.0001 s"),
 ])
 def test_a_bad_node_flag_is_one_line_naming_it(argv, says, capsys):
     assert one_error_line(capsys, argv) == says

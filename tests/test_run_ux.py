@@ -278,6 +278,9 @@ def test_no_png_writes_no_picture_and_no_progress_off_a_terminal(tmp_path, capsy
     captured = capsys.readouterr()
     assert captured.err == ""  # no progress bar: stderr is not a terminal
     assert "response plot" not in captured.out and not (tmp_path / "response.png").exists()
+    # 0.5 s is inside the estimator's settle time: said so, not an empty table
+    assert "  estimator error: not measured (the run is not longer than the estimator's 10 s settle time)" in \
+        captured.out.splitlines()
     assert json.loads((tmp_path / "report.json").read_text())["png"] is None
 
 

@@ -186,7 +186,11 @@ def format_report(rep: dict[str, Any]) -> str:
         ref = f"{v['offline']:14.6g}" if v["offline"] is not None else f"{'unstable':>14s}"
         lines.append(f"  {key:34s} {metric_unit(key):7s} {v['can']:12.6g} {ref} {diff:>8s}")
     err = rep["estimator"]["error"]
-    lines.append(f"  estimator error (after {err['settle_s']:g} s, {err['matched']} cycles):")
+    if err["matched"]:
+        lines.append(f"  estimator error (after {err['settle_s']:g} s, {err['matched']} cycles):")
+    else:  # the filter's start-up is left out, and nothing came after it
+        lines.append(f"  estimator error: not measured (the run is not longer than the estimator's "
+                     f"{err['settle_s']:g} s settle time)")
     for n in ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear"):
         if n in err and err[n]["relative"] is not None:
             lines.append(f"    {n:18s} rms error {err[n]['error_rms']:.5f} m/s = {100 * err[n]['relative']:.1f}% of true rms")
