@@ -13,7 +13,7 @@ import can
 import cantools
 import pytest
 
-from hil_suspension.canlog.logio import Database, Decoder, load_database
+from hil_suspension.canlog.logio import Database, Decoder, load_database, read_log
 from hil_suspension.cli import main
 
 # STATE_MSG has a value table; EXT_BIG and EXT_LOW are 29-bit (EXT_LOW below 0x800); NO_SIG has
@@ -273,3 +273,29 @@ def test_vectors_independent_signals_message_is_no_malformed_signal_line(tmp_pat
     bad.write_text(text + '\nBO_ 256 REAL: 1 A\n SG_ nonsense\n')
     with pytest.raises(ValueError, match=r"line 13 is not a signal definition cantools can read: 'SG_ nonsense'"):
         load_database(bad)
+
+
+@pytest.mark.parametrize("suffix", [".trc", ".csv", ".asc"])
+def test_a_last_line_without_newline_from_another_tool_is_still_read(tmp_path, suffix):
+    # python-can's own test logs (test_CanMessage_V2_1.trc, ...) end without a newline: every frame
+    # can.LogReader reads is read, and no warning; cut inside that line, it is a truncated log
+    path = tmp_path / f"no_newline{suffix}"
+    with can.Logger(str(path)) as writer:
+        for k in range(3):
+            writer.on_message_received(_msg(0x123, bytes([k, 8]), t=100.0 + k))
+    text = path.read_text().rstrip("\n")
+    if suffix == ".asc":  # its last line is "End TriggerBlock": end with the last frame instead
+        text = text.rsplit("\n", 1)[0].rstrip("\n") + "\nEnd TriggerBlock"
+    path.write_text(text)
+    warnings: list[str] = []
+    assert len(list(read_log(path, warnings.append))) == len(list(can.LogReader(str(path)))) == 3
+    assert warnings == []
+
+
+def test_a_candump_last_line_without_newline_is_a_cut_recording(tmp_path):
+    path = tmp_path / "cut.log"
+    path.write_text("(1.000000) vcan0 123#0108\n(2.000000) vcan0 123#01")
+    warnings: list[str] = []
+    assert [m.data for m in read_log(path, warnings.append)] == [bytearray(b"\x01\x08")]
+    assert warnings == [f"log {path} is truncated: its last line (2) ends without a newline, so it was left out; "
+                        "the 1 frames before the cut were read"]

@@ -166,9 +166,11 @@ class _Gunzip(io.RawIOBase):
 
 class _Lines:
     """A text log line by line for python-can's readers: numbered (for the errors), binary bytes
-    refused, for candump (``.log``) anything but ``-L`` lines refused. A last line without ``\\n`` (a
-    recording cut by a kill) is left out and noted in :attr:`cut`; so is an ASC file whose
-    ``Begin Triggerblock`` has no ``End TriggerBlock``."""
+    refused, for candump (``.log``) anything but ``-L`` lines refused. A candump last line without
+    ``\\n`` (a recording by hil log or candump cut by a kill) is left out and noted in :attr:`cut`, so
+    is an ASC file whose ``Begin Triggerblock`` has no ``End TriggerBlock``; other tools often end
+    their file without a newline, so there the last line is read, and only noted when it does not
+    give a frame (:meth:`end`, ``read_log``)."""
 
     def __init__(self, text: Any, name: str, suffix: str, own: bool) -> None:
         self._text, self._name, self._suffix, self._own = text, name, suffix, own
@@ -176,6 +178,8 @@ class _Lines:
         self.last = ""
         self.cut: str | None = None
         self._blocks = 0
+        self.unterminated = 0  # the number of a last line without newline that was passed on
+        self.framed = 0  # the line number when the reader last gave a frame
 
     def __iter__(self) -> _Lines:
         return self
@@ -188,9 +192,13 @@ class _Lines:
             raise LogFileError(f"malformed log {self._name}: line {self.number} holds binary bytes, not "
                                f"{FORMATS[self._suffix]} text")
         if not line.endswith(("\n", "\r")) and self._own:
-            if line.strip():
-                self.cut = f"its last line ({self.number}) ends without a newline, so it was left out"
-            raise StopIteration
+            if self._suffix != ".log" and line.strip():
+                self.unterminated = self.number
+                line += "\n"
+            else:
+                if line.strip():
+                    self.cut = f"its last line ({self.number}) ends without a newline, so it was left out"
+                raise StopIteration
         if self._suffix == ".log" and line.strip() and not line.lstrip().startswith("("):
             raise LogFileError(f"malformed log {self._name}: line {self.number} is not a candump -L line "
                                f"('(time) channel ID#DATA'): {line.strip()[:60]!r}; record with candump -L or hil log")
@@ -203,6 +211,8 @@ class _Lines:
         """Why the text looks cut, or None."""
         if self.cut is None and self._blocks > 0:
             return "its Begin Triggerblock has no End TriggerBlock line (a recording that was not closed)"
+        if self.cut is None and self.unterminated and self.framed != self.unterminated and self._suffix != ".asc":
+            return f"its last line ({self.unterminated}) ends without a newline and gives no frame, so it was left out"
         return self.cut
 
     def close(self) -> None:
@@ -300,28 +310,39 @@ def read_log(path: str | Path, on_truncated: Callable[[str], None] | None = None
         reader, watch, gunzip = _open_reader(p, suffix, gz)
         with reader:
             for index, msg in enumerate(reader):  # noqa: B007 - index used in the error
+                if isinstance(watch, _Lines):
+                    watch.framed = watch.number
                 yield msg
             why = _cut(p, reader, watch, gunzip)
     except HilError:
         raise
+    except (ValueError, IndexError, KeyError, can.CanError) as exc:
+        if not (isinstance(watch, _Lines) and watch.unterminated and watch.number == watch.unterminated):
+            raise _unreadable(path, fmt, watch, index, exc) from exc
+        # the file's cut last line is what does not parse: a truncated log, read up to the cut
+        why = f"its last line ({watch.number}) ends without a newline and does not parse, so it was left out"
     except (zlib.error, gzip.BadGzipFile) as exc:
         where = f" after frame {index + 1}" if index >= 0 else ""
         raise LogFileError(f"malformed log {path}: its gzip data is corrupt{where} (or it is not gzip-compressed)") from exc
     except sqlite3.Error as exc:
         raise LogFileError(f"malformed log {path}: not a {fmt} file ({_one_line(exc)})") from exc
-    except (ValueError, IndexError, KeyError, struct.error, EOFError, can.CanError, OSError,
-            can.io.blf.BLFParseError, NotImplementedError, ImportError) as exc:
-        if isinstance(watch, _Lines) and watch.number:
-            raise LogFileError(f"malformed log {path}: line {watch.number} is not a {fmt} frame line: "
-                               f"{watch.last.strip()[:60]!r}") from exc
-        what = _one_line(exc) if str(exc) else "corrupt data"
-        raise LogFileError(f"malformed log {path}: {fmt} frame {index + 2} unreadable: {what}") from exc
+    except (struct.error, EOFError, OSError, can.io.blf.BLFParseError, NotImplementedError, ImportError) as exc:
+        raise _unreadable(path, fmt, watch, index, exc) from exc
     if index < 0 and p is not None and p.stat().st_size > 0:
         # the .asc and .trc readers skip what they cannot parse
         raise LogFileError(f"malformed log {path}: no CAN frame found in it "
                            + (f"({why})" if why else f"(is it a {fmt} file?)"))
     if why is not None and on_truncated is not None:
         on_truncated(f"log {path} is truncated: {why}; the {index + 1} frames before the cut were read")
+
+
+def _unreadable(path: str | Path, fmt: str, watch: Any, index: int, exc: BaseException) -> LogFileError:
+    """The one line for a frame the reader could not read: its line (a text log) or its number."""
+    if isinstance(watch, _Lines) and watch.number:
+        return LogFileError(f"malformed log {path}: line {watch.number} is not a {fmt} frame line: "
+                            f"{watch.last.strip()[:60]!r}")
+    what = _one_line(exc) if str(exc) else "corrupt data"
+    return LogFileError(f"malformed log {path}: {fmt} frame {index + 2} unreadable: {what}")
 
 
 @dataclass(frozen=True)
