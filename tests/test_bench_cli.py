@@ -236,3 +236,13 @@ def test_bench_help_has_the_ranges_and_no_developer_notes():
     text = " ".join(subs["ecu"].format_help().split())
     assert "a whole number from 1000 to 200000 cycles (default 20000)" in text
     assert "dict entry" not in bench.format_help()
+
+
+def test_replay_refuses_frames_at_one_instant_that_take_long_to_send(tmp_path, capsys):
+    # the first frames of a lock-step run's log share one stamp: no schedule, but 3 frames at 1 bit/s take minutes
+    log = tmp_path / "instant.log"
+    log.write_text("(5.0) vcan0 100#0000000000000000\n(5.0) vcan0 101#0000000000000000\n(5.0) vcan0 102#00\n")
+    err = one_error(capsys, ["replay", str(log), "-i", "virtual", "--emulate-bitrate", "1"])
+    assert err == ("error: the log's 3 frames are all stamped at one instant; at 1 bit/s they take 335.000 s to send "
+                   "back to back (at most 1 s is replayed so): emulate a higher bit rate")
+    assert check_fits(plan_replay(log), 500_000)["load"] is None  # 0.7 ms back to back: played

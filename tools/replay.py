@@ -60,13 +60,14 @@ def main(args: argparse.Namespace) -> int:
                "duration_s": stats.duration_s, "max_late_ms": 1000 * stats.max_late_s, "reason": stats.reason,
                "error_frames_skipped": plan.skipped, "speed": speed, "loops": loops, "fast": args.fast}
     if load is not None:
-        summary["emulated_load_pct"] = 100 * load["load"]
+        summary["emulated_load_pct"] = None if load["load"] is None else 100 * load["load"]
     summary["warnings"] = list(plan.warnings)
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
         note = f", {plan.skipped} error frames skipped" if plan.skipped else ""
-        fit = f"; {summary['emulated_load_pct']:.1f} % of the emulated bit rate" if load is not None else ""
+        fit = (f"; {summary['emulated_load_pct']:.1f} % of the emulated bit rate"
+               if load is not None and load["load"] is not None else "")
         print(f"hil replay: {stats.sent} of {len(plan)} frames in {stats.duration_s:.3f} s onto {config.describe()} "
               f"({stats.reason}; latest frame {1000 * stats.max_late_s:.3f} ms late{note}{fit})")
     for warning in plan.warnings:  # after the summary, on stderr: what was read before the cut was played

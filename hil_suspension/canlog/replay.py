@@ -149,11 +149,17 @@ class ReplayPlan:
         return len(self.frames)
 
 
+#: frames all stamped at one instant are sent back to back; longer than this at the emulated bit
+#: rate looks like a hang to a user, and no log of a real bus is like that
+MAX_INSTANT_S = 1.0
+
+
 def bus_load(plan: ReplayPlan, bitrate: int, data_bitrate: int = DEFAULT_DATA_BITRATE) -> dict[str, float | int]:
     """What the planned frames need of a bus at ``bitrate`` (CAN FD data phases at ``data_bitrate``),
     with worst-case stuffing as :class:`runtime.bitrate.BitrateBus` holds them: ``load`` (a fraction of
     the replay's length), ``busy_s`` (their transmission time), ``length_s`` and ``min_bitrate``
-    (bit/s; 0 when the data phases alone fill the bus)."""
+    (bit/s; 0 when the data phases alone fill the bus). ``load`` is None when every frame is stamped at
+    one instant (the replay's length is 0)."""
     nominal = data = 0
     busy_ns = 0
     for _, msg in plan.frames:
@@ -163,7 +169,7 @@ def bus_load(plan: ReplayPlan, bitrate: int, data_bitrate: int = DEFAULT_DATA_BI
     length_s = plan.length_ns * 1e-9
     free_s = length_s - data / data_bitrate
     min_rate = -(-nominal // free_s) if free_s > 0 else 0
-    return {"load": busy_ns * 1e-9 / length_s if length_s > 0 else 0.0, "busy_s": busy_ns * 1e-9,
+    return {"load": busy_ns * 1e-9 / length_s if length_s > 0 else None, "busy_s": busy_ns * 1e-9,
             "length_s": length_s, "min_bitrate": int(min_rate), "frames": len(plan)}
 
 
@@ -173,6 +179,13 @@ def check_fits(plan: ReplayPlan, bitrate: int, data_bitrate: int = DEFAULT_DATA_
     than the whole bus at ``bitrate`` over the replay's length (at ``speed``, as planned): a timed
     replay would then fall further and further behind its schedule."""
     load = bus_load(plan, bitrate, data_bitrate)
+    if load["load"] is None:  # every frame at one instant: no schedule to fall behind, only the time to send them
+        if load["busy_s"] <= MAX_INSTANT_S:
+            return load
+        raise ReplayConfigError(
+            f"the log's {load['frames']} frames are all stamped at one instant; at {bitrate} bit/s they take "
+            f"{load['busy_s']:.3f} s to send back to back (at most {MAX_INSTANT_S:g} s is replayed so): emulate a "
+            f"higher bit rate")
     if load["load"] <= 1.0:
         return load
     advice = (f"emulate at least {load['min_bitrate']} bit/s" if load["min_bitrate"]
