@@ -333,6 +333,8 @@ class FaultSchedule:
             return None if self._rng[i].random() * 100.0 < f.params["percent"] else msg
         data = bytearray(msg.data)
         if kind == "crc":
+            if not data:  # a frame already cut to no bytes (a dlc fault before it) has no CRC to break
+                return msg
             data[0] ^= 0xFF
         elif kind == "dlc":
             n = f.params["dlc"]

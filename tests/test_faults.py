@@ -24,7 +24,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from scipy.stats import binom, chi2
 
@@ -290,6 +290,8 @@ def test_a_crc_fault_on_the_secured_contract_keeps_the_fd_frame_and_is_signed(se
 
 @settings(max_examples=40, deadline=None)
 @given(st.lists(faults(), max_size=4), st.integers(0, 3))
+# found by hypothesis: a frame cut to no bytes by a dlc fault, then a crc fault on it (an IndexError)
+@example([Fault("dlc", 0, None, {"dlc": 0, "axle": "rear"}), Fault("crc", 0, None, {"axle": "rear"})], 0)
 def test_at_most_one_sens_rear_per_step_whatever_the_faults(fs, seed):
     fs = [Fault(f.kind, f.start / 1000.0, None if f.duration is None else f.duration / 1000.0, f.params)
           for f in fs]  # into the 100 simulated ms below
