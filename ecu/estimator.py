@@ -31,7 +31,14 @@ Riccati (DARE) limit gain it switches to filterpy's ``update_steadystate`` /
 
 Consistency: each update's normalised innovation squared ``y' S^-1 y`` is kept;
 for a consistent filter its mean over ``N`` updates lies inside the chi-square
-bounds ``chi2.ppf([a/2, 1-a/2], N m) / N`` (``m`` = 4 measurements).
+bounds ``chi2.ppf([a/2, 1-a/2], N m) / N`` (``m`` = 4 measurements).  Per channel
+(:data:`CHANNELS`) the filter also keeps ``q_i = y_i^2 / S_ii`` (chi-square, 1 dof, for a
+consistent filter): the update writes the four values into a preallocated block, and each
+full block is folded into running sums of ``q`` and ``q^2`` (mean NIS and the excess kurtosis
+of the normalised innovation ``y_i / sqrt(S_ii)``) and a decimating reservoir (every update
+until it is full, then every 2nd, 4th, ... of the whole run: bounded memory, no per-update
+allocation) from which the median comes (:class:`ChannelNis`).  Its ``consistency`` turns that into a
+verdict per channel; :func:`verdict` words the ratio (see there for the percentage).
 
 Divergence: :meth:`Estimator.finite` says whether the state is still a number
 (:class:`~ecu.core.EcuCore` checks it, and the NIS, every cycle); :meth:`Estimator.reset`
@@ -49,7 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.linalg import expm, solve_discrete_are
-from scipy.stats import chi2
+from scipy.stats import chi2, norm
 
 from hil_suspension.dbc import Contract
 from hil_suspension.dbc.datasheet import BODY_NOISE_DENSITY, WHEEL_NOISE_DENSITY
@@ -59,6 +66,21 @@ from .laws import CornerEstimate
 from .nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState, nominal_model
 
 G0 = 9.80665
+
+
+#: the accelerometer channels of the measurement vector, in order
+CHANNELS = ("body_f", "body_r", "wheel_f", "wheel_r")
+#: the quantities the plant's truth frames carry, as the estimator gives them (:meth:`Estimator.corner_estimate`
+#: computes all of them, :attr:`Estimator.last_quantities`; :meth:`Estimator.quantity_covariance`)
+QUANTITIES = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear",
+              "tire_deflection_front", "tire_deflection_rear", "susp_deflection_front", "susp_deflection_rear")
+#: the median of chi-square with 1 dof: the median of ``y_i^2 / S_ii`` for a consistent Gaussian filter
+CHI2_1_MEDIAN = float(chi2.ppf(0.5, 1))
+#: excess kurtosis of the normalised innovations above which they count as heavy-tailed (a Gaussian
+#: has 0, Laplace 3, Student-t with 6 dof 3); the limit grows for short runs (5 standard errors)
+KURTOSIS_LIMIT = 1.0
+_Q_BLOCK = 1024  # updates per fold of the per-channel NIS block
+_RESERVOIR = 8192  # per-channel NIS values kept for the median
 
 
 #: the road model's defaults: stationary std (m) and correlation time (s) of the road height
@@ -189,7 +211,9 @@ class Estimator:
             np.hstack([m.C_body_vel, np.zeros((2, N_STATES - N_VEHICLE))]),
             np.hstack([m.C_wheel_vel, np.zeros((2, N_STATES - N_VEHICLE))]),
             np.hstack([m.C_tire, np.zeros((2, N_STATES - N_VEHICLE))]),
-        ])
+            np.hstack([m.C_defl, np.zeros((2, N_STATES - N_VEHICLE))]),
+        ])  # rows in the order of QUANTITIES
+        self.last_quantities = np.zeros(len(QUANTITIES))
         self._last_tire: np.ndarray | None = None
         self.last_corner = CornerEstimate(np.zeros(2), np.zeros(2), np.zeros(2))
         self._u = np.zeros((2, 1))
@@ -206,6 +230,9 @@ class Estimator:
         self._calm = 0
         self._K_ss, self._P_ss, self._SI_ss = self._riccati(F, H, Q, kf.R)
         self.updates = 0
+        # per-channel NIS q_i = y_i^2 / S_ii (module docstring), with 1 / diag(S) of the steady state
+        self._inv_s_ss = None if self._SI_ss is None else 1.0 / np.diag(np.linalg.inv(self._SI_ss))
+        self.channels = ChannelNis(CHANNELS)
 
     @property
     def x(self) -> np.ndarray:
@@ -227,6 +254,7 @@ class Estimator:
         self.steady, self._calm = False, 0
         self._last_tire = None
         self.last_corner = CornerEstimate(np.zeros(2), np.zeros(2), np.zeros(2))
+        self.last_quantities = np.zeros(len(QUANTITIES))
         self.resets += 1
 
     def update(self, accel: np.ndarray, u_prev: np.ndarray) -> float:
@@ -245,7 +273,18 @@ class Estimator:
         y = kf.y
         nis = float((y.T @ self.kf.SI @ y)[0, 0])
         self.nis.append(nis)
+        self.channels.add(y[:, 0], self._inv_s_ss if self.steady else 1.0 / np.diag(kf.S))
         return nis
+
+    def quantity_covariance(self) -> dict[str, object]:
+        """The filter's covariance of the quantities the plant's truth frames carry (:data:`QUANTITIES`),
+        ``C P C'`` with ``P`` the posterior (the estimate recorded each cycle is the corrected one):
+        the steady state's ``P`` once the gain is steady, else the latest update's."""
+        rows = self._corner_rows
+        P = self._P_ss if self.steady else self.kf.P_post
+        cov = rows @ P @ rows.T
+        return {"quantities": list(QUANTITIES), "covariance": (0.5 * (cov + cov.T)).tolist(),
+                "source": "steady state" if self.steady else "latest update"}
 
     @staticmethod
     def _riccati(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray):
@@ -297,6 +336,7 @@ class Estimator:
         between two cycles (the only form an ECU can have of the paper's eq. 18).
         """
         v = self._corner_rows @ self.kf.x[:, 0]
+        self.last_quantities = v
         tire = v[4:6]
         rate = np.zeros(2) if self._last_tire is None else (tire - self._last_tire) / self.dt
         self._last_tire = tire.copy()
@@ -304,7 +344,8 @@ class Estimator:
         return self.last_corner
 
     def consistency(self, alpha: float = 0.05) -> dict[str, float]:
-        """Mean NIS against its two-sided chi-square bounds (``m`` = 4 per update)."""
+        """Mean NIS against its two-sided chi-square bounds (``m`` = 4 per update), and per
+        channel (``channels``, :meth:`ChannelNis.consistency`)."""
         nis = np.asarray(self.nis)
         extra: dict[str, int] = {"resets": self.resets} if self.resets else {}
         finite = np.isfinite(nis)
@@ -322,5 +363,131 @@ class Estimator:
             "updates": n, "dof": m, "nis_mean": mean, "nis_mean_bounds": [float(lo), float(hi)],
             "nis_mean_consistent": bool(lo <= mean <= hi),
             "fraction_inside_single_bounds": inside, "single_bounds": [float(lo1), float(hi1)],
-            "expected_fraction": 1 - alpha, "steady_state_from_update": self.steady_at, **extra,
+            "expected_fraction": 1 - alpha, "steady_state_from_update": self.steady_at,
+            "channels": self.channels.consistency(alpha), **extra,
         }
+
+
+def verdict(ratio: float, lo: float, hi: float, what: str) -> tuple[str, float, str]:
+    """``(word, percent, sentence)`` for ``ratio`` = the measured variance of ``what`` (``"innovation"``,
+    ``"estimate error"``) over the variance the filter assumes for it (1 for a consistent filter),
+    against its 95 % bounds ``lo..hi``; ``word`` is ``"matches"``, ``"overstates"`` or ``"understates"``.
+
+    The percentage is ``100 |1 - ratio|``: how much smaller (overstates) or larger (understates) the
+    measured variance is than the filter's, relative to the filter's.  Innovations scaled by 0.8 give a
+    ratio 0.64: "overstates its uncertainty by 36 %".
+    """
+    pct = 100.0 * abs(1.0 - ratio)
+    if lo <= ratio <= hi:
+        return "matches", pct, "the filter's uncertainty matches its errors"
+    word = "overstates" if ratio < lo else "understates"
+    return word, pct, f"the filter {word} its uncertainty by {pct:.0f} % ({what} variance {ratio:.2f} of what it assumes)"
+
+
+def kurtosis_limit(n: int) -> float:
+    """Excess kurtosis above which ``n`` normalised innovations count as heavy-tailed:
+    :data:`KURTOSIS_LIMIT`, or 5 standard errors of a Gaussian's sample kurtosis (``sqrt(24/n)``)."""
+    return max(KURTOSIS_LIMIT, 5.0 * math.sqrt(24.0 / max(n, 1)))
+
+
+class ChannelNis:
+    """Per-channel NIS bookkeeping: ``q_i = y_i^2 / S_ii`` of every update, cheaply.
+
+    :meth:`add` writes the values into a preallocated block; each full block is folded into running
+    sums (count, ``q``, ``q^2``) and a decimating reservoir (every update until it is full, then every
+    2nd, 4th, ... of the whole run, so it stays a uniform sample of the run with bounded memory).
+    Non-finite values are left out of both.
+    """
+
+    def __init__(self, names: tuple[str, ...] = CHANNELS, block: int = _Q_BLOCK, reservoir: int = _RESERVOIR) -> None:
+        m = len(names)
+        self.names = names
+        self._block = np.zeros((block, m))
+        self._pos = 0
+        self._base = 0  # values folded so far
+        self._sums = np.zeros((3, m))  # finite count, sum q, sum q^2
+        self._cap = reservoir
+        self._res = np.zeros((reservoir + block, m))
+        self._res_n = 0
+        self._stride = 1
+
+    def add(self, y: np.ndarray, inv_s: np.ndarray) -> None:
+        """One update's innovations ``y`` and ``1 / diag(S)``."""
+        q = self._block[self._pos]
+        np.multiply(y, y, out=q)
+        q *= inv_s
+        self._pos += 1
+        if self._pos == len(self._block):
+            self._fold()
+
+    def _fold(self) -> None:
+        n = self._pos
+        if n == 0:
+            return
+        block = self._block[:n]
+        finite = np.isfinite(block)
+        b = np.where(finite, block, 0.0)
+        self._sums += np.vstack([finite.sum(axis=0), b.sum(axis=0), (b * b).sum(axis=0)])
+        # the reservoir holds the values whose index is a multiple of the stride, from the first
+        take = block[(-self._base) % self._stride::self._stride]
+        r = self._res_n
+        self._res[r:r + len(take)] = take
+        r += len(take)
+        while r > self._cap:  # full: keep every other one, and from now on every (2 stride)-th
+            half = (r + 1) // 2
+            self._res[:half] = self._res[0:r:2].copy()
+            r, self._stride = half, 2 * self._stride
+        self._res_n = r
+        self._base += n
+        self._pos = 0
+
+    def sums(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
+        """Per channel: finite values, sum of ``q``, sum of ``q^2``, and the reservoir's finite ``q``."""
+        self._fold()
+        res = self._res[:self._res_n]
+        n, s1, s2 = self._sums
+        return n.copy(), s1.copy(), s2.copy(), [res[np.isfinite(res[:, i]), i] for i in range(len(self.names))]
+
+    def consistency(self, alpha: float = 0.05) -> dict[str, dict[str, object]]:
+        """Per channel, from the counts, sums of ``q = y_i^2 / S_ii`` and of ``q^2``, and a sample of ``q``:
+
+        * ``nis_mean`` with its 95 % bounds ``chi2.ppf([a/2, 1-a/2], N) / N`` (chi-square, 1 dof);
+        * ``excess_kurtosis`` of ``y_i / sqrt(S_ii)``, ``E[q^2] / E[q]^2 - 3`` (0 for a Gaussian);
+          above :func:`kurtosis_limit` the innovations are heavy-tailed (``gaussian`` False), the mean is
+          dominated by the tails, and the measure is the median instead: ``median_ratio``
+          = median(q) / :data:`CHI2_1_MEDIAN`, with 95 % bounds from the binomial spread of the sample
+          median (``chi2.ppf(0.5 -+ z/(2 sqrt(M)), 1) / 0.4549`` for ``M`` samples);
+        * ``measure`` (``"mean"`` or ``"median"``), its ``ratio`` and ``bounds``, and ``verdict``,
+          ``by_percent`` and ``text`` (:func:`verdict`).
+        """
+        out: dict[str, dict[str, object]] = {}
+        z = float(norm.ppf(1 - alpha / 2))
+        count, s1, s2, samples = self.sums()
+        for i, name in enumerate(self.names):
+            n = int(count[i])
+            if n == 0:
+                out[name] = {"updates": 0}
+                continue
+            mean = float(s1[i] / n)
+            lo, hi = (float(b) for b in chi2.ppf([alpha / 2, 1 - alpha / 2], n) / n)
+            kurt = float(s2[i] / n / mean ** 2 - 3.0) if mean > 0 else None  # None: all innovations 0
+            limit = kurtosis_limit(n)
+            gaussian = kurt is None or kurt <= limit
+            c: dict[str, object] = {"updates": n, "nis_mean": mean, "nis_mean_bounds": [lo, hi],
+                                    "excess_kurtosis": kurt, "kurtosis_limit": limit, "gaussian": gaussian}
+            sample = samples[i]
+            if sample.size:
+                m = sample.size
+                med = float(np.median(sample)) / CHI2_1_MEDIAN
+                half = z * 0.5 / math.sqrt(m)
+                mlo, mhi = (float(b) for b in chi2.ppf([max(0.5 - half, 1e-12), min(0.5 + half, 1 - 1e-12)], 1)
+                            / CHI2_1_MEDIAN)
+                c.update(median_ratio=med, median_ratio_bounds=[mlo, mhi], median_samples=m)
+            if gaussian or not sample.size:
+                ratio, bounds, measure = mean, [lo, hi], "mean"
+            else:
+                ratio, bounds, measure = c["median_ratio"], c["median_ratio_bounds"], "median"
+            word, pct, text = verdict(ratio, bounds[0], bounds[1], "innovation" if gaussian else "typical innovation")
+            c.update(measure=measure, ratio=ratio, bounds=bounds, verdict=word, by_percent=pct, text=text)
+            out[name] = c
+        return out

@@ -134,6 +134,7 @@ class EcuNode(BusNode):
         self.rec_time = np.zeros(n, dtype=np.int64)
         self.rec_counter = np.zeros(n, dtype=np.int8)  # sensor counter used (-1: none)
         self.rec_est = np.zeros((n, 4))  # body_vel f/r, wheel_vel f/r
+        self.rec_defl = np.zeros((n, 4))  # tire_deflection f/r, susp_deflection f/r (m), for the NEES
         self.rec_force = np.zeros((n, 2))
         self.rec_flags = np.zeros(n, dtype=np.uint16)  # fault flags after the cycle
         self.rec_mode = np.zeros(n, dtype=np.uint8)
@@ -157,6 +158,7 @@ class EcuNode(BusNode):
         est = self.core.estimator.last_corner
         self.rec_est[i, 0:2] = est.body_vel
         self.rec_est[i, 2:4] = est.wheel_vel
+        self.rec_defl[i] = self.core.estimator.last_quantities[4:8]
         self.rec_force[i, 0] = res.command.force_front
         self.rec_force[i, 1] = res.command.force_rear
         state = int(self.core.faults), int(res.mode)
@@ -277,6 +279,7 @@ class EcuNode(BusNode):
         log = np.array(self.changes, dtype=np.int64).reshape(-1, 4)
         np.savez(path, report=json.dumps(self.report()), first_cycle=n - min(n, cap),
                  time_ns=ordered(self.rec_time), counter=ordered(self.rec_counter), estimate=ordered(self.rec_est),
+                 deflection=ordered(self.rec_defl),
                  force=ordered(self.rec_force), flags=ordered(self.rec_flags), mode=ordered(self.rec_mode),
                  changes_cycle=log[:, 0], changes_time_ns=log[:, 1], changes_flags=log[:, 2].astype(np.uint16),
                  changes_mode=log[:, 3].astype(np.uint8))

@@ -24,6 +24,13 @@ from .road import make_road
 
 MODES = ("lockstep", "realtime")
 
+#: seconds at the start of a run left out of its vehicle metrics (the plant's and the offline
+#: twin's) and of the estimator error, when no settle time is given: the estimator's start-up.
+#: Measured (issue 14) on ground-hook, 5 mg bias, 12 s: the loop-twin RMS difference of the front
+#: suspension travel per 1 s window is 6.0, 15.7, 12.6, 10.8, 9.2, 5.0, 4.9, 2.5, 2.0, 1.5, 1.1,
+#: 0.7 mm; it is down to a few per cent of the travel only after 8 to 10 s.
+DEFAULT_SETTLE_S = 10.0
+
 
 def vehicle_params(variant: str, params: Mapping[str, float] | None = None) -> HalfCarParams:
     """``HALF_CARS[variant]`` with ``params`` (``{'ms': 1300.0}``) applied, each a finite number."""
@@ -35,6 +42,13 @@ def vehicle_params(variant: str, params: Mapping[str, float] | None = None) -> H
             raise ParameterError(f"vehicle parameter {key!r} is not a HalfCarParams field; choose from {names}")
         check_number(value, f"vehicle parameter {key}", error=ParameterError)
     return replace(HALF_CARS[variant], **dict(params or {}))
+
+
+def settle_error(settle: float, duration: float, label: str, duration_from: str = "") -> str:
+    """The error of a settle time not shorter than the run, beginning with ``label``
+    (``duration_from``: where the duration was set, ``', --duration'``)."""
+    return (f"{label} must be less than the duration ({duration:g} s{duration_from}): the metrics are over "
+            f"the time after it, got {settle:g} s")
 
 
 def _choice(value: Any, name: str, choices: list[str]) -> None:
@@ -79,6 +93,13 @@ class PlantConfig:
                                   help="cycles without a valid command before the force goes to zero")
     lockstep_timeout: float = option(5.0, flag="--lockstep-timeout", unit="s",
                                      help="time to wait for a command in lock-step before giving up")
+    #: None: :data:`DEFAULT_SETTLE_S`, and in a run not longer than it the metrics cover the whole run
+    #: (given, it must be shorter than the duration); see :meth:`settle_s`
+    settle: float | None = option(None, flag="--settle", unit="s",
+                                  help="start of the run left out of the vehicle metrics (over CAN and "
+                                       "offline alike) and of the estimator error: the estimator's "
+                                       f"start-up (default {DEFAULT_SETTLE_S:g} s; a run not longer than "
+                                       "that has its metrics over the whole run)")
     faults: tuple[Fault, ...] = option(flag="--fault", kind="list", factory=tuple,
                                        metavar="KIND@START[+DURATION][:PARAMS]",
                                        help="inject a fault from START s for DURATION s (default: to the "
@@ -106,16 +127,25 @@ class PlantConfig:
         "bias_mg": lambda v, n: check_number(v, n, unit="mg"),
         "command_timeout": lambda v, n: check_int(v, n, low=1),
         "lockstep_timeout": lambda v, n: check_number(v, n, unit="s", positive=True),
+        "settle": lambda v, n: v is None or check_number(v, n, unit="s", nonnegative=True),
         "mode": lambda v, n: _choice(v, n, list(MODES)),
     }
 
     def __post_init__(self) -> None:
         for name, check in self.CHECKS.items():
             check(getattr(self, name), name)
+        if self.settle is not None and not self.settle < self.duration:
+            raise ConfigError(settle_error(self.settle, self.duration, "settle"))
         vehicle_params(self.variant, self.params)  # each parameter known, finite and physical
         make_road(self.road, speed=self.speed, seed=self.seed)
         object.__setattr__(self, "params", {k: float(v) for k, v in self.params.items()})
         object.__setattr__(self, "faults", tuple(as_fault(f) for f in self.faults))
+
+    def settle_s(self) -> float:
+        """The settle time asked for: :attr:`settle`, or :data:`DEFAULT_SETTLE_S` when not given
+        (a run not longer than it has metrics over the whole run:
+        :func:`~hil_suspension.plant.metrics.metrics_settle`)."""
+        return DEFAULT_SETTLE_S if self.settle is None else float(self.settle)
 
     def vehicle(self) -> HalfCarParams:
         """The half car simulated: the variant with :attr:`params` applied."""

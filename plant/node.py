@@ -58,6 +58,7 @@ from .core import TRUTH, PlantCore
 from .params import GRAVITY
 from .config import MODES, PlantConfig, vehicle_params
 from .faults import FaultSchedule, lockstep_marker
+from .metrics import metrics_settle
 from .road import make_road, wheel_delays
 from .sensors import SensorConfig
 
@@ -310,8 +311,15 @@ class PlantNode(BusNode):
                 "lateness_p99_us": recent_p99_us(self.lateness), "rejected": sum(self.rejected.values()),
                 "command_timeouts": self.command_timeouts}
 
+    @property
+    def metrics_settle_s(self) -> float:
+        """The start left out of :meth:`report`'s metrics: the settle time asked for
+        (:meth:`PlantConfig.settle_s`), or 0 when the steps run are not longer than it."""
+        return metrics_settle(self.config.settle_s(), self.core.k, self.dt)
+
     def report(self) -> dict[str, Any]:
-        """The run's figures; ``metrics`` is empty when no step ran (the metrics need a signal)."""
+        """The run's figures; ``metrics`` is empty when no step ran (the metrics need a signal).
+        They are over ``t >= metrics_settle_s``; ``settle_s`` is the settle time asked for."""
         return {
             "steps": self.core.k, "dt": self.dt, "mode": self.config.mode,
             "vehicle": self.config.variant, "road": self.road.label, "road_spec": self.config.road,
@@ -320,7 +328,8 @@ class PlantNode(BusNode):
             "rejected": dict(sorted(self.rejected.items())), "saturated": dict(self.codec.saturated),
             "force_range": self.core.actuator.range(),
             "faults": self.faults.describe(), "fault_seed": self.config.fault_seed,
-            "metrics": self.core.metrics() if self.core.k else {},
+            "metrics": self.core.metrics(self.metrics_settle_s) if self.core.k else {},
+            "metrics_settle_s": self.metrics_settle_s, "settle_s": self.config.settle_s(),
             "timing": {r.name: r.summary() for r in (self.latency, self.kernel_latency, self.lateness, self.compute)
                        if r.count},
             "loop": ({"missed": self.loop.missed, "overruns": self.loop.overruns, "skipped_steps": self.skipped_steps}

@@ -10,14 +10,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
 from hil_suspension.canlog.record import buffer_note
+from hil_suspension.dbc import Contract
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import one_line
 from hil_suspension.ecu.config import EcuConfig
+from hil_suspension.ecu.estimator import CHI2_1_MEDIAN, QUANTITIES, verdict
 from hil_suspension.ecu.laws import make_law
 from hil_suspension.plant.actuator import Actuator
-from hil_suspension.plant.config import PlantConfig
+from hil_suspension.plant.config import DEFAULT_SETTLE_S, PlantConfig
 from hil_suspension.plant.faults import fault_outcomes
 from hil_suspension.plant.road import make_road
 from hil_suspension.runtime import BusConfig
@@ -26,8 +29,9 @@ from hil_suspension.runtime.rt import format_rt
 from hil_suspension.runtime.timing import format_summary
 from hil_suspension.sim.offline import run_offline
 
-#: seconds of estimator convergence left out of the estimator error
-ESTIMATOR_SETTLE_S = 10.0
+#: seconds of estimator convergence left out of the estimator error: the run's settle time's
+#: default, which the vehicle metrics leave out too (``hil run --settle``, PlantConfig.settle)
+ESTIMATOR_SETTLE_S = DEFAULT_SETTLE_S
 
 
 class ReportError(HilError, RuntimeError):
@@ -44,33 +48,122 @@ def answered_steps(send_time_ns: np.ndarray, t_ns: np.ndarray) -> np.ndarray:
     return np.where(pos >= 0, sent[np.maximum(pos, 0)], -1)
 
 
-def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_SETTLE_S) -> dict[str, Any]:
-    """RMS estimate error relative to the true RMS, matched step by step.
+def matched_cycles(plant: Any, ecu: Any, dt: float, settle: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ECU records that used a sensor set of a plant step after ``settle`` s: their indices in
+    the records, and that step (the latest sent before the command whose counter matches; both
+    nodes stamp with the same monotonic clock)."""
+    counter = ecu["counter"]
+    used = np.flatnonzero(counter >= 0)
+    j = answered_steps(plant["send_time_ns"], ecu["time_ns"][used])
+    j = j - ((j - counter[used].astype(int)) & 0xF)
+    ok = j >= int(round(settle / dt))
+    return used[ok], j[ok]
 
-    Each ECU cycle used the sensor set of one plant step: the latest step sent
-    before the command whose counter matches (both nodes stamp with the same
-    monotonic clock).  Over the cycles the ECU's records kept (all of them unless the run
+
+def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_SETTLE_S) -> dict[str, Any]:
+    """RMS estimate error relative to the true RMS, matched step by step (:func:`matched_cycles`).
+
+    Over the cycles the ECU's records kept (all of them unless the run
     was longer than its ``capacity``: then the last ones, see the report's ``ecu.records``);
     ``matched`` counts the cycles used.
     """
     truth = plant["truth"]  # (4, steps)
-    send = plant["send_time_ns"]
-    t_cmd, counter, est = ecu["time_ns"], ecu["counter"], ecu["estimate"]
-    used = counter >= 0
-    t_cmd, counter, est = t_cmd[used], counter[used].astype(int), est[used]
-    j = answered_steps(send, t_cmd)
-    j = j - ((j - counter) & 0xF)
-    ok = j >= int(round(settle / dt))
+    idx, j = matched_cycles(plant, ecu, dt, settle)
     names = ["body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear"]
-    if not np.any(ok):
+    if not idx.size:
         return {"matched": 0, "settle_s": settle}
-    e = est[ok].T - truth[:, j[ok]]
-    out: dict[str, Any] = {"matched": int(ok.sum()), "settle_s": settle}
+    e = ecu["estimate"][idx].T - truth[:, j]
+    out: dict[str, Any] = {"matched": int(idx.size), "settle_s": settle}
     for i, n in enumerate(names):
-        true_rms = float(np.sqrt(np.mean(truth[i, j[ok]] ** 2)))
+        true_rms = float(np.sqrt(np.mean(truth[i, j] ** 2)))
         err_rms = float(np.sqrt(np.mean(e[i] ** 2)))
         out[n] = {"error_rms": err_rms, "true_rms": true_rms, "relative": err_rms / true_rms if true_rms else None}
     return out
+
+
+#: the truth frames' signal of each estimated quantity (front; the rear ends in _R)
+_TRUTH_SIGNAL = {"body_vel": "TRUTH_BODY_VEL", "wheel_vel": "TRUTH_WHEEL_VEL", "tire_deflection": "TRUTH_TIRE_DEFL",
+                 "susp_deflection": "TRUTH_SUSP_DEFL"}
+
+
+def estimator_nees(plant: Any, ecu: Any, covariance: Mapping[str, Any] | None, dt: float, contract: Contract,
+                   settle: float = ESTIMATOR_SETTLE_S, alpha: float = 0.05) -> dict[str, Any]:
+    """NEES of the ECU's estimates against the plant's truth frames, after ``settle`` s.
+
+    At each plant step that sent ``PLANT_TRUTH_F/R`` (every ``cycle time / dt`` steps) and whose sensor set
+    an ECU cycle used (:func:`matched_cycles`), the error ``e`` of the estimated quantities
+    (:data:`~ecu.estimator.QUANTITIES`: body and wheel velocity, tyre and suspension deflection per axle)
+    against the truth as the frames carry it (the plant's value rounded to the signal's resolution) gives
+    ``NEES = e' C^-1 e`` with ``C`` the filter's covariance of those quantities (the ECU report's
+    ``estimator_covariance``: ``C P C'`` of the steady-state posterior) plus the truth's quantisation
+    ``lsb^2/12`` (``quantisation_share``: its largest share of a variance, well under 1 %).  For a
+    consistent filter the mean NEES lies in ``chi2.ppf([a/2, 1-a/2], N d) / N`` (``d`` quantities).
+
+    The estimate errors are correlated from one truth frame to the next (unlike the innovations), so
+    these bounds assume more independent samples than there are: a ratio just outside them is weak
+    evidence; the ``ratio`` (mean NEES / d, per quantity ``mean e_i^2 / C_ii``) is the measure to read.
+    ``matched`` 0 (and ``reason``) when the results lack the records or the run is too short.
+    """
+    base: dict[str, Any] = {"matched": 0, "settle_s": settle}
+    if covariance is None or "deflection" not in ecu:
+        return {**base, "reason": "the ECU results have no deflection estimates or covariance (an older ECU)"}
+    names = list(covariance["quantities"])
+    if names != list(QUANTITIES):
+        return {**base, "reason": f"unknown estimate quantities {names}"}
+    idx, j = matched_cycles(plant, ecu, dt, settle)
+    frame = j % max(1, round(contract.cycle_time_s("PLANT_TRUTH_F") / dt)) == 0
+    idx, j = idx[frame], j[frame]
+    if not idx.size:  # a run not longer than the settle time: the estimator error says so already
+        return base
+    lsb = np.array([contract.signal_resolution(f"{_TRUTH_SIGNAL[q]}_{axle[0].upper()}")
+                    for q, axle in (n.rsplit("_", 1) for n in names)])  # body_vel_front: TRUTH_BODY_VEL_F
+    truth = np.stack([np.round(plant[f"out_{n}"][j] / q) * q for n, q in zip(names, lsb)], axis=1)
+    est = np.hstack([ecu["estimate"], ecu["deflection"]])[idx]
+    e = est - truth
+    quant = lsb ** 2 / 12
+    C = np.asarray(covariance["covariance"]) + np.diag(quant)
+    nees = np.einsum("ki,ij,kj->k", e, np.linalg.inv(C), e)
+    n, d = int(idx.size), len(names)
+    mean = float(nees.mean())
+    lo, hi = (float(b) for b in chi2.ppf([alpha / 2, 1 - alpha / 2], n * d) / n)
+    word, pct, text = verdict(mean / d, lo / d, hi / d, "estimate error")
+    per = np.mean(e ** 2, axis=0) / np.diag(C)
+    return {**base, "matched": n, "dof": d, "nees_mean": mean, "nees_mean_bounds": [lo, hi],
+            "ratio": mean / d, "consistent": lo <= mean <= hi, "verdict": word, "by_percent": pct, "text": text,
+            "per_quantity_ratio": dict(zip(names, map(float, per))),
+            "filter_std": dict(zip(names, map(float, np.sqrt(np.diag(C))))),
+            "quantisation_share": float(np.max(quant / np.diag(C))), "covariance": covariance.get("source")}
+
+
+def consistency_lines(est: Mapping[str, Any]) -> list[str]:
+    """The report's consistency lines: NIS per accelerometer channel with its verdict, and the NEES."""
+    c, lines = est["consistency"], []
+    channels = {k: v for k, v in (c.get("channels") or {}).items() if v.get("updates")}
+    if c.get("updates") and not channels:  # a report from before the per-channel NIS
+        lines.append(f"  NIS mean {c['nis_mean']:.3f} (95% bounds {c['nis_mean_bounds'][0]:.3f}.."
+                     f"{c['nis_mean_bounds'][1]:.3f}, {'consistent' if c['nis_mean_consistent'] else 'NOT consistent'})")
+    if channels:
+        lines.append(f"  innovations vs the filter's own variance ({c['updates']} updates; NIS = innovation^2 / "
+                     f"its variance, 1 on average when the filter's uncertainty is right):")
+    for name, v in channels.items():
+        lo, hi = v["bounds"]
+        if v["measure"] == "mean":
+            how = f"NIS mean {v['nis_mean']:.3f} (95% bounds {lo:.3f}..{hi:.3f})"
+        else:
+            how = (f"NIS mean {v['nis_mean']:.3f}, but not Gaussian (excess kurtosis {v['excess_kurtosis']:.0f}, "
+                   f"a Gaussian's 0: rare large innovations), so by the median: median NIS {v['ratio']:.3f} times "
+                   f"chi-square's {CHI2_1_MEDIAN:.3f} (95% bounds {lo:.3f}..{hi:.3f})")
+        lines.append(f"    {name:8s} {how}: {v['text']}")
+    nees = est.get("nees") or {}
+    if nees.get("matched"):
+        lo, hi = nees["nees_mean_bounds"]
+        per = sorted(nees["per_quantity_ratio"].items(), key=lambda kv: kv[1])
+        lines.append(f"  estimate errors vs the plant's truth frames (NEES, {nees['dof']} quantities, {nees['matched']} "
+                     f"frames after {nees['settle_s']:g} s): mean {nees['nees_mean']:.2f} (95% bounds {lo:.2f}..{hi:.2f}): "
+                     f"{nees['text']}; per quantity from {per[0][0]} {per[0][1]:.2f} to {per[-1][0]} {per[-1][1]:.2f}")
+    elif nees.get("reason"):
+        lines.append(f"  estimate errors vs the plant's truth frames (NEES): not measured ({nees['reason']})")
+    return lines
 
 
 def flag_history(ecu: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -107,11 +200,14 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
     prep, erep = json.loads(str(plant["report"])), json.loads(str(ecu["report"]))
     dt = prep["dt"]
     can_m = prep["metrics"]  # empty when no step ran: nothing to compare
+    # the twin's metrics over the same steps as the plant's: its steps from the same settle time
+    settle = float(prep.get("metrics_settle_s", 0.0))
     off = None
     if prep["steps"]:
         law = make_law(ecu_config.law, **ecu_config.gains)
         road = make_road(pc.road, speed=pc.speed, seed=pc.seed)
-        off = run_offline(pc.vehicle(), law, road, prep["steps"] * dt, dt, Actuator(pc.force_limit, pc.actuator_tau))
+        off = run_offline(pc.vehicle(), law, road, prep["steps"] * dt, dt, Actuator(pc.force_limit, pc.actuator_tau),
+                          settle=settle)
     compare = {}
     for key, value in can_m.items():
         ref = off.metrics.get(key) if off is not None and off.metrics else None
@@ -126,7 +222,10 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
                       "timings_representative": not in_process},
         "offline_stable": off.stable if off is not None else None,
         "metrics": compare,
-        "estimator": {"error": estimator_error(plant, ecu, dt), "consistency": erep["estimator_consistency"],
+        "metrics_settle_s": settle, "settle_s": pc.settle_s(),
+        "estimator": {"error": estimator_error(plant, ecu, dt, pc.settle_s()), "consistency": erep["estimator_consistency"],
+                      "nees": estimator_nees(plant, ecu, erep.get("estimator_covariance"), dt, Contract.load(pc.dbc),
+                                             pc.settle_s()),
                       "bias_estimate_mps2": dict(zip(("body_front", "body_rear", "wheel_front", "wheel_rear"),
                                                      erep["estimated_bias_mps2"]))},
         "timing": timing,
@@ -169,6 +268,19 @@ def stopped_text(stopped: Mapping[str, Any]) -> str:
     return f"stopped by {stopped['reason']} after {stopped['after_s']:.1f} s of {stopped['of_s']:g} s"
 
 
+def metrics_header(rep: Mapping[str, Any]) -> list[str]:
+    """The metric table's header: the time it is over (both columns alike), and a note when the
+    run was not longer than its settle time (then the metrics include the start-up)."""
+    settle = rep.get("metrics_settle_s", 0.0)
+    over = f"metrics over t >= {settle:g} s"
+    lines = [f"  {over:34s} {'unit':7s} {'over CAN':>12s} {'offline ideal':>14s} {'diff':>8s}"]
+    asked = rep.get("settle_s", 0.0)
+    if asked and not settle:
+        lines.append(f"  (the run is not longer than the {asked:g} s settle time: the metrics include the "
+                     f"estimator's start-up; --settle sets it)")
+    return lines
+
+
 def format_report(rep: dict[str, Any]) -> str:
     s, t = rep["scenario"], rep["transport"]
     lines = [f"hil run: {s['vehicle']} half car, law {law_text(s['law'])}, {s['road']}, {s['duration_s']:g} s, "
@@ -180,7 +292,7 @@ def format_report(rep: dict[str, Any]) -> str:
     if not rep["metrics"]:
         lines.append("  metrics: none (no steps run)")
     else:
-        lines.append(f"  {'metric':34s} {'unit':7s} {'over CAN':>12s} {'offline ideal':>14s} {'diff':>8s}")
+        lines.extend(metrics_header(rep))
     for key, v in rep["metrics"].items():
         diff = f"{100 * v['relative_difference']:+.2f}%" if v["relative_difference"] is not None else "-"
         ref = f"{v['offline']:14.6g}" if v["offline"] is not None else f"{'unstable':>14s}"
@@ -196,11 +308,7 @@ def format_report(rep: dict[str, Any]) -> str:
             lines.append(f"    {n:18s} rms error {err[n]['error_rms']:.5f} m/s = {100 * err[n]['relative']:.1f}% of true rms")
     bias = ", ".join(f"{k} {1000 * v / 9.80665:+.2f} mg" for k, v in rep["estimator"]["bias_estimate_mps2"].items())
     lines.append(f"  estimated accelerometer bias: {bias}")
-    c = rep["estimator"]["consistency"]
-    if c.get("updates"):
-        lines.append(f"  NIS mean {c['nis_mean']:.3f} (95% bounds {c['nis_mean_bounds'][0]:.3f}..{c['nis_mean_bounds'][1]:.3f}, "
-                     f"{'consistent' if c['nis_mean_consistent'] else 'NOT consistent'}); "
-                     f"{100 * c['fraction_inside_single_bounds']:.1f}% of single NIS inside their bounds")
+    lines.extend(consistency_lines(rep["estimator"]))
     lines.append("  timing:")
     lines.extend("    " + line for line in format_rt(rep.get("rt") or {}))
     for summary in rep["timing"].values():
@@ -295,6 +403,12 @@ class RunReport:
     def offline_metrics(self) -> dict[str, float | None]:
         """The same metrics from the offline ideal-state twin (``None`` where it is unstable)."""
         return {k: v["offline"] for k, v in self._data["metrics"].items()}
+
+    @property
+    def metrics_settle_s(self) -> float:
+        """The start of the run left out of :attr:`metrics` and :attr:`offline_metrics` alike:
+        they are over ``t >= metrics_settle_s`` (0 in a run not longer than its settle time)."""
+        return float(self._data.get("metrics_settle_s", 0.0))
 
     @property
     def estimator_error(self) -> dict[str, Any]:

@@ -24,7 +24,7 @@ TOML key, a Python keyword) is one error naming it. A TOML file sets them by key
     [actuator]                              # force_limit, tau, command_timeout
     [bus]                                   # interface, channel, bitrate, emulate_bitrate, in_process, dbc
     [realtime]                              # priority, cpu, mlock
-    [run]                                   # mode, duration, out, json, lockstep_timeout
+    [run]                                   # mode, duration, settle, out, json, lockstep_timeout
 
     [[faults]]                              # each table -> one --fault (plant.faults)
     kind = "drop"
@@ -50,7 +50,7 @@ from typing import Any
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import ConfigError, check_int
 from hil_suspension.ecu.config import EcuConfig
-from hil_suspension.plant.config import PlantConfig, as_fault
+from hil_suspension.plant.config import PlantConfig, as_fault, settle_error
 from hil_suspension.plant.faults import Fault
 from hil_suspension.plant.params import HalfCarParams
 from hil_suspension.runtime.bus import add_bus_arguments
@@ -149,6 +149,7 @@ KEYS: tuple[Key, ...] = (
     _k("realtime", "mlock", "rt.mlock", "mlock", ""),
     _k("run", "mode", "plant.mode ecu.mode", "mode"),
     _k("run", "duration", "plant.duration", "duration"),
+    _k("run", "settle", "plant.settle", "settle"),  # the start left out of the metrics (plant.config)
     _k("run", "lockstep_timeout", "plant.lockstep_timeout", "lockstep_timeout"),
     _k("run", "out", "run.out", "out"),
     _k("run", "json", "run.json", "json"),
@@ -252,6 +253,7 @@ class Scenario:
                 part, name = target.split(".")
                 changes[part][name] = value
         self._check_each()
+        self._check_settle(changes["plant"])
         if changes["rt"]:
             rt = dataclasses.replace(RtConfig(), **changes["rt"])
             changes["plant"]["rt"] = changes["ecu"]["rt"] = rt
@@ -279,6 +281,15 @@ class Scenario:
                         check(value, getattr(_PARTS[part], "LABELS", {}).get(name, name))
                 except (HilError, ValueError) as exc:
                     raise ScenarioError(f"{self.origin(dest)}: {exc}") from None
+
+    def _check_settle(self, plant: Mapping[str, Any]) -> None:
+        """A settle time given must be shorter than the duration: one error naming where it was set."""
+        settle = plant.get("settle")
+        duration = plant.get("duration", BASE["plant"].duration)
+        if settle is None or settle < duration:
+            return
+        given = f", {self.origin('duration')}" if "duration" in self.values else ""
+        raise ScenarioError(settle_error(settle, duration, f"{self.origin('settle')}: settle", given))
 
     def _check_duration(self) -> None:
         """A run of at least one control cycle: the DBC's step (its metrics need one sample)."""
