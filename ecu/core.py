@@ -310,6 +310,6 @@ class EcuCore:
             "detected": dict(self.detected), "accepted": dict(self.accepted),
             "rejected": dict(self.rejected), "overruns": self.overruns,
             "estimator_consistency": self.estimator.consistency(),
-            "estimator_covariance": self.estimator.quantity_covariance(),
+            "estimator_covariance": self.estimator.quantity_covariance(predictions=0),
             "estimated_bias_mps2": [float(b) for b in self.estimator.x[N_VEHICLE:N_VEHICLE + N_BIAS]],
         }

@@ -137,6 +137,13 @@ def van_loan(A: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.n
     return F, 0.5 * (Q + Q.T)
 
 
+def _propagate(kf: KalmanFilter, P: np.ndarray, steps: int) -> np.ndarray:
+    """``P`` through ``steps`` predictions, ``P <- F P F' + Q``."""
+    for _ in range(steps):
+        P = kf.F @ P @ kf.F.T + kf.Q
+    return P
+
+
 class Estimator:
     """Kalman filter of the half car from four accelerometers (and optional ride height).
 
@@ -230,6 +237,7 @@ class Estimator:
         self._calm = 0
         self._K_ss, self._P_ss, self._SI_ss = self._riccati(F, H, Q, kf.R)
         self.updates = 0
+        self._predicted = 0  # predictions since the latest update (quantity_covariance)
         # per-channel NIS q_i = y_i^2 / S_ii (module docstring), with 1 / diag(S) of the steady state
         self._inv_s_ss = None if self._SI_ss is None else 1.0 / np.diag(np.linalg.inv(self._SI_ss))
         self.channels = ChannelNis(CHANNELS)
@@ -264,6 +272,7 @@ class Estimator:
         z[:, 0] = accel - self._D @ u_prev
         kf = self.kf
         self.updates += 1
+        self._predicted = 0
         if self.steady:
             kf.K = self._K_ss
             kf.update_steadystate(z)
@@ -276,15 +285,23 @@ class Estimator:
         self.channels.add(y[:, 0], self._inv_s_ss if self.steady else 1.0 / np.diag(kf.S))
         return nis
 
-    def quantity_covariance(self) -> dict[str, object]:
+    def quantity_covariance(self, predictions: int | None = None) -> dict[str, object]:
         """The filter's covariance of the quantities the plant's truth frames carry (:data:`QUANTITIES`),
-        ``C P C'`` with ``P`` the posterior (the estimate recorded each cycle is the corrected one):
-        the steady state's ``P`` once the gain is steady, else the latest update's."""
-        rows = self._corner_rows
-        P = self._P_ss if self.steady else self.kf.P_post
+        ``C P C'`` with ``P`` the covariance of the current estimate: the posterior right after an
+        update (the steady state's once the gain is steady, else the latest update's); after
+        predictions without an update (a dropped or rejected frame) that posterior propagated
+        through them, ``P <- F P F' + Q``, as the filter's own prior is. ``predictions`` given: as after
+        that many predictions since the latest update (0: the corrected estimates a node records)."""
+        rows, kf = self._corner_rows, self.kf
+        m = self._predicted if predictions is None else predictions
+        if self.steady:
+            P = _propagate(kf, self._P_ss, m)
+        else:
+            P = kf.P_post if m == 0 else kf.P if m == self._predicted else _propagate(kf, kf.P_post, m)
         cov = rows @ P @ rows.T
+        source = "steady state" if self.steady else "latest update"
         return {"quantities": list(QUANTITIES), "covariance": (0.5 * (cov + cov.T)).tolist(),
-                "source": "steady state" if self.steady else "latest update"}
+                "source": source if m == 0 else f"{source}, then {m} prediction(s) without update"}
 
     @staticmethod
     def _riccati(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray):
@@ -323,6 +340,7 @@ class Estimator:
     def predict(self, u: np.ndarray) -> None:
         """Propagate over one step with the commanded forces ``u`` (N)."""
         self._u[:, 0] = u
+        self._predicted += 1
         if self.steady:
             self.kf.predict_steadystate(u=self._u)
         else:

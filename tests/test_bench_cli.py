@@ -221,7 +221,11 @@ def test_paper_json_and_first_line(capsys, tmp_path):
     assert main(argv + ["--json"]) == 0
     rep = json.loads(capsys.readouterr().out)
     held = sum(c["holds"] for c in rep["claims"])
-    assert re.fullmatch(rf"hil paper: {held} of {len(rep['claims'])} claims of the paper hold; 9 cases \(quarter "
+    ranged = sum("gain_range" in c for c in rep["claims"])
+    transient = sum("judged_on_transient" in c for c in rep["claims"])
+    assert (ranged, transient) == (4, 2)  # the two sky-hook claims per model; ground-hook at the paper's half-car gain
+    assert re.fullmatch(rf"hil paper: {held} of {len(rep['claims'])} claims of the paper hold \({ranged} judged by "
+                        rf"gain range, {transient} on a transient\); 9 cases \(quarter "
                         r"and half car\) on 1 road\(s\) \(paper\), 0.3 s each at dt 1 ms and 20 m/s", first)
     assert len(rep["figures"]) == 7 and all((tmp_path / f).is_file() for f in rep["figures"])
 

@@ -164,6 +164,25 @@ def test_the_estimators_quantity_covariance_is_the_steady_posterior_projected_on
     np.testing.assert_allclose(est.last_quantities, rows @ x[:8])
 
 
+def test_after_predictions_without_update_the_quantity_covariance_is_the_propagated_posterior():
+    # a dropped frame: the estimate a node records is the prior, whose covariance is F P F' + Q
+    est = Estimator(dt=1e-3)
+    est.steady = True
+    m = est.model
+    rows = np.hstack([np.vstack([m.C_body_vel, m.C_wheel_vel, m.C_tire, m.C_defl]), np.zeros((8, 6))])
+    F, Q, P = est.kf.F, est.kf.Q, est._P_ss
+    est.update(np.zeros(4), np.zeros(2))
+    est.predict(np.zeros(2))
+    est.predict(np.zeros(2))
+    two = F @ (F @ P @ F.T + Q) @ F.T + Q
+    cov = est.quantity_covariance()
+    assert cov["source"] == "steady state, then 2 prediction(s) without update"
+    np.testing.assert_allclose(np.asarray(cov["covariance"]), rows @ two @ rows.T, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(est.quantity_covariance(predictions=0)["covariance"]), rows @ P @ rows.T,
+                               rtol=1e-9, atol=1e-15)  # the corrected estimates' covariance, which hil run's NEES uses
+    assert np.trace(np.asarray(cov["covariance"])) > np.trace(rows @ P @ rows.T)
+
+
 # --------------------------------------------------------------------- NEES against truth frames
 def _fake_results(scale: float, steps: int = 30000, seed: int = 2):
     """Plant and ECU results of ``steps`` lock-step cycles whose estimate errors are Gaussian with

@@ -44,7 +44,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="half-car ground-hook gain (default 5000; the paper's 10000 is reported separately)")
     p.add_argument("--c-sky", type=float, default=2500.0, help="sky-hook gain, N s/m (default 2500)")
     p.add_argument("--inertia", type=float, default=None, help="half-car pitch inertia, kg m^2 (default ms*lf*lr)")
-    p.add_argument("--window", type=float, default=10.0, help="seconds shown in the figures (default 10)")
+    p.add_argument("--window", type=float, default=10.0,
+                   help="seconds shown in the figures, and simulated for an unstable case (default 10)")
+    p.add_argument("--road-seeds", type=int, default=None, metavar="N",
+                   help=f"seeds of the paper road, each --duration long, taken together (default: as many as make "
+                        f"its realised std within {paper.ROAD_STD_TOLERANCE * 100:g} %% of nominal, at most "
+                        f"{paper.MAX_AUTO_SEEDS}; at most {paper.MAX_ROAD_SEEDS})")
     p.add_argument("--json", action="store_true", help="print the report as JSON (the files are written too)")
     p.set_defaults(func=main)
 
@@ -54,7 +59,8 @@ def main(args: argparse.Namespace) -> int:
     report = paper.reproduce(
         args.out, roads=tuple(args.roads or paper.DEFAULT_ROADS), duration=args.duration, dt=args.dt,
         seed=args.seed, speed=args.speed, c_grd_quarter=args.c_grd_quarter, c_grd_half=args.c_grd_half,
-        c_sky=args.c_sky, inertia=args.inertia, window=args.window, progress=progress)
+        c_sky=args.c_sky, inertia=args.inertia, window=args.window, road_seeds=args.road_seeds,
+        progress=progress)
     if args.json:
         print(json.dumps(report, indent=2, default=float))
         return 0

@@ -16,20 +16,22 @@ passive car marked, unstable gains drawn as red crosses at the right edge.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from hil_suspension.dbc.values import ConfigError, check_number
-from hil_suspension.ecu.laws import make_law
+from hil_suspension.ecu.laws import Law, linear_gains, make_law
 from hil_suspension.plant.model import build_model
 from hil_suspension.plant.params import HALF_CARS, QUARTER_CARS
 from hil_suspension.plant.road import make_road
 
 from hil_suspension.sim.batch import DEFAULT_CHUNK, batch_metrics, closed_loop_matrices, metric_outputs, simulate_batch
 from hil_suspension.sim.figures import pyplot, save
-from hil_suspension.sim.offline import check_run, close_loop, contract_dt, road_delays
+from hil_suspension.sim.offline import (ClosedLoop, Stability, check_run, close_loop, contract_dt, feedback_matrices,
+                                        road_delays)
 
 VEHICLES = {"quarter": QUARTER_CARS, "half": HALF_CARS}
 DEFAULT_ROADS = ("paper", "iso:C")
@@ -188,6 +190,70 @@ def sweep(values: Sequence[float], roads: Sequence[str] = DEFAULT_ROADS,
         if bar is not None:
             bar.close()
     return report
+
+
+# ---------------------------------------------------------------------------------------------
+# one law's gain swept for a few roads taken together, and where its stability ends
+
+
+def relaw(loop: ClosedLoop, law: Law) -> ClosedLoop:
+    """``loop`` closed by another linear ``law`` instead (same plant and step: no new discretisation)."""
+    gains = linear_gains(law)
+    if gains is None:
+        raise SweepError(f"law {law!r}: only a linear law can be swept this way")
+    K, Kr = feedback_matrices(loop.plant, gains)
+    eig_c = np.linalg.eigvals(loop.plant.A + loop.plant.Bc @ K)
+    rho = float(np.max(np.abs(np.linalg.eigvals(loop.Phi + loop.Gamma_u @ K))))
+    stability = Stability(bool(rho < 1.0 and np.max(eig_c.real) < 0.0), eig_c, rho, linear=True)
+    return replace(loop, law=law, K=K, Kr=Kr, stability=stability)
+
+
+def pool(metrics: Sequence[dict[str, float] | None]) -> dict[str, float] | None:
+    """Metrics of runs of equal length taken together: the RMS of each RMS (every metric is one)."""
+    if not metrics or any(m is None for m in metrics):
+        return None
+    return {k: float(np.sqrt(np.mean([m[k] ** 2 for m in metrics]))) for k in metrics[0]}
+
+
+def sweep_gain(params: Any, law: str, gain: str, values: np.ndarray, roads: Sequence[Any], duration: float,
+               dt: float) -> dict[str, Any]:
+    """Every value of ``gain`` of ``law`` and the passive car on each of ``roads``, in one vectorised
+    batch a road (:func:`hil_suspension.sim.batch.simulate_batch`); the metrics of all roads
+    (:func:`pool`) per value (``None`` where unstable) and of the passive car."""
+    passive = close_loop(build_model(params), make_law("passive"), dt)
+    loops = [relaw(passive, make_law(law, **{gain: float(g)})) for g in values] + [passive]
+    n = int(round(duration / dt))
+    per_road = []
+    for road in roads:
+        zr = road.profiles(dt, n, road_delays(params, road.speed))
+        per_road.append(batch_metrics(loops, simulate_batch(loops, zr, metric_outputs(loops[0]))))
+    pooled = [pool([r[i] for r in per_road]) for i in range(len(loops))]
+    return {"gain": gain, "values": np.asarray(values, dtype=float).tolist(), "metrics": pooled[:-1],
+            "passive": pooled[-1]}
+
+
+def stability_limit(loop: ClosedLoop, law: str, gain: str, top: float, iterations: int = 40) -> dict[str, Any] | None:
+    """Where stability of ``loop``'s plant closed by ``law`` ends as its ``gain`` rises from 0 to ``top``,
+    by bisection: on the largest Re(lambda) of the continuous loop (key ``continuous``) and on the
+    sampled loop's spectral radius (``sampled``), each present when ``top`` is beyond it. ``None``
+    when the loop is unstable at 0."""
+
+    def probe(value: float):
+        st = relaw(loop, make_law(law, **{gain: value})).stability
+        return st.max_real_part, st.spectral_radius
+
+    if probe(0.0)[0] >= 0:
+        return None
+    limits: dict[str, Any] = {"gain": gain}
+    for key, unstable in (("continuous", lambda p: p[0] >= 0), ("sampled", lambda p: p[1] >= 1)):
+        lo, hi = 0.0, float(top)
+        if not unstable(probe(hi)):
+            continue
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (lo, mid) if unstable(probe(mid)) else (mid, hi)
+        limits[key] = lo
+    return limits
 
 
 def summary(report: dict[str, Any]) -> list[str]:
