@@ -427,3 +427,47 @@ def test_cansend_forged_commands_never_move_the_plant(tmp_path):
     assert rep["commands"] == steps and rep["command_timeouts"] == 0  # every step took the genuine answer
     force = np.load(tmp_path / "plant.npz")["force"]
     assert np.all(force[:, 1:] == np.array([[100.0], [-100.0]]))  # never the forged frames' values
+
+
+def test_sigterm_stops_the_node_processes_cleanly_with_the_report_of_what_ran(tmp_path, capsys):
+    # the separate-processes path of hil run (socketcan): SIGTERM stops both node processes, which
+    # write their results, and the report covers what ran (the in-process path: test_run_ux). hil run
+    # runs here, in this process (its node server already started), and a thread sends the signal
+    # once the plant's status file shows progress
+    import os
+    import signal
+    import threading
+    import time
+
+    out = tmp_path / "run"
+    status = out / "plant.status.json"
+    sent = threading.Event()
+
+    def terminate_after_progress() -> None:
+        while not sent.is_set():
+            try:
+                if json.loads(status.read_text())["step"] >= 200:
+                    sent.set()
+                    os.kill(os.getpid(), signal.SIGTERM)
+                    return
+            except (OSError, ValueError, KeyError):
+                pass
+            time.sleep(0.05)
+
+    watcher = threading.Thread(target=terminate_after_progress, daemon=True)
+    watcher.start()
+    try:
+        rc = hil(["run", "--duration", "30", "--no-png", "--out", str(out)])  # far longer than the wait
+    finally:
+        sent.set()
+        watcher.join()
+    assert rc == 143
+    stdout = capsys.readouterr().out
+    rep = json.loads((out / "report.json").read_text())
+    assert rep["transport"]["in_process"] is False
+    ran = rep["stopped"]["after_s"]
+    assert rep["stopped"] == {"reason": "SIGTERM", "after_s": ran, "of_s": 30.0} and 0.2 <= ran < 30.0
+    assert "STOPPED EARLY: stopped by SIGTERM" in stdout.splitlines()[1]
+    assert rep["plant"]["steps"] >= 200 and rep["metrics"]["body_accel_rms"]["can"] > 0
+    log = (out / "run.log").read_text()
+    assert log.endswith("\n") and len(log.splitlines()) == rep["recorder"]["frames"] > 0
