@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
+from hil_suspension.cli.progress import progress_bar
 from hil_suspension.dbc.values import check_number
 from hil_suspension.sim import estimation
 
@@ -54,14 +55,6 @@ def _words(text: str) -> list[str]:
     return [w.strip() for w in text.split(",") if w.strip()]
 
 
-def _bar(total: int) -> Any:
-    """A bar of cases on stderr (only made when stderr is a terminal; not via hil paper's helper,
-    whose module imports the figure code)."""
-    from tqdm import tqdm
-
-    return tqdm(total=total, unit="case", desc="estimate", file=sys.stderr, disable=None, leave=False)
-
-
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("estimate", help="estimator accuracy table over roads, speeds, laws and bus effects",
                        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -100,7 +93,7 @@ def main(args: argparse.Namespace) -> int:
                             variants, every_speed=args.every_speed)
     if args.jobs is not None and args.jobs < 1:
         raise estimation.EstimationError(f"--jobs must be at least 1, got {args.jobs}")
-    progress = _bar if sys.stderr.isatty() else None
+    progress = functools.partial(progress_bar, unit="case", desc="estimate") if sys.stderr.isatty() else None
     rows = estimation.run_cases(todo, settings, jobs=args.jobs, progress=progress)
     rep = estimation.report(rows, settings)
     text = estimation.table_lines(rows) + estimation.summary_lines(rows)

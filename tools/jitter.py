@@ -20,12 +20,12 @@ the wall clock) is said to be so.
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import sys
 from pathlib import Path
 
 from hil_suspension.canlog.jitter_report import analyse_log, report_lines
+from hil_suspension.cli.progress import progress_wrapper
 from hil_suspension.runtime.canbits import DEFAULT_DATA_BITRATE
 
 
@@ -57,10 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    progress = functools.partial(tqdm, unit="frame", unit_scale=True, desc="reading", file=sys.stderr,
-                                 disable=None, leave=False)
+    progress = progress_wrapper(unit="frame", unit_scale=True, desc="reading")
     rep = analyse_log(args.log, args.dbc, args.bitrate, png=args.png, data_bitrate=args.data_bitrate, key=args.key,
                       counters=args.counter, progress=progress)
     lines = [json.dumps(rep, indent=2)] if args.json else report_lines(rep, str(args.log))

@@ -33,6 +33,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from hil_suspension.canlog.logio import WRITE_SUFFIXES, load_database, parse_ids
+from hil_suspension.cli.progress import progress_bar
 from hil_suspension.canlog.record import (MAX_RECEIVE_BUFFER_BYTES, RECEIVE_BUFFER_BYTES, LiveView,
                                           SimulatedStamps, buffer_note, record, view_selection)
 from hil_suspension.dbc import Contract
@@ -94,12 +95,11 @@ def _sim_stamps(dbc: str | None) -> SimulatedStamps:
 @contextmanager
 def _counter(show: bool, total: int | None) -> Iterator[Callable[[int], None] | None]:
     """A frame counter on stderr (a terminal only), updated with the frames written so far."""
-    if not show:
+    bar = progress_bar(total=total, unit="frame", unit_scale=True, desc="hil log", leave=True) if show else None
+    if bar is None:
         yield None
         return
-    from tqdm import tqdm
-
-    with tqdm(total=total, unit="frame", unit_scale=True, file=sys.stderr, desc="hil log", disable=None) as bar:
+    with bar:
         def update(frames: int) -> None:
             bar.update(frames - bar.n)
         yield update

@@ -5,21 +5,10 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import sys
 from pathlib import Path
-from typing import Any
 
+from hil_suspension.cli.progress import progress_bar
 from hil_suspension.sim import paper
-
-
-def progress_bar(**kwargs: Any) -> Any:
-    """A tqdm bar on stderr (``leave=False``) when stderr is a terminal, else ``None``: tqdm's own
-    ``disable=None`` test, made before the bar is built, since even a disabled tqdm starts its monitor thread."""
-    if not sys.stderr.isatty():
-        return None
-    from tqdm import tqdm
-
-    return tqdm(file=sys.stderr, disable=None, leave=False, **kwargs)
 
 
 def add_run_arguments(p: argparse.ArgumentParser, duration: float, per: str = "") -> None:

@@ -20,12 +20,12 @@ It prints one line: the PNG's path, the signals, frames (or plant steps) and the
 from __future__ import annotations
 
 import argparse
-import functools
 import math
 import sys
 from pathlib import Path
 
 from hil_suspension.canlog.plot import PlotError, plot_log, plot_run
+from hil_suspension.cli.progress import progress_wrapper
 
 
 def _seconds(text: str) -> float:
@@ -64,12 +64,7 @@ def main(args: argparse.Namespace) -> int:
             raise PlotError("--dbc and --signals select a log's signals; --run DIR plots the run's vehicle response")
         plotted = plot_run(args.run, args.out, start_s=args.start, end_s=args.end)
     else:
-        progress = None
-        if sys.stderr.isatty():
-            from tqdm import tqdm
-
-            progress = functools.partial(tqdm, unit="frame", unit_scale=True, file=sys.stderr, desc="hil plot",
-                                         leave=False, disable=None)
+        progress = progress_wrapper(unit="frame", unit_scale=True, desc="hil plot")
         plotted = plot_log(args.log, args.out, dbc=args.dbc, signals=args.signals, start_s=args.start,
                            end_s=args.end, progress=progress)
     print(f"hil plot: {plotted.describe()}")

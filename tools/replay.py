@@ -20,7 +20,7 @@ from pathlib import Path
 
 from hil_suspension.canlog.logio import parse_ids
 from hil_suspension.canlog.replay import check_fits, plan_replay, replay
-from hil_suspension.cli.paper import progress_bar
+from hil_suspension.cli.progress import progress_bar
 from hil_suspension.dbc.values import check_int, check_number
 from hil_suspension.runtime import BusConfig, StopFlag, install_signal_handlers
 from hil_suspension.runtime.bus import add_bus_arguments

@@ -10,7 +10,8 @@ from typing import Sequence
 
 import numpy as np
 
-from hil_suspension.cli.paper import add_run_arguments, progress_bar
+from hil_suspension.cli.paper import add_run_arguments
+from hil_suspension.cli.progress import progress_bar
 from hil_suspension.sim import sweep
 
 DEFAULT_VALUES = "0:8000:41"
