@@ -62,6 +62,7 @@ from hil_suspension.plant.core import TRUTH, PlantCore, PlantDivergedError
 from hil_suspension.plant.params import HALF_CARS
 from hil_suspension.plant.road import make_road, wheel_delays
 from hil_suspension.plant.sensors import SensorConfig
+from hil_suspension.sim.offline import contract_dt
 
 DEFAULT_ROADS = ("paper", "iso:A", "iso:B", "iso:C", "iso:D", "bump", "pothole")
 DEFAULT_SPEEDS = (10.0, 20.0, 30.0)
@@ -220,7 +221,7 @@ class Settings:
         settle = check_number(self.settle, "settle", unit="s", nonnegative=True, error=EstimationError)
         if settle >= duration:
             raise EstimationError(f"settle {settle:g} s must be shorter than the duration {duration:g} s")
-        dt = Contract.load().cycle_time_s("SENS_FRONT") if self.dt is None else \
+        dt = contract_dt() if self.dt is None else \
             check_number(self.dt, "dt", unit="s", positive=True, error=EstimationError)
         if self.vehicle not in HALF_CARS:
             raise EstimationError(f"unknown vehicle {self.vehicle!r}; choose from {sorted(HALF_CARS)}")
@@ -275,7 +276,7 @@ def check_variants(variants: dict[str, dict[str, Any]], dt: float | None = None)
     """The variants, each checked by building its estimator once (one error naming the variant)."""
     if not variants:
         raise EstimationError("variants: expected at least one")
-    dt = Contract.load().cycle_time_s("SENS_FRONT") if dt is None else dt
+    dt = contract_dt() if dt is None else dt
     for name, kw in variants.items():
         if not isinstance(kw, dict):
             raise EstimationError(f"variant {name!r}: expected a JSON object of estimator settings, got {kw!r}")
