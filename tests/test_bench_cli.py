@@ -11,6 +11,7 @@ import can
 import pytest
 
 from hil_suspension.benchmarks import attack, busload, compute, latency, loop, secoc
+from hil_suspension.benchmarks import ecu as ecu_bench
 from hil_suspension.benchmarks.common import BenchArgumentError, Limit
 from hil_suspension.canlog.replay import ReplayConfigError, check_fits, plan_replay
 from hil_suspension.cli import main
@@ -19,7 +20,7 @@ from hil_suspension.sim import sweep
 # (bench, flag, its limit): every numeric flag of every benchmark
 FLAGS = [
     *(("offline", f"--{k.replace('_', '-')}", lim) for k, lim in compute.OFFLINE_LIMITS.items()),
-    ("ecu", "--cycles", compute.ECU_LIMITS["cycles"]),
+    ("ecu", "--cycles", ecu_bench.ECU_LIMITS["cycles"]),
     *(("loop", f"--{k.replace('_', '-')}", lim) for k, lim in loop.LIMITS.items()),
     *(("latency", f"--{k.replace('_', '-')}", lim) for k, lim in latency.LIMITS.items()),
     *(("busload", f"--{k.replace('_', '-')}", lim) for k, lim in busload.LIMITS.items()),
@@ -63,7 +64,7 @@ def test_a_whole_number_flag_given_nan_is_the_parsers_one_line(capsys):
 
 
 def test_the_ranges_read_as_words_with_their_units():
-    assert compute.ECU_LIMITS["cycles"].describe() == "a whole number from 1000 to 200000 cycles"
+    assert ecu_bench.ECU_LIMITS["cycles"].describe() == "a whole number from 1000 to 200000 cycles"
     assert compute.OFFLINE_LIMITS["ivp_slice"].describe() == "more than 0 and at most 3600 s"
     assert busload.LIMITS["gap_ms"].describe() == "from 0.01 to 1000 ms"
 
@@ -82,7 +83,7 @@ def test_cross_checks_of_the_loop_and_offline_benchmarks(capsys):
 
 def test_the_library_checks_its_arguments_by_their_own_names():
     with pytest.raises(BenchArgumentError, match=r"^cycles must be a whole number from 1000 to 200000 cycles, got 0$"):
-        compute.bench_ecu(cycles=0)
+        ecu_bench.bench_ecu(cycles=0)
     with pytest.raises(BenchArgumentError, match=r"^n must be a whole number from 1 to 1000000 frames, got -1$"):
         secoc.bench_secoc(n=-1)
     with pytest.raises(BenchArgumentError, match=r"^ivp_slice must be more than 0 and at most 3600 s, got -1$"):

@@ -23,7 +23,8 @@ from hil_suspension.benchmarks import attack, busload, compute, latency, loop, s
 from hil_suspension.benchmarks.attack import KINDS as ATTACKS
 from hil_suspension.benchmarks.busload import bench_busload
 from hil_suspension.benchmarks.common import Limit, check_limits
-from hil_suspension.benchmarks.compute import bench_ecu, bench_offline, sensor_cycle_s
+from hil_suspension.benchmarks.compute import bench_offline, sensor_cycle_s
+from hil_suspension.benchmarks.ecu import ECU_LIMITS, bench_ecu
 from hil_suspension.benchmarks.latency import bench_latency
 from hil_suspension.benchmarks.loop import bench_loop
 from hil_suspension.cli.vm import missing_on_stderr
@@ -71,7 +72,7 @@ def _offline(args: argparse.Namespace, names: dict[str, str]) -> Result:
 
 
 def _ecu_args(p: argparse.ArgumentParser) -> None:
-    _number(p, "--cycles", compute.ECU_LIMITS["cycles"], 20000, "control cycles timed (the first 200 are warm-up)")
+    _number(p, "--cycles", ECU_LIMITS["cycles"], 20000, "control cycles timed (the first 200 are warm-up)")
     p.add_argument("--law", default="skyhook", help="control law (default skyhook)")
 
 
