@@ -394,7 +394,8 @@ class FreshnessStore:
     and only then lets the frame out; on load a sender resumes at bound + 1. So no crash, anywhere,
     can make a sender reuse a value, and the store writes by itself once per ``reserve`` frames per
     DataID. With ``prefetch`` (the default) the next reservation (``bound + reserve``) is written in a
-    background thread once half of the current one is used, so a sender normally never waits for the
+    background thread once half of the current one is used (one write extends every DataID, each to at
+    most 1.5 ``reserve`` above its last FV sent), so a sender normally never waits for the
     disk (it blocks only if it reaches the bound before that write is done). The price: a restart
     skips up to ``reserve`` values (1.5 ``reserve`` with prefetch), which the receivers must be able
     to follow, so keep it below the receivers' ``window`` (default 255 > 192).
@@ -422,6 +423,7 @@ class FreshnessStore:
         self._tx: dict[int, int] = {}        # last FV sent, in memory
         self._rx: dict[int, int] = {}        # latest accepted FV
         self.writes = 0                      # files written (reservations and saves)
+        self.waits = 0                       # sends that waited for a reservation's write (blocking)
         #: reserve the next range in a background thread once half of the current one is used
         self.prefetch = prefetch
         self._lock = threading.Lock()
@@ -476,24 +478,38 @@ class FreshnessStore:
             self._join()  # a reservation under way may cover it
             bound = self._tx_bound.get(data_id, 0)
             if fv > bound:
+                self.waits += 1
                 self._reserve(data_id, min(fv + self.reserve - 1, FV_MAX))  # durable before the frame leaves
         elif self.prefetch and fv > bound - self.reserve // 2 and self._writer is None and bound < FV_MAX:
-            # ahead of time, off the caller's thread: a sender at 1 kHz never waits for the disk
-            self._writer = threading.Thread(target=self._reserve_in_background,
-                                            args=(data_id, min(bound + self.reserve, FV_MAX)),
+            # ahead of time, off the caller's thread: a sender at 1 kHz never waits for the disk. One
+            # write extends every DataID past half of its reservation, not just this one: senders of
+            # several messages at the same rate reach that point together, and a second prefetch
+            # would find this one's writer busy and its DataID would block at its bound
+            # (each to at most 1.5 reserves above its last FV sent, so a restart still skips no more)
+            self._tx[data_id] = fv
+            ahead = self.reserve + self.reserve // 2
+            grow = {d: min(self._tx_bound[d] + self.reserve, sent + ahead, FV_MAX)
+                    for d, sent in self._tx.items() if d in self._tx_bound}
+            grow = {d: b for d, b in grow.items() if b > self._tx_bound[d]}
+            self._writer = threading.Thread(target=self._reserve_in_background, args=(grow,),
                                             name="secoc-freshness", daemon=True)
             self._writer.start()
         self._tx[data_id] = fv
 
     def _reserve(self, data_id: int, new_bound: int) -> None:
+        self._reserve_many({data_id: new_bound})
+
+    def _reserve_many(self, new_bounds: dict[int, int]) -> None:
         with self._lock:
-            bound = {**self._tx_bound, data_id: max(new_bound, self._tx_bound.get(data_id, 0))}
+            bound = dict(self._tx_bound)
+            for data_id, new_bound in new_bounds.items():
+                bound[data_id] = max(new_bound, bound.get(data_id, 0))
             self._write(bound, dict(self._rx))
             self._tx_bound = bound
 
-    def _reserve_in_background(self, data_id: int, new_bound: int) -> None:
+    def _reserve_in_background(self, new_bounds: dict[int, int]) -> None:
         try:
-            self._reserve(data_id, new_bound)
+            self._reserve_many(new_bounds)
         except BaseException as exc:  # re-raised on the caller's thread by the next sent() or save()
             self._error = exc
 

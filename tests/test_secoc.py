@@ -252,6 +252,23 @@ def test_the_store_writes_once_per_reserve_and_atomically(tmp_path, prefetch, wr
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tx.fv"]  # no temporary file left
 
 
+def test_one_prefetch_extends_every_data_id_so_interleaved_senders_never_wait(tmp_path):
+    # a node sends several secured messages at the same rate: they reach half of their reservations
+    # together, and one background write must cover them all (a prefetch for one DataID only left the
+    # others to block on an fsync at their bounds, once per reserve per DataID, in the loop's thread)
+    ids = (0x0100, 0x0101, 0x0110, 0x0200)
+    store = FreshnessStore(tmp_path / "tx.fv", reserve=8)
+    senders = [SecOcSender(KEY, d, freshness=store) for d in ids]
+    for _ in range(60):
+        for tx in senders:
+            tx.protect(b"")
+    store._join()
+    assert store.waits == len(ids)  # the first frame of each DataID only, nothing after
+    restarted = FreshnessStore(tmp_path / "tx.fv", reserve=8)
+    for d in ids:  # still at most 1.5 reserves skipped on a restart, for every DataID
+        assert 60 <= restarted.sender_start(d) < 60 + 12
+
+
 def test_two_senders_of_one_data_id_in_one_store_cannot_reuse_values(tmp_path):
     store = FreshnessStore(tmp_path / "tx.fv")
     a = SecOcSender(KEY, DATA_ID, freshness=store)
