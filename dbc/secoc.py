@@ -480,7 +480,11 @@ class FreshnessStore:
             if fv > bound:
                 self.waits += 1
                 self._reserve(data_id, min(fv + self.reserve - 1, FV_MAX))  # durable before the frame leaves
-        elif self.prefetch and fv > bound - self.reserve // 2 and self._writer is None and bound < FV_MAX:
+        elif (self.prefetch and fv > bound - self.reserve // 2 and bound < FV_MAX
+              and (self._writer is None or not self._writer.is_alive())):
+            # a finished writer is collected here (its error re-raised); waiting for the sender to
+            # reach its bound to do that left every second reservation to a blocking write
+            self._join()
             # ahead of time, off the caller's thread: a sender at 1 kHz never waits for the disk. One
             # write extends every DataID past half of its reservation, not just this one: senders of
             # several messages at the same rate reach that point together, and a second prefetch

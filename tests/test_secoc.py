@@ -269,6 +269,19 @@ def test_one_prefetch_extends_every_data_id_so_interleaved_senders_never_wait(tm
         assert 60 <= restarted.sender_start(d) < 60 + 12
 
 
+def test_a_sender_whose_prefetch_finished_early_never_waits(tmp_path):
+    # each background reservation done before the sender reaches its old bound (a fast disk, a slow
+    # sender): the finished writer must not keep the next prefetch from starting
+    store = FreshnessStore(tmp_path / "tx.fv", reserve=8)
+    tx = SecOcSender(KEY, DATA_ID, freshness=store)
+    for _ in range(200):
+        tx.protect(b"")
+        if store._writer is not None:
+            store._writer.join()  # the write is done; the store itself has not looked yet
+    assert store.waits == 1  # the first frame only
+    assert store.writes == 1 + len(range(5, 201, 8))  # then one ahead of time at 5, 13, 21, ... (every 8)
+
+
 def test_two_senders_of_one_data_id_in_one_store_cannot_reuse_values(tmp_path):
     store = FreshnessStore(tmp_path / "tx.fv")
     a = SecOcSender(KEY, DATA_ID, freshness=store)
