@@ -19,7 +19,8 @@ from pathlib import Path
 import can
 
 from .codec import Contract, SecOcLayout
-from .secoc import FreshnessStore, KeyFileError, SecOcKey, SecOcReceiver, SecOcSender, SecOcStatus, load_key
+from .freshness import FreshnessStore
+from .secoc import KeyFileError, SecOcKey, SecOcReceiver, SecOcSender, SecOcStatus, load_key
 
 __all__ = ["SecOcGuard", "REJECT_REASONS", "guard_for", "check_frame", "receiver_for"]
 

@@ -13,8 +13,9 @@ import pytest
 pytest.importorskip("cryptography")
 
 from hil_suspension.dbc.errors import HilError  # noqa: E402
+from hil_suspension.dbc.freshness import FreshnessFileError, FreshnessStore  # noqa: E402
 from hil_suspension.dbc.secoc import (  # noqa: E402
-    FreshnessFileError, FreshnessStore, KeyFileError, SecOcError, SecOcKey, SecOcProfile, SecOcReceiver,
+    KeyFileError, SecOcError, SecOcKey, SecOcProfile, SecOcReceiver,
     SecOcSender, SecOcStatus, authenticator, cmac_aes128, generate_key_file, load_key, reconstruct_fv)
 
 KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")  # RFC 4493's example key
