@@ -28,6 +28,7 @@ from typing import Any
 import can
 import cantools
 
+from .compiled import CompiledMessage, compile_checked
 from .e2e import COUNTER_MODULO, crc8h2f_with_id
 from .errors import DbcError, FrameError, FrameValueError, LengthError, UnknownFrameError
 from .frames import (
@@ -404,6 +405,10 @@ class Codec:
     ----------
     contract
         The contract to encode against; the packaged DBC when None.
+    compiled
+        Encode and decode through codecs compiled from the DBC's signal objects
+        (:mod:`~hil_suspension.dbc.compiled`, self-tested against cantools here; identical payloads and
+        values); ``False`` keeps cantools' generic codec for every message (the reference).
 
     Attributes
     ----------
@@ -412,7 +417,7 @@ class Codec:
         signal's ``[min|max]`` (the way a sensor or a DAC saturates).
     """
 
-    def __init__(self, contract: Contract | None = None) -> None:
+    def __init__(self, contract: Contract | None = None, compiled: bool = True) -> None:
         self.contract = contract if contract is not None else Contract.load()
         self.saturated: Counter[str] = Counter()
         sens = {a: _sensor_binding(self.contract, a) for a in Axle}
@@ -434,6 +439,19 @@ class Codec:
             bindings.append(step_end)
         self._by_id: dict[int, _Binding] = {b.frame_id: b for b in bindings}
         self._known_ids = ", ".join(f"0x{i:03X}" for i in sorted(self._by_id))
+        #: per bound message name, its compiled codec (absent: cantools codes it)
+        self._compiled: dict[str, CompiledMessage] = {}
+        if compiled:
+            for b in bindings:
+                c = compile_checked(b.msg, self.contract.source, [*b.counters, *(sig for sig, _, _ in b.limits)],
+                                    {sig: (lo, hi) for sig, lo, hi in b.limits})
+                if c is not None:
+                    self._compiled[b.name] = c
+
+    @property
+    def compiled_messages(self) -> tuple[str, ...]:
+        """The messages coded by compiled codecs (the rest by cantools)."""
+        return tuple(self._compiled)
 
     def message_name(self, frame: Frame) -> str:
         """DBC message name a typed frame is sent as, e.g. ``'SENS_FRONT'``."""
@@ -483,7 +501,10 @@ class Codec:
                 saturated[sig] += 1
             elif v != v:
                 raise FrameValueError(f"{b.name}.{sig} must be a number; got {v!r}")
-        data = b.msg.encode(values, scaling=True, padding=False, strict=False)
+        c = self._compiled.get(b.name)
+        data = c.encode(values) if c is not None else None
+        if data is None:  # not compiled, or a value only cantools may judge
+            data = b.msg.encode(values, scaling=True, padding=False, strict=False)
         if b.ids is not None:
             data = bytearray(data)
             data[0] = crc8h2f_with_id(data[:b.authentic], b.ids[data[1] & 0x0F])
@@ -520,18 +541,22 @@ class Codec:
                              f"frame", "wrong_format")
         if len(data) != b.dlc or msg.dlc != b.dlc:
             raise LengthError(f"{b.name} (0x{frame_id:03X}) expects DLC {b.dlc}; got DLC {msg.dlc} with {len(data)} bytes")
-        try:
-            values = b.msg.decode_simple(data, decode_choices=False, scaling=True)
-        except Exception as exc:  # cantools raises DecodeError, ValueError, ...
-            raise FrameError(f"cannot decode {b.name}: {_one_line(exc)}", "malformed") from exc
+        c = self._compiled.get(b.name)
+        if c is not None:
+            values, in_range = c.decode(data)
+        else:
+            try:
+                values = b.msg.decode_simple(data, decode_choices=False, scaling=True)
+            except Exception as exc:  # cantools raises DecodeError, ValueError, ...
+                raise FrameError(f"cannot decode {b.name}: {_one_line(exc)}", "malformed") from exc
+            in_range = True
+            for sig, lo, hi in b.limits:
+                v = values[sig]
+                if v < lo or v > hi:
+                    in_range = False
+                    break
         ids = b.ids
         crc_ok = ids is None or data[0] == crc8h2f_with_id(data[:b.authentic], ids[data[1] & 0x0F])
-        in_range = True
-        for sig, lo, hi in b.limits:
-            v = values[sig]
-            if v < lo or v > hi:
-                in_range = False
-                break
         try:
             frame = b.from_values(values)
         except ValueError as exc:

@@ -76,6 +76,7 @@ _E2E_FAULT = {
     E2EStatus.SYNC: FaultFlag.WRONG_SEQUENCE,
 }
 _REASON_FAULT = {"bad_length": FaultFlag.BAD_LENGTH}
+_isfinite = math.isfinite
 
 
 def stuck_counts(noise: SensorNoise, dt: float, false_alarm: float = 1e-9) -> np.ndarray:
@@ -122,10 +123,12 @@ class EcuCore:
         self.nis_cycles = nis_cycles
         self._cycle_inputs = bool(getattr(law, "wants_cycle_inputs", False))
         ranges = [codec.contract.signal_range(name) for name in ("FORCE_F", "FORCE_R")]
-        self._force_lo = np.array([r[0] for r in ranges])
-        self._force_hi = np.array([r[1] for r in ranges])
-        self._last_raw = np.full(4, np.nan)  # previous set's readings, for the stuck check
-        self._same = np.zeros(4, dtype=int)  # identical readings in a row, per accelerometer
+        # the hot path works on Python floats: numpy costs more than it saves on 2- and 4-element values
+        (self._lo_f, self._hi_f), (self._lo_r, self._hi_r) = ((float(lo), float(hi)) for lo, hi in ranges)
+        #: per accelerometer [body_f, body_r, wheel_f, wheel_r]: readings in a row that flag it stuck
+        self._stuck_at = None if stuck_count is None else tuple(int(n) for n in np.broadcast_to(stuck_count, 4))
+        self._last_raw = [math.nan] * 4  # previous set's readings, for the stuck check
+        self._same = [0] * 4  # identical readings in a row, per accelerometer
         self._high_nis = 0
         self._restarting = False  # the estimator was reset after a divergence; until active again
         self.detected: Counter[str] = Counter()  # rising fault flags, by name
@@ -145,7 +148,7 @@ class EcuCore:
         self.fallbacks = 0
         self.cycles = 0
         self.updates = 0
-        self._u = np.zeros(2)
+        self._u = np.zeros(2)  # the force applied since the last cycle, N (the estimator's input)
         self._tx_counter = 0
         self._echo = 0  # sensor counter echoed in the command
         self._status_counter = 0
@@ -192,13 +195,13 @@ class EcuCore:
         return True
 
     # ------------------------------------------------------------------ cycle
-    def _take_sensor_set(self) -> tuple[np.ndarray, int] | None:
+    def _take_sensor_set(self) -> tuple[tuple[float, float, float, float], int] | None:
+        """The fresh front+rear set ``(body_f, body_r, wheel_f, wheel_r)`` and its counter, if complete."""
         front, rear = self._latest
         if front is None or rear is None or front.counter != rear.counter:
             return None
         self._latest[0] = self._latest[1] = None
-        accel = np.array([front.body_accel, rear.body_accel, front.wheel_accel, rear.wheel_accel])
-        return accel, front.counter
+        return (front.body_accel, rear.body_accel, front.wheel_accel, rear.wheel_accel), front.counter
 
     def cycle(self) -> CycleResult:
         """One control period on whatever arrived since the previous one."""
@@ -210,11 +213,11 @@ class EcuCore:
         if taken is not None:
             accel, counter = taken
             self._echo = counter
-            if self._stuck(accel):
+            if self._stuck_at is not None and self._stuck(accel):
                 implausible |= FaultFlag.STUCK_SENSOR  # not used: predict only
                 self._high_nis = 0
             else:
-                nis = est.update(accel, self._u)
+                nis = est.update(np.array(accel), self._u)
                 self.updates += 1
                 if self.nis_limit is not None:
                     # "not <=": a NaN NIS is above any limit
@@ -235,36 +238,49 @@ class EcuCore:
         self._supervise(taken is not None, implausible)
         corner = est.corner_estimate()
         if self._cycle_inputs:
-            raw = taken[0] if taken is not None else None
+            raw = np.array(taken[0]) if taken is not None else None
             corner = CycleEstimate(corner.body_vel, corner.wheel_vel, corner.tire_defl_rate,
                                    None if raw is None else raw[:2], None if raw is None else raw[2:4],
                                    self.cycles - 1, self.mode)
-        if self.mode is EcuMode.ACTIVE:
-            u = np.asarray(self.law(corner), dtype=float)
-            if not np.all(np.isfinite(u)):
-                if not self.faults & FaultFlag.ESTIMATOR_DIVERGENCE:
-                    self.detected["estimator_divergence"] += 1
-                self.faults |= FaultFlag.ESTIMATOR_DIVERGENCE
-                u = np.zeros(2)
-            else:
-                # what the wire can carry is what the actuator gets, and what the estimator predicts with
-                u = np.clip(u, self._force_lo, self._force_hi)
-        else:
-            u = np.zeros(2)
+        u0, u1 = self._demand(corner) if self.mode is EcuMode.ACTIVE else (0.0, 0.0)
+        u = self._u
+        u[0] = u0
+        u[1] = u1
         est.predict(u)
-        self._u = u
-        cmd = CommandFrame(self._tx_counter, self._echo, float(u[0]), float(u[1]))
+        cmd = CommandFrame(self._tx_counter, self._echo, u0, u1)
         self._tx_counter = (self._tx_counter + 1) & 0xF
         return CycleResult(cmd, self.mode, taken is not None, counter)
 
-    def _stuck(self, accel: np.ndarray) -> bool:
-        """Count identical readings in a row; True when one accelerometer reached ``stuck_count``."""
-        if self.stuck_count is None:
-            return False
-        same = accel == self._last_raw
-        self._same = np.where(same, self._same + 1, 1)
-        self._last_raw = accel
-        return bool(np.any(self._same >= self.stuck_count))
+    def _demand(self, corner: Any) -> tuple[float, float]:
+        """The law's force demand ``(front, rear)``, N, clipped to what the wire carries (what the
+        actuator gets and the estimator predicts with); zero and ``ESTIMATOR_DIVERGENCE`` when not finite."""
+        demand = self.law(corner)
+        if type(demand) is np.ndarray and demand.shape == (2,):
+            u0, u1 = demand.tolist()
+        else:  # a list, a tuple; any other shape as numpy broadcasts it (a scalar drives both corners)
+            u0, u1 = np.broadcast_to(np.asarray(demand, dtype=float), 2).tolist()
+        u0, u1 = float(u0), float(u1)
+        if not (_isfinite(u0) and _isfinite(u1)):
+            return self._not_finite()
+        return (self._lo_f if u0 < self._lo_f else self._hi_f if u0 > self._hi_f else u0,
+                self._lo_r if u1 < self._lo_r else self._hi_r if u1 > self._hi_r else u1)
+
+    def _not_finite(self) -> tuple[float, float]:
+        """A demand that is not finite: zero force and ``ESTIMATOR_DIVERGENCE`` in this cycle only."""
+        if not self.faults & FaultFlag.ESTIMATOR_DIVERGENCE:
+            self.detected["estimator_divergence"] += 1
+        self.faults |= FaultFlag.ESTIMATOR_DIVERGENCE
+        return 0.0, 0.0
+
+    def _stuck(self, accel: tuple[float, float, float, float]) -> bool:
+        """Count identical readings in a row; True when one accelerometer reached its ``stuck_count``."""
+        same, last, stuck = self._same, self._last_raw, False
+        for i, (a, limit) in enumerate(zip(accel, self._stuck_at)):
+            n = same[i] + 1 if a == last[i] else 1
+            same[i] = n
+            stuck = stuck or n >= limit
+        self._last_raw = list(accel)
+        return stuck
 
     def _supervise(self, fresh: bool, implausible: FaultFlag = FaultFlag.NONE) -> None:
         frame_faults, self._frame_faults = self._frame_faults, FaultFlag.NONE

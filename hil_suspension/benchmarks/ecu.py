@@ -1,8 +1,12 @@
 """The ECU compute benchmark, ``hil bench ecu`` (timings measured, never asserted in unit tests).
 
 :func:`bench_ecu`
-    Per-cycle ECU compute: decode two sensor frames + Kalman + law + encode the command, then the
-    same cycles with SecOC. Returns ``(report, lines)``: a JSON-ready dict and the text printed.
+    Per-cycle ECU compute: decode two sensor frames + Kalman + law + encode the command, on today's
+    path (the codec compiled from the DBC, Python floats) and on the former one (cantools' codec, numpy
+    on the 2-element values: :class:`~hil_suspension.benchmarks.ecu_reference.NumpyEcuCore`)
+    alternating cycle by cycle in the same run, their command frames compared byte for byte; then the
+    same cycles with SecOC, and a per-part profile of both. Returns ``(report, lines)``: a JSON-ready
+    dict and the text printed.
 """
 
 from __future__ import annotations
@@ -14,54 +18,135 @@ from typing import Any
 import numpy as np
 
 from hil_suspension.dbc import Axle, Codec, SensorFrame
+from hil_suspension.ecu.core import EcuCore
+from hil_suspension.ecu.estimator import Estimator
 from hil_suspension.ecu.laws import make_law
 from hil_suspension.plant.params import HALF_CARS
 from hil_suspension.plant.road import make_road
 from hil_suspension.sim.offline import road_delays
 
 from hil_suspension.benchmarks.common import Limit, check_limits, percentiles_us, verdict
+from hil_suspension.benchmarks.ecu_reference import NumpyEcuCore
 
 #: ranges of :func:`bench_ecu`'s arguments: the first 200 cycles are warm-up; 200 000 cycles of
 #: prepared frames (plain and signed, some 2 kB a cycle) are about 0.4 GB
 ECU_LIMITS = {"cycles": Limit(1000, 200_000, "cycles")}
 
-TARGET_ECU_P99_US = 100.0
+#: targets of the steady-gain cycle (SecOC off), microseconds
+TARGET_ECU_P99_US = 50.0
+TARGET_ECU_P50_US = 20.0
+#: the parts of a cycle the profile times, in signal-path order
+PARTS = ("decode", "e2e", "estimator", "law", "encode")
 
 
-def _ecu_times(codec: Codec, law: str, frames: list, guard: Any = None, signer: Any = None) -> tuple[np.ndarray, Any]:
-    """Per-cycle ECU compute over ``frames`` (pairs of sensor frames), with the SecOC layer
-    (``guard`` verifies first, ``signer`` signs the command) when given."""
+def _path(compiled: bool, law: str, dt: float) -> tuple[EcuCore, Codec]:
+    """An ECU core and its codec: today's (compiled codec, float cycle) or the former (cantools, numpy)."""
+    codec = Codec(compiled=compiled)
+    core = (EcuCore if compiled else NumpyEcuCore)(codec, make_law(law), Estimator(dt=dt))
+    return core, codec
+
+
+def _ecu_times(paths: list[tuple[EcuCore, Codec]], frames: list, guard: Any = None,
+               signer: Any = None) -> tuple[np.ndarray, int]:
+    """Per-cycle compute of each path over ``frames`` (pairs of sensor frames), the paths alternating
+    cycle by cycle (so a busy host slows all alike), with the SecOC layer (``guard`` verifies first,
+    ``signer`` signs the command) when given; and in how many cycles all paths sent the same bytes."""
     import gc
 
-    from hil_suspension.ecu.core import EcuCore
-    from hil_suspension.ecu.estimator import Estimator
-
-    ecu = EcuCore(codec, make_law(law), Estimator(dt=codec.contract.cycle_time_s("SENS_FRONT")))
-    times = np.zeros(len(frames), dtype=np.int64)
+    times = np.zeros((len(paths), len(frames)), dtype=np.int64)
     clock = time.perf_counter_ns
     verify = guard.verify if guard is not None else None
     sign = signer if signer is not None else (lambda m: m)
+    same = 0
     gc.collect()
     gc.freeze()
     try:
         for k, (front, rear) in enumerate(frames):
-            t0 = clock()
-            if verify is None or verify(front) is None:
-                ecu.on_frame(front)
-            if verify is None or verify(rear) is None:
-                ecu.on_frame(rear)
-            sign(codec.encode(ecu.cycle().command))
-            times[k] = clock() - t0
+            sent = []
+            for j, (ecu, codec) in enumerate(paths):
+                t0 = clock()
+                if verify is None or verify(front) is None:
+                    ecu.on_frame(front)
+                if verify is None or verify(rear) is None:
+                    ecu.on_frame(rear)
+                msg = sign(codec.encode(ecu.cycle().command))
+                times[j, k] = clock() - t0
+                sent.append(msg.data)
+            same += all(d == sent[0] for d in sent)
     finally:
         gc.unfreeze()
-    return times, ecu
+    return times, same
+
+
+class _Timed:
+    """A call that adds its own duration (ns) to ``totals[part]``: how the profile splits a cycle."""
+
+    def __init__(self, fn: Any, totals: dict[str, int], part: str) -> None:
+        self.fn, self.totals, self.part = fn, totals, part
+
+    def __call__(self, *args: Any) -> Any:
+        t0 = time.perf_counter_ns()
+        try:
+            return self.fn(*args)
+        finally:
+            self.totals[self.part] += time.perf_counter_ns() - t0
+
+
+class _TimedReceiver:
+    """An E2E receiver whose ``check`` is timed."""
+
+    def __init__(self, rx: Any, totals: dict[str, int]) -> None:
+        self.check = _Timed(rx.check, totals, "e2e")
+
+
+def _profile(compiled: bool, law: str, dt: float, frames: list) -> dict[str, float]:
+    """Mean microseconds per steady-gain cycle (every cycle where the gain never becomes steady) of each
+    part (:data:`PARTS`; ``other`` the rest of the cycle: supervision, bookkeeping, the timers' own
+    cost), by timing the parts' calls on one path."""
+    ecu, codec = _path(compiled, law, dt)
+    totals = dict.fromkeys((*PARTS, "cycle"), 0)
+    codec.decode = _Timed(codec.decode, totals, "decode")  # type: ignore[method-assign]
+    encode = _Timed(codec.encode, totals, "encode")
+    ecu._rx = [_TimedReceiver(rx, totals) for rx in ecu._rx]  # pylint: disable=protected-access
+    est = ecu.estimator
+    for name in ("update", "predict", "corner_estimate", "finite"):
+        setattr(est, name, _Timed(getattr(est, name), totals, "estimator"))
+    ecu.law = _Timed(ecu.law, totals, "law")
+    clock = time.perf_counter_ns
+    before, first = dict(totals), 0  # totals before the steady gain, and its first cycle
+    for k, (front, rear) in enumerate(frames):
+        if est.steady_at is not None and not first:
+            before, first = dict(totals), k
+        t0 = clock()
+        ecu.on_frame(front)
+        ecu.on_frame(rear)
+        encode(ecu.cycle().command)
+        totals["cycle"] += clock() - t0
+    if not first:  # the gain never became steady: every cycle
+        before = dict.fromkeys(totals, 0)
+    n = len(frames) - first
+    mean = {p: (totals[p] - before[p]) / n / 1e3 for p in (*PARTS, "cycle")}
+    return {**mean, "other": mean["cycle"] - sum(mean[p] for p in PARTS), "cycles": n,
+            "phase": "steady_gain" if first else "overall"}
+
+
+def _stats(us: np.ndarray) -> dict[str, float]:
+    return {"cycles": int(us.size), **percentiles_us(us)} if us.size else {"cycles": 0}
+
+
+def _phases(us: np.ndarray, steady_at: int | None, warm: int) -> dict[str, dict[str, float]]:
+    """The cycles after warm-up, before the steady gain (full Kalman recursion) and with it."""
+    return {"overall": _stats(us[warm:]),
+            "converging_gain": _stats(us[warm:steady_at] if steady_at is not None else us[warm:]),
+            "steady_gain": _stats(us[steady_at:]) if steady_at is not None else {"cycles": 0}}
 
 
 def bench_ecu(cycles: int = 20000, law: str = "skyhook",
               names: dict[str, str] | None = None) -> tuple[dict[str, Any], list[str]]:
     """Per-cycle ECU compute over ``cycles`` cycles of ``law``: decode two sensor frames + Kalman +
-    law + encode the command; then the same cycles with SecOC (verify both sensor frames first,
-    sign the command) in the same run.
+    law + encode the command, today's path against the former one (alternating, same run, the
+    command frames compared); then today's path with SecOC (verify both sensor frames first, sign
+    the command) and a per-part profile of both paths, in the same run.
 
     The frames are made beforehand by the plant core (IWM half car, paper road),
     so only the ECU's work is timed, one cycle at a time with time.perf_counter_ns.
@@ -86,45 +171,56 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
         frames.append((codec.encode(SensorFrame(Axle.FRONT, k & 0xF, float(a[0]), float(a[2]))),
                        codec.encode(SensorFrame(Axle.REAR, k & 0xF, float(a[1]), float(a[3])))))
         core.advance(np.zeros(2))
-    times, ecu = _ecu_times(codec, law, frames)
+    paths = [_path(True, law, dt), _path(False, law, dt)]
+    times, same = _ecu_times(paths, frames)
+    ecu = paths[0][0]
     with tempfile.TemporaryDirectory(prefix="hil-bench-ecu-") as tmp:
         key = generate_key_file(Path(tmp) / "secoc.key")
         plant = SecOcGuard(codec.contract, "PLANT", key)
         signed = [(plant.sign(f), plant.sign(r)) for f, r in frames]
         guard = SecOcGuard(codec.contract, "ECU", key)
-        times_secoc, _ = _ecu_times(codec, law, signed, guard, guard.sign)
+        times_secoc, _ = _ecu_times([_path(True, law, dt)], signed, guard, guard.sign)
+    profile = {"today": _profile(True, law, dt, frames), "former": _profile(False, law, dt, frames)}
     steady_at = ecu.estimator.steady_at  # update index where the gain became the DARE gain
-
-    def stats(us: np.ndarray) -> dict[str, float]:
-        return {"cycles": int(us.size), **percentiles_us(us)} if us.size else {"cycles": 0}
-
-    us = times / 1e3
     warm = min(200, n)
-    overall = stats(us[warm:])
-    steady = stats(us[steady_at:]) if steady_at is not None else {"cycles": 0}
-    converging = stats(us[warm:steady_at] if steady_at is not None else us[warm:])
-    us_sec = times_secoc / 1e3
-    steady_sec = stats(us_sec[steady_at:]) if steady_at is not None else stats(us_sec[warm:])
-    judged = steady if steady.get("cycles") else overall
-    ok = judged["p99_us"] <= TARGET_ECU_P99_US
-    rep = {"law": law, "updates": ecu.updates, "steady_state_from_cycle": steady_at,
-           "overall": overall, "converging_gain": converging, "steady_gain": steady,
-           "secoc": {"overall": stats(us_sec[warm:]), "steady_gain": steady_sec,
-                     "rejected": dict(guard.rejected)},
-           "target_p99_us": {"target": TARGET_ECU_P99_US, "measured": judged["p99_us"], "pass": ok,
-                             "phase": "steady_gain" if judged is steady else "overall"}}
+    new, old = _phases(times[0] / 1e3, steady_at, warm), _phases(times[1] / 1e3, steady_at, warm)
+    us_sec = times_secoc[0] / 1e3
+    steady_sec = _stats(us_sec[steady_at:]) if steady_at is not None else _stats(us_sec[warm:])
+    phase = "steady_gain" if new["steady_gain"].get("cycles") else "overall"
+    judged, former = new[phase], old[phase]
+    ok99, ok50 = judged["p99_us"] <= TARGET_ECU_P99_US, judged["p50_us"] <= TARGET_ECU_P50_US
+    rep = {"law": law, "updates": ecu.updates, "steady_state_from_cycle": steady_at, **new,
+           "former_path": old, "identical_command_frames": {"cycles": n, "identical": same},
+           "speedup": {"phase": phase, "p50": former["p50_us"] / judged["p50_us"],
+                       "p99": former["p99_us"] / judged["p99_us"]},
+           "profile_us": profile,
+           "secoc": {"overall": _stats(us_sec[warm:]), "steady_gain": steady_sec, "rejected": dict(guard.rejected)},
+           "target_p99_us": {"target": TARGET_ECU_P99_US, "measured": judged["p99_us"], "pass": ok99, "phase": phase},
+           "target_p50_us": {"target": TARGET_ECU_P50_US, "measured": judged["p50_us"], "pass": ok50, "phase": phase}}
 
     def line(name: str, st: dict[str, float]) -> str:
         if not st.get("cycles"):
-            return f"  {name:28s} (none)"
-        return (f"  {name:28s} {st['cycles']:6d} cycles  p50 {st['p50_us']:7.1f} us  p99 {st['p99_us']:7.1f} us  "
+            return f"  {name:34s} (none)"
+        return (f"  {name:34s} {st['cycles']:6d} cycles  p50 {st['p50_us']:7.1f} us  p99 {st['p99_us']:7.1f} us  "
                 f"p99.9 {st['p99_9_us']:7.1f} us  max {st['max_us']:7.1f} us")
 
+    def parts(name: str, pr: dict[str, float]) -> str:
+        return (f"  profile {name:8s} (mean us per cycle, {pr['phase'].replace('_', ' ')}) "
+                + "  ".join(f"{k} {pr[k]:.1f}" for k in (*PARTS, "other", "cycle")))
+
     lines = [f"hil bench ecu: ECU cycle (decode 2 frames + Kalman update/predict + law + encode), law {law}, "
-             f"Kalman gain steady from cycle {steady_at}:",
-             line("all (after 200 warm-up)", overall), line("converging gain (full KF)", converging),
-             line("steady gain (filterpy ss)", steady),
-             line("SecOC on, " + ("steady gain" if steady_at is not None else "all"), steady_sec)
-             + "  (verify 2 frames + sign the command, same run; includes the freshness store's writes)",
-             f"  target p99 <= {TARGET_ECU_P99_US:g} us ({rep['target_p99_us']['phase']}, SecOC off): {verdict(ok)}"]
+             f"Kalman gain steady from cycle {steady_at}; today's path (compiled codec, floats) and the former "
+             f"(cantools codec, numpy) alternating:",
+             line("today: all (after 200 warm-up)", new["overall"]), line("today: converging gain (full KF)",
+                                                                          new["converging_gain"]),
+             line("today: steady gain (filterpy ss)", new["steady_gain"]),
+             line("former: all (after 200 warm-up)", old["overall"]),
+             line("former: steady gain", old["steady_gain"]),
+             f"  {phase.replace('_', ' ')}: former / today p50 {rep['speedup']['p50']:.2f}x, "
+             f"p99 {rep['speedup']['p99']:.2f}x; identical command frames in {same} of {n} cycles",
+             line("today, SecOC on, " + ("steady gain" if steady_at is not None else "all"), steady_sec)
+             + "  (verify 2 frames + sign the command; includes the freshness store's writes)",
+             parts("today", profile["today"]), parts("former", profile["former"]),
+             f"  target p99 <= {TARGET_ECU_P99_US:g} us: {verdict(ok99)}, p50 <= {TARGET_ECU_P50_US:g} us: "
+             f"{verdict(ok50)} ({phase.replace('_', ' ')}, SecOC off, today's path)"]
     return rep, lines

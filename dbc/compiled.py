@@ -1,0 +1,310 @@
+"""Message codecs compiled from cantools' own signal objects: the ECU's 1 kHz path without cantools' generic codec.
+
+cantools decodes a frame by two ``bitstruct`` passes, a dict merge and a conversion method call per
+signal; that is most of the time of a decode on the ECU's hot path. :func:`compile_message` turns one
+cantools :class:`~cantools.database.can.Message` into two small Python functions specialised for its
+layout, read from the signal objects themselves (byte order, start bit, length, sign, scale, offset):
+
+* a byte-aligned little-endian field of 8, 16, 32 or 64 bits is one field of a precompiled
+  :class:`struct.Struct`; a field inside one byte is that byte shifted and masked; any other field is
+  shifted and masked out of the payload read as one integer (little- or big-endian, as the signal);
+* scaling is cantools' own formula (``raw * scale + offset``; encoding ``round((value - offset) /
+  scale)``, ties to even, as :class:`cantools.database.conversion.LinearConversion` does, and
+  ``LinearIntegerConversion``'s exact quotient where the scale divides), with the same
+  ``scale``/``offset`` objects, so the results are the same floats and ints.
+
+What the compiled functions do not cover returns :data:`UNSUPPORTED` reasons at compile time
+(multiplexed messages, IEEE float signals, containers), and the caller
+keeps cantools for that message. At run time the encoder gives up (returns ``None``) on a value that
+is not a plain ``int``/``float`` or a raw value that does not fit its bits, so the caller lets cantools
+encode that frame and raise what it raises. :func:`self_test` compares both directions with cantools
+on a few frames (cheap enough for every start-up); the tests do it on tens of thousands.
+
+The generated source is kept in :attr:`CompiledMessage.source` for inspection.
+"""
+
+from __future__ import annotations
+
+import logging
+import random
+import struct
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from cantools.database.conversion import BaseConversion, IdentityConversion, LinearConversion, LinearIntegerConversion
+
+__all__ = ["CompiledMessage", "compile_checked", "compile_message", "self_test", "unsupported_reason"]
+
+_log = logging.getLogger(__name__)
+#: (DBC source, message) pairs whose fallback to cantools has been logged (once per process)
+_FALLBACK_LOGGED: set[tuple[str, str]] = set()
+
+#: struct codes of byte-aligned little-endian fields, by length in bits: (unsigned, signed)
+_STRUCT_CODES = {8: ("B", "b"), 16: ("H", "h"), 32: ("I", "i"), 64: ("Q", "q")}
+#: value types the compiled encoder takes as they are (anything else: cantools decides)
+_PLAIN = frozenset({int, float})
+
+
+def _plain_conversion(signal: Any) -> BaseConversion:
+    """The numeric conversion cantools applies with ``decode_choices=False`` and to numbers when
+    encoding: the signal's own one without its value table (what ``NamedSignalConversion`` wraps)."""
+    conv = signal.conversion
+    return BaseConversion.factory(scale=conv.scale, offset=conv.offset, choices=None, is_float=conv.is_float)
+
+
+def unsupported_reason(message: Any) -> str | None:
+    """Why ``message`` cannot be compiled (cantools keeps it), or ``None`` when it can."""
+    if getattr(message, "is_container", False):
+        return "a container message"
+    if message.is_multiplexed():
+        return "multiplexed"
+    for s in message.signals:
+        if s.conversion.is_float:
+            return f"signal {s.name} is an IEEE float"
+        if not isinstance(_plain_conversion(s), (IdentityConversion, LinearConversion, LinearIntegerConversion)):
+            return f"signal {s.name} has a conversion of kind {type(s.conversion).__name__}"
+        if s.byte_order not in ("little_endian", "big_endian"):
+            return f"signal {s.name} has byte order {s.byte_order!r}"
+    return None
+
+
+@dataclass(frozen=True)
+class CompiledMessage:
+    """The compiled codec of one message.
+
+    Attributes
+    ----------
+    name, length
+        The message and its payload length, bytes.
+    decode
+        ``decode(data) -> (values, in_range)``: the ``wanted`` signals by name, physical (as
+        cantools' ``decode_simple(data, decode_choices=False, scaling=True)`` gives them), and
+        whether every ``checked`` signal lies in its ``[lo, hi]``; ``data`` must have ``length`` bytes.
+    encode
+        ``encode(values) -> bytes | None``: all signals of the message, physical, to the payload
+        (as cantools' ``encode(values, scaling=True, padding=False, strict=False)``), or ``None`` where
+        cantools must decide (a value that is not a plain int or float, or a raw value that does not fit).
+    source
+        The generated Python source of both functions.
+    """
+
+    name: str
+    length: int
+    decode: Callable[[bytes], tuple[dict[str, Any], bool]]
+    encode: Callable[[dict[str, Any]], bytes | None]
+    source: str
+
+
+def _raw_bounds(signal: Any) -> tuple[int, int]:
+    if signal.is_signed:
+        return -(1 << (signal.length - 1)), (1 << (signal.length - 1)) - 1
+    return 0, (1 << signal.length) - 1
+
+
+def _be_shift(signal: Any, length: int) -> int:
+    """Shift of a big-endian (Motorola) signal in the payload read as one big-endian integer:
+    its MSB is network bit ``8 (start // 8) + 7 - start % 8`` (cantools' ``start_bit``)."""
+    msb = 8 * (signal.start // 8) + 7 - signal.start % 8
+    return 8 * length - msb - signal.length
+
+
+def _decoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any],
+                   checked: dict[str, tuple[float, float]]) -> list[str]:
+    """Body of ``decode(data)``: struct fields first, then byte and integer extractions, then scaling."""
+    aligned: list[tuple[int, int, Any]] = []  # (byte offset, index, signal) of struct fields
+    end = 0
+    for i, s in sorted(enumerate(signals), key=lambda t: t[1].start if t[1].byte_order == "little_endian" else -1):
+        if (s.byte_order == "little_endian" and s.start % 8 == 0 and s.length in _STRUCT_CODES
+                and s.start // 8 >= end and s.start // 8 + s.length // 8 <= length):
+            aligned.append((s.start // 8, i, s))
+            end = s.start // 8 + s.length // 8
+    lines: list[str] = []
+    raw: dict[int, str] = {}
+    if aligned:
+        fmt, pos = "<", 0
+        for offset, _, s in aligned:
+            fmt += "x" * (offset - pos) + _STRUCT_CODES[s.length][int(s.is_signed)]
+            pos = offset + s.length // 8
+        ns["_st"] = struct.Struct(fmt)
+        names = [f"f{i}" for _, i, _ in aligned]
+        lines.append(f"    {', '.join(names)}{',' if len(names) == 1 else ''} = _st.unpack_from(data)")
+        raw.update({i: f"f{i}" for _, i, _ in aligned})
+    whole = {s.byte_order for i, s in enumerate(signals)
+             if i not in raw and not (s.byte_order == "little_endian" and s.start % 8 + s.length <= 8)}
+    if "little_endian" in whole:
+        lines.append("    n = int.from_bytes(data, 'little')")
+    if "big_endian" in whole:
+        lines.append("    m = int.from_bytes(data, 'big')")
+    for i, s in enumerate(signals):
+        if i in raw:
+            continue
+        mask = (1 << s.length) - 1
+        if s.byte_order == "little_endian" and s.start % 8 + s.length <= 8:
+            expr = f"data[{s.start // 8}]"
+            expr = f"({expr} >> {s.start % 8})" if s.start % 8 else expr
+        elif s.byte_order == "little_endian":
+            expr = f"(n >> {s.start})"
+        else:
+            expr = f"(m >> {_be_shift(s, length)})"
+        expr = f"{expr} & {mask}"
+        if s.is_signed:  # two's complement: subtract 2^L when the sign bit is set
+            lines.append(f"    r{i} = {expr}")
+            expr = f"r{i} - ((r{i} & {1 << (s.length - 1)}) << 1)"
+        lines.append(f"    f{i} = {expr}")
+        raw[i] = f"f{i}"
+    values, tests = [], []
+    for i, s in enumerate(signals):
+        conv = _plain_conversion(s)
+        if isinstance(conv, IdentityConversion):
+            phys = raw[i]
+        else:
+            ns[f"_k{i}"], ns[f"_o{i}"] = conv.scale, conv.offset
+            phys = f"{raw[i]} * _k{i} + _o{i}"
+        lines.append(f"    p{i} = {phys}")
+        values.append(f"{s.name!r}: p{i}")
+        if s.name in checked:
+            ns[f"_lo{i}"], ns[f"_hi{i}"] = checked[s.name]
+            tests.append(f"_lo{i} <= p{i} <= _hi{i}")
+    lines.append(f"    return {{{', '.join(values)}}}, {' and '.join(tests) or 'True'}")
+    return lines
+
+
+def _encoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any]) -> list[str]:
+    """Body of ``encode(v)``: read, type-check, scale and round, range-check, then OR the fields in."""
+    ns["_plain"] = _PLAIN
+    lines = [f"    a{i} = v[{s.name!r}]" for i, s in enumerate(signals)]
+    if signals:
+        lines.append(f"    if {' or '.join(f'type(a{i}) not in _plain' for i in range(len(signals)))}:")
+        lines.append("        return None")
+    fits, little, big = [], [], []
+    for i, s in enumerate(signals):
+        conv = _plain_conversion(s)
+        if isinstance(conv, IdentityConversion):
+            lines.append(f"    r{i} = round(a{i})")
+        elif isinstance(conv, LinearIntegerConversion):  # its numeric_scaled_to_raw: exact where it divides
+            ns[f"_k{i}"], ns[f"_o{i}"] = conv.scale, conv.offset
+            lines.append(f"    d{i} = a{i} - _o{i}")
+            lines.append(f"    q{i}, m{i} = divmod(d{i}, _k{i})")
+            lines.append(f"    r{i} = round(q{i} if m{i} == 0 else d{i} / _k{i})")
+        else:  # LinearConversion.numeric_scaled_to_raw, not is_float
+            ns[f"_k{i}"], ns[f"_o{i}"] = conv.scale, conv.offset
+            lines.append(f"    r{i} = round((a{i} - _o{i}) / _k{i})")
+        lo, hi = _raw_bounds(s)
+        fits.append(f"{lo} <= r{i} <= {hi}")
+        field = f"(r{i} & {(1 << s.length) - 1})" if s.is_signed else f"r{i}"
+        if s.byte_order == "little_endian":
+            little.append(f"({field} << {s.start})" if s.start else field)
+        else:
+            shift = _be_shift(s, length)
+            big.append(f"({field} << {shift})" if shift else field)
+    if fits:
+        lines.append(f"    if not ({' and '.join(fits)}):")
+        lines.append("        return None")
+    out = " | ".join(little) or "0"
+    if big:
+        out = f"{out} | int.from_bytes(({' | '.join(big)}).to_bytes({length}, 'big'), 'little')"
+    lines.append(f"    return ({out}).to_bytes({length}, 'little')")
+    return lines
+
+
+def compile_message(message: Any, wanted: Sequence[str] | None = None,
+                    checked: dict[str, tuple[float, float]] | None = None) -> CompiledMessage:
+    """Compile ``message`` (a cantools message that :func:`unsupported_reason` accepts).
+
+    Parameters
+    ----------
+    message
+        The cantools message.
+    wanted
+        The signals :attr:`CompiledMessage.decode` returns (default all, in DBC order).
+    checked
+        Per signal name its physical ``(lo, hi)``; ``decode`` says whether all of them lie inside.
+
+    Raises
+    ------
+    ValueError
+        The message is not supported (see :func:`unsupported_reason`), or a wanted or checked
+        signal is not in it.
+    """
+    reason = unsupported_reason(message)
+    if reason is not None:
+        raise ValueError(f"cannot compile {message.name}: {reason}")
+    by_name = {s.name: s for s in message.signals}
+    checked = dict(checked or {})
+    names = list(wanted) if wanted is not None else list(by_name)
+    unknown = [n for n in [*names, *checked] if n not in by_name]
+    if unknown:
+        raise ValueError(f"cannot compile {message.name}: no signal(s) {', '.join(unknown)}")
+    for n in checked:
+        if n not in names:
+            names.append(n)
+    length = int(message.length)
+    dec_ns: dict[str, Any] = {}
+    enc_ns: dict[str, Any] = {}
+    dec_src = "\n".join(["def decode(data):", *_decoder_lines([by_name[n] for n in names], length, dec_ns, checked)])
+    enc_src = "\n".join(["def encode(v):", *_encoder_lines(list(message.signals), length, enc_ns)])
+    for src, ns in ((dec_src, dec_ns), (enc_src, enc_ns)):
+        # our own generated source, from the DBC's numbers only; constants live in the namespace
+        exec(compile(src, f"<compiled codec of {message.name}>", "exec"), ns)  # noqa: S102
+    return CompiledMessage(message.name, length, dec_ns["decode"], enc_ns["encode"], f"{dec_src}\n\n{enc_src}\n")
+
+
+def _sample_values(message: Any, rng: random.Random) -> dict[str, int | float]:
+    """Physical values of every signal from random raw values in range (a tie of the rounding now and then)."""
+    values: dict[str, int | float] = {}
+    for s in message.signals:
+        lo, hi = _raw_bounds(s)
+        raw = rng.randint(lo, hi)
+        conv = _plain_conversion(s)
+        if isinstance(conv, IdentityConversion):
+            values[s.name] = raw
+        else:
+            frac = rng.choice((0.0, 0.5, -0.5, rng.uniform(-0.5, 0.5)))
+            values[s.name] = min(max(raw + frac, lo), hi) * conv.scale + conv.offset
+    return values
+
+
+def self_test(message: Any, compiled: CompiledMessage, frames: int = 4, seed: int = 0) -> str | None:
+    """Compare ``compiled`` with cantools on ``frames`` random payloads and value sets (the all-zero
+    and all-ones payloads included); ``None`` when they agree, else what differs."""
+    rng = random.Random(seed)
+    n = compiled.length
+    payloads = [bytes(n), b"\xff" * n, *(rng.randbytes(n) for _ in range(max(frames - 2, 0)))]
+    for data in payloads:
+        ours, _ = compiled.decode(data)
+        theirs = message.decode_simple(data, decode_choices=False, scaling=True)
+        for name, value in ours.items():
+            if type(value) is not type(theirs[name]) or value != theirs[name]:
+                return f"decode of {data.hex()}: {name} = {value!r}, cantools {theirs[name]!r}"
+    for _ in range(frames):
+        values = _sample_values(message, rng)
+        try:
+            expected = bytes(message.encode(values, scaling=True, padding=False, strict=False))
+        except Exception:  # noqa: BLE001 - cantools refuses it: ours must hand it back to cantools
+            if compiled.encode(values) is not None:
+                return f"encode of {values}: cantools refuses it, the compiled codec does not"
+            continue
+        got = compiled.encode(values)
+        if got is not None and got != expected:
+            return f"encode of {values}: {got.hex()}, cantools {expected.hex()}"
+    return None
+
+
+def compile_checked(message: Any, source: str, wanted: Sequence[str] | None = None,
+                    checked: dict[str, tuple[float, float]] | None = None) -> CompiledMessage | None:
+    """:func:`compile_message`, then :func:`self_test`; ``None`` where the message is not supported or
+    the self-test finds a difference: the caller keeps cantools for it, and that is logged once per
+    process and message (a warning naming the DBC ``source``, the message and why)."""
+    reason = unsupported_reason(message)
+    compiled = None
+    if reason is None:
+        compiled = compile_message(message, wanted, checked)
+        reason = self_test(message, compiled)
+    if reason is None:
+        return compiled
+    key = (source, message.name)
+    if key not in _FALLBACK_LOGGED:
+        _FALLBACK_LOGGED.add(key)
+        _log.warning("DBC %s: %s encoded and decoded by cantools, not compiled: %s", source, message.name, reason)
+    return None
