@@ -16,6 +16,7 @@ from hil_suspension.dbc.values import ConfigError, check_int, check_number
 from hil_suspension.runtime.options import option
 from hil_suspension.runtime.rt import RtConfig
 
+from .adaptive import ADAPT_BAND, ADAPT_EVERY, AdaptConfig
 from .estimator import ROAD_STD, ROAD_TAU
 from .laws import is_firmware, make_law
 
@@ -51,6 +52,14 @@ class EcuConfig:
     road_std: float = option(ROAD_STD, flag="--road-std", unit="m", help="assumed road height std")
     road_tau: float = option(ROAD_TAU, flag="--road-tau", unit="s",
                              help="assumed road correlation time (0.025 suits the paper road; ~0.5 ISO roads)")
+    road_adapt_every: int = option(0, flag="--road-adapt-every", kind="int", metavar="UPDATES",
+                                   help="learn the road's intensity from the innovations (covariance matching) "
+                                        f"over windows of this many updates (e.g. {ADAPT_EVERY}), from --road-std "
+                                        "as the start; 0: keep the road model fixed (its NIS matches, its body "
+                                        "velocity is worse on ISO roads)")
+    road_adapt_band: float = option(ADAPT_BAND, flag="--road-adapt-band", metavar="FRACTION",
+                                    help="the road model changes only while a channel group's NIS ratio is "
+                                         "farther than this from 1")
     capacity: int = option(1_200_000, flag="--capacity", kind="int", help="ECU cycles kept in the records, the last ones "
                                   "(a ring; the report says which; fault detections are logged for the whole run)")
     dbc: str | None = option(None, flag="--dbc", kind="path", metavar="FILE", help="DBC file (default: the packaged suspension.dbc)")
@@ -74,11 +83,15 @@ class EcuConfig:
         "wheel_density": lambda v, n: check_number(v, n, unit="g/sqrt(Hz)", nonnegative=True),
         "road_std": lambda v, n: check_number(v, n, unit="m", positive=True),
         "road_tau": lambda v, n: check_number(v, n, unit="s", positive=True),
+        "road_adapt_every": lambda v, n: v == 0 or check_int(v, n, low=64),
+        "road_adapt_band": lambda v, n: check_number(v, n, nonnegative=True),
         "capacity": lambda v, n: check_int(v, n, low=1),
     }
     #: the names the checks use when a field is not set by a flag or a key
     LABELS: ClassVar[dict[str, str]] = {"body_density": "ECU body_noise", "wheel_density": "ECU wheel_noise",
-                                        "road_std": "ECU road_std", "road_tau": "ECU road_tau"}
+                                        "road_std": "ECU road_std", "road_tau": "ECU road_tau",
+                                        "road_adapt_every": "ECU road_adapt_every",
+                                        "road_adapt_band": "ECU road_adapt_band"}
 
     def __post_init__(self) -> None:
         for name, check in self.CHECKS.items():
@@ -88,3 +101,9 @@ class EcuConfig:
         object.__setattr__(self, "gains", {k: float(v) for k, v in self.gains.items()})
         if not is_firmware(self.law):
             make_law(self.law, **self.gains)  # an unknown law or gain is an error here, before any run
+
+    def estimator_options(self) -> dict[str, Any]:
+        """The :class:`~ecu.estimator.Estimator` keyword arguments of the road model: ``road_std``,
+        ``road_tau`` and ``adapt`` (``None`` when ``road_adapt_every`` is 0: a fixed model)."""
+        adapt = None if self.road_adapt_every == 0 else AdaptConfig(self.road_adapt_every, self.road_adapt_band)
+        return {"road_std": self.road_std, "road_tau": self.road_tau, "adapt": adapt}

@@ -24,10 +24,26 @@ Discrete model at the control step ``dt`` (exact ZOH, Van Loan for ``Q``)::
 The accelerometers sampled at ``t_k`` see the force held over the previous step,
 ``u_{k-1}``; the filter removes that known feed-through before its update.
 
+Road model learnt online (:mod:`ecu.adaptive`, covariance matching, Mehra 1970 / Myers & Tapley
+1976), opt-in: with ``adapt`` (an :class:`~ecu.adaptive.AdaptConfig`) the intensities of the road
+process (from the wheel channels' NIS) and of the body's model error (from the body channels') are
+rescaled every ``adapt.every`` updates while their NIS ratio is outside ``1 +- adapt.band``; ``Q`` is
+linear in the two, so a new model costs one DARE. ``adapt=None`` (the default) keeps the configured
+model fixed: matching the wheel channels' NIS lowers the road intensity (the ISO roads are
+band-limited, the model's road velocity is white), which makes every channel consistent but the body
+velocity worse (ISO C at 20 m/s with sky-hook: 14.8 % -> 24.9 %, ``hil estimate`` table of issue 14),
+so it is not the default.
+
 Steady state: the filter starts with the full (time-varying) recursion of
 filterpy's ``KalmanFilter``; once its gain is within ``steady_tol`` of the
-Riccati (DARE) limit gain it switches to filterpy's ``update_steadystate`` /
-``predict_steadystate`` with that gain, which is what keeps the ECU cycle short.
+Riccati (DARE) limit gain it switches to the steady path with that gain, which is what keeps the
+ECU cycle short: one fused step per update (innovation, ``S^-1 y``, corrected state and the truth
+quantities of :meth:`Estimator.corner_estimate` as one ``np.dot`` into preallocated arrays) and
+one per prediction (``[F B] [x; u]``), no filterpy call; it equals filterpy's
+``update_steadystate`` / ``predict_steadystate`` (a test checks it to 1e-12). When the adaptation
+changes the road model in the steady state, the steady gain is recomputed and the steady path goes
+on with it; before the switch, the new model becomes the time-varying filter's ``Q`` and the
+switch's target gain.
 
 Consistency: each update's normalised innovation squared ``y' S^-1 y`` is kept;
 for a consistent filter its mean over ``N`` updates lies inside the chi-square
@@ -52,36 +68,31 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-from filterpy.kalman import KalmanFilter
-from scipy.linalg import expm, solve_discrete_are
-from scipy.stats import chi2, norm
 
 from hil_suspension.dbc import Contract
 from hil_suspension.dbc.datasheet import BODY_NOISE_DENSITY, WHEEL_NOISE_DENSITY
-from hil_suspension.dbc.values import check_number
+from hil_suspension.dbc.values import ConfigError, check_number
 
+from .adaptive import AdaptConfig, RoadAdapter
+from .consistency import _Q_BLOCK, CHANNELS, CHI2_1_MEDIAN, KURTOSIS_LIMIT, ChannelNis, kurtosis_limit, verdict
 from .laws import CornerEstimate
 from .nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState, nominal_model
 
+if TYPE_CHECKING:  # filterpy and scipy are imported where the filter is built (a cheap ``--help``)
+    from filterpy.kalman import KalmanFilter
+
+__all__ = ["CHANNELS", "CHI2_1_MEDIAN", "KURTOSIS_LIMIT", "QUANTITIES", "ROAD_STD", "ROAD_TAU", "AdaptConfig",
+           "ChannelNis", "Estimator", "SensorNoise", "kurtosis_limit", "van_loan", "verdict"]
+
 G0 = 9.80665
 
-
-#: the accelerometer channels of the measurement vector, in order
-CHANNELS = ("body_f", "body_r", "wheel_f", "wheel_r")
 #: the quantities the plant's truth frames carry, as the estimator gives them (:meth:`Estimator.corner_estimate`
 #: computes all of them, :attr:`Estimator.last_quantities`; :meth:`Estimator.quantity_covariance`)
 QUANTITIES = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear",
               "tire_deflection_front", "tire_deflection_rear", "susp_deflection_front", "susp_deflection_rear")
-#: the median of chi-square with 1 dof: the median of ``y_i^2 / S_ii`` for a consistent Gaussian filter
-CHI2_1_MEDIAN = float(chi2.ppf(0.5, 1))
-#: excess kurtosis of the normalised innovations above which they count as heavy-tailed (a Gaussian
-#: has 0, Laplace 3, Student-t with 6 dof 3); the limit grows for short runs (5 standard errors)
-KURTOSIS_LIMIT = 1.0
-_Q_BLOCK = 1024  # updates per fold of the per-channel NIS block
-_RESERVOIR = 8192  # per-channel NIS values kept for the median
-
 
 #: the road model's defaults: stationary std (m) and correlation time (s) of the road height
 ROAD_STD = 0.01
@@ -126,6 +137,8 @@ class SensorNoise:
 
 def van_loan(A: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """``F = e^{A dt}`` and ``Q = int_0^dt e^{A s} Qc e^{A' s} ds`` (Van Loan 1978)."""
+    from scipy.linalg import expm
+
     n = A.shape[0]
     M = np.zeros((2 * n, 2 * n))
     M[:n, :n] = -A
@@ -149,7 +162,9 @@ class Estimator:
 
     Call :meth:`update` with the accelerations sampled at ``t_k`` (or skip it when
     no valid frame came), read :meth:`corner_estimate`, then :meth:`predict` with
-    the force commanded for the step.
+    the force commanded for the step. ``adapt``: how the road model is learnt
+    (:class:`~ecu.adaptive.AdaptConfig`; ``None``, the default: the model given by ``road_std``,
+    ``road_tau`` and ``accel_model_psd`` stays fixed).
     """
 
     def __init__(
@@ -162,13 +177,18 @@ class Estimator:
         accel_model_psd: float = 1e-6,
         steady_tol: float | None = 0.1,
         steady_cycles: int = 100,
+        adapt: AdaptConfig | dict | None = None,
     ) -> None:
+        from filterpy.kalman import KalmanFilter
+        from scipy.linalg import expm
+
         self.cal = cal or Calibration()
         if dt is None:  # the packaged DBC's sensor cycle time
             dt = Contract.load().cycle_time_s("SENS_FRONT")
         self.dt = dt = check_number(dt, "estimator dt", unit="s", positive=True)
         check_number(road_std, "road_std", unit="m", positive=True)
         check_number(road_tau, "road_tau", unit="s", positive=True)
+        check_number(accel_model_psd, "accel_model_psd", nonnegative=True)
         self.noise = noise or SensorNoise()
         m = nominal_model(self.cal)
         n = N_STATES
@@ -182,13 +202,19 @@ class Estimator:
         Gw = np.zeros((n, 2))
         Gw[:N_VEHICLE] = m.G
         Gw[road] = np.eye(2)
-        Qc = 2 * road_std ** 2 / road_tau * (Gw @ Gw.T)  # stationary variance road_std^2
-        for i in (EstState.HEAVE_VEL, EstState.WHEEL_VEL_F, EstState.WHEEL_VEL_R):
-            Qc[i, i] += accel_model_psd
-        Qc[EstState.PITCH_RATE, EstState.PITCH_RATE] += accel_model_psd / (self.cal.lf * self.cal.lr)
+        # Q = Q_road s_road + Q_body s_body + Q_rest: the parts the adaptation scales, each by Van Loan
+        # (the integral is linear in Qc), so a new road model is a sum, not a new matrix exponential
+        qc_road = 2 * road_std ** 2 / road_tau * (Gw @ Gw.T)  # stationary variance road_std^2
+        qc_body, qc_rest = np.zeros((n, n)), np.zeros((n, n))
+        qc_body[EstState.HEAVE_VEL, EstState.HEAVE_VEL] = accel_model_psd
+        qc_body[EstState.PITCH_RATE, EstState.PITCH_RATE] = accel_model_psd / (self.cal.lf * self.cal.lr)
+        for i in (EstState.WHEEL_VEL_F, EstState.WHEEL_VEL_R):
+            qc_rest[i, i] = accel_model_psd
         for i in range(N_VEHICLE, N_VEHICLE + N_BIAS):
-            Qc[i, i] = self.noise.bias_walk ** 2
-        F, Q = van_loan(A, Qc, dt)
+            qc_rest[i, i] = self.noise.bias_walk ** 2
+        F, Q_road = van_loan(A, qc_road, dt)
+        self._Q_parts = {"road": Q_road, "body": van_loan(A, qc_body, dt)[1], "rest": van_loan(A, qc_rest, dt)[1]}
+        Q = Q_road + self._Q_parts["body"] + self._Q_parts["rest"]
         # input matrix by ZOH of [A B; 0 0]
         Mb = np.zeros((N_VEHICLE + 2, N_VEHICLE + 2))
         Mb[:N_VEHICLE, :N_VEHICLE] = m.A
@@ -226,26 +252,85 @@ class Estimator:
         self._u = np.zeros((2, 1))
         self._z = np.zeros((4, 1))
         self.nis: list[float] = []
+        # the fused steady path's arrays: buf = [accel(4), u_prev(2), x(14), u(2)]; an update is
+        # out = M buf[:20] = [y(4), S^-1 y(4), x+(14), quantities(8)], a prediction x <- [F B] buf[6:22]
+        self._buf = np.zeros(4 + 2 + n + 2)
+        self._out = np.zeros(4 + 4 + n + len(QUANTITIES))
+        self._xnext = np.zeros(n)
+        self._FB = np.hstack([F, Bd])
+        self._M = np.zeros((len(self._out), 4 + 2 + n))
+        self._fresh = False  # _out's quantities are those of the current x (an update, nothing since)
         # steady-state switch: the limit gain from the discrete Riccati equation; once
         # the time-varying gain is within ``steady_tol`` (relative) of it for
-        # ``steady_cycles`` updates in a row, the filter takes that gain and runs
-        # filterpy's update_steadystate / predict_steadystate (no covariance work)
+        # ``steady_cycles`` updates in a row, the filter takes that gain and runs the fused steady path
         self.steady_tol = steady_tol
         self.steady_cycles = steady_cycles
-        self.steady = False
+        self._steady = False
         self.steady_at: int | None = None
         self._calm = 0
-        self._K_ss, self._P_ss, self._SI_ss = self._riccati(F, H, Q, kf.R)
         self.updates = 0
         self._predicted = 0  # predictions since the latest update (quantity_covariance)
+        # the road model learnt online (module docstring); its windows come from the NIS blocks' folds
+        if isinstance(adapt, dict):
+            try:
+                adapt = AdaptConfig(**adapt)
+            except TypeError:
+                fields = list(AdaptConfig.__dataclass_fields__)
+                raise ConfigError(f"adapt: its fields are {fields}, got {sorted(adapt)}") from None
+        elif adapt is not None and not isinstance(adapt, AdaptConfig):
+            raise ConfigError(f"adapt must be an AdaptConfig, its fields as a dict, or None, got {adapt!r}")
+        self.adapter = None if adapt is None else RoadAdapter(adapt)
+        self.channels = ChannelNis(CHANNELS, block=_Q_BLOCK if adapt is None else min(_Q_BLOCK, adapt.every))
+        if self.adapter is not None:
+            self.channels.on_fold = self.adapter.add
+        self._set_gain()
+        self.gain_recomputations = 0  # steady gains recomputed after the road model changed
+
+    def _set_gain(self) -> None:
+        """The DARE gain of the current ``Q``, ``1 / diag(S)`` and the fused step's matrix."""
+        kf = self.kf
+        self._K_ss, self._P_ss, self._SI_ss = self._riccati(kf.F, kf.H, kf.Q, kf.R)
         # per-channel NIS q_i = y_i^2 / S_ii (module docstring), with 1 / diag(S) of the steady state
         self._inv_s_ss = None if self._SI_ss is None else 1.0 / np.diag(np.linalg.inv(self._SI_ss))
-        self.channels = ChannelNis(CHANNELS)
+        if self._K_ss is None:
+            return
+        K, H, SI, rows = self._K_ss, kf.H, self._SI_ss, self._corner_rows
+        n = N_STATES
+        M = self._M
+        # y = accel - D u_prev - H x
+        M[0:4, 0:4], M[0:4, 4:6], M[0:4, 6:] = np.eye(4), -self._D, -H
+        M[4:8] = SI @ M[0:4]  # S^-1 y
+        M[8:8 + n] = K @ M[0:4]  # x+ = x + K y
+        M[8:8 + n, 6:] += np.eye(n)
+        M[8 + n:] = rows @ M[8:8 + n]  # the quantities of x+
+
+    @property
+    def steady(self) -> bool:
+        """Whether the steady gain and the fused path are in use (set True: switch to them now)."""
+        return self._steady
+
+    @steady.setter
+    def steady(self, value: bool) -> None:
+        if value and not self._steady:
+            kf = self.kf
+            self._buf[6:6 + N_STATES] = kf.x[:, 0]
+            kf.x = self._buf[6:6 + N_STATES].reshape(N_STATES, 1)  # a view: kf.x is the fused path's x
+            kf.y = self._out[0:4].reshape(4, 1)
+            kf.K, kf.P, kf.SI = self._K_ss.copy(), self._P_ss.copy(), self._SI_ss.copy()
+        elif not value and self._steady:
+            self.kf.x = self.kf.x.copy()
+        self._steady = bool(value)
+        self._fresh = False
 
     @property
     def x(self) -> np.ndarray:
-        """Current estimate, shape ``(12,)`` (layout :class:`EstState`)."""
+        """Current estimate, shape ``(14,)`` (layout :class:`EstState`)."""
         return self.kf.x[:, 0]
+
+    @property
+    def road_scales(self) -> dict[str, float]:
+        """The learnt scales of the road and body model-error intensities (1: the configured model)."""
+        return {"road": 1.0, "body": 1.0} if self.adapter is None else dict(self.adapter.scales)
 
     def finite(self) -> bool:
         """True while every state is a finite number (a magnitude past 1e154 counts as diverged too)."""
@@ -255,35 +340,70 @@ class Estimator:
     def reset(self) -> None:
         """Restart from the prior: the initial state and covariance, the time-varying gain again.
 
-        What a diverged filter needs to come back; the NIS history and the counts stay.
+        What a diverged filter needs to come back; the NIS history, the counts and the learnt road
+        model stay (the current adaptation window is dropped).
         """
+        self.steady = False
         kf = self.kf
         kf.x, kf.P = self._x0.copy(), self._P0.copy()
-        self.steady, self._calm = False, 0
+        self._calm = 0
         self._last_tire = None
         self.last_corner = CornerEstimate(np.zeros(2), np.zeros(2), np.zeros(2))
         self.last_quantities = np.zeros(len(QUANTITIES))
+        if self.adapter is not None:
+            self.adapter.restart()
         self.resets += 1
 
     def update(self, accel: np.ndarray, u_prev: np.ndarray) -> float:
         """Correct with ``accel = [body_f, body_r, wheel_f, wheel_r]`` (m/s^2) sampled
         while ``u_prev`` (N) acted; returns the normalised innovation squared."""
-        z = self._z
-        z[:, 0] = accel - self._D @ u_prev
-        kf = self.kf
         self.updates += 1
         self._predicted = 0
-        if self.steady:
-            kf.K = self._K_ss
-            kf.update_steadystate(z)
+        if self._steady:  # the fused step (module docstring)
+            buf, out = self._buf, self._out
+            buf[0:4] = accel
+            buf[4:6] = u_prev
+            np.dot(self._M, buf[:20], out=out)
+            buf[6:20] = out[8:22]
+            nis = float(out[0:4].dot(out[4:8]))
+            self._fresh = True
+            self.nis.append(nis)
+            self.channels.add(out[0:4], self._inv_s_ss)
         else:
+            z = self._z
+            z[:, 0] = accel - self._D @ u_prev
+            kf = self.kf
             kf.update(z)
             self._check_steady()
-        y = kf.y
-        nis = float((y.T @ self.kf.SI @ y)[0, 0])
-        self.nis.append(nis)
-        self.channels.add(y[:, 0], self._inv_s_ss if self.steady else 1.0 / np.diag(kf.S))
+            y = kf.y
+            nis = float((y.T @ kf.SI @ y)[0, 0])
+            self.nis.append(nis)
+            self.channels.add(y[:, 0], 1.0 / np.diag(kf.S))
+        if self.adapter is not None and self.adapter.due:
+            self._adapt()
         return nis
+
+    def _adapt(self) -> None:
+        """A full adaptation window: new scales -> new ``Q`` -> the steady gain recomputed (DARE)."""
+        scales = self.adapter.take()
+        if scales is None:
+            return
+        p = self._Q_parts
+        kf = self.kf
+        Q = p["road"] * scales["road"] + p["body"] * scales["body"] + p["rest"]
+        old = kf.Q
+        kf.Q = Q
+        K_old = (self._K_ss, self._P_ss, self._SI_ss, self._inv_s_ss, self._M.copy())
+        self._set_gain()
+        if self._K_ss is None:  # the DARE failed: keep the previous model
+            kf.Q = old
+            self._K_ss, self._P_ss, self._SI_ss, self._inv_s_ss, self._M[:] = K_old
+            return
+        if self._steady:  # the steady path goes on with the new gain
+            kf.K, kf.P, kf.SI = self._K_ss.copy(), self._P_ss.copy(), self._SI_ss.copy()
+            self.gain_recomputations += 1
+        else:
+            self._calm = 0  # the target gain moved: the switch waits for the gain to near it again
 
     def quantity_covariance(self, predictions: int | None = None) -> dict[str, object]:
         """The filter's covariance of the quantities the plant's truth frames carry (:data:`QUANTITIES`),
@@ -306,6 +426,8 @@ class Estimator:
     @staticmethod
     def _riccati(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray):
         """Steady-state gain, posterior covariance and ``S^-1`` (``None`` if the DARE fails)."""
+        from scipy.linalg import solve_discrete_are
+
         try:
             P = solve_discrete_are(F.T, H.T, Q, R)  # prior covariance, P = F (P - K S K') F' + Q
         except (np.linalg.LinAlgError, ValueError):
@@ -322,9 +444,8 @@ class Estimator:
         change = float(np.max(np.abs(K - self._K_ss)) / np.max(np.abs(self._K_ss)))
         self._calm = self._calm + 1 if change < self.steady_tol else 0
         if self._calm >= self.steady_cycles:
-            kf = self.kf
-            kf.K, kf.P, kf.SI = self._K_ss.copy(), self._P_ss.copy(), self._SI_ss.copy()
-            self.steady, self.steady_at = True, self.updates
+            self.steady = True
+            self.steady_at = self.updates
 
     def update_height(self, susp_defl: np.ndarray) -> None:
         """Correct with the ride-height sensors ``[s_f, s_r]`` (m).
@@ -333,17 +454,20 @@ class Estimator:
         ride height keeps the full (time-varying) Kalman recursion.
         """
         self.steady_tol = None
-        if self.steady:
-            self.steady = False
+        self.steady = False
         self.kf.update(np.asarray(susp_defl, dtype=float).reshape(2, 1), R=self._R_defl, H=self._H_defl)
 
     def predict(self, u: np.ndarray) -> None:
         """Propagate over one step with the commanded forces ``u`` (N)."""
-        self._u[:, 0] = u
         self._predicted += 1
-        if self.steady:
-            self.kf.predict_steadystate(u=self._u)
+        if self._steady:
+            buf = self._buf
+            buf[20:22] = u
+            np.dot(self._FB, buf[6:22], out=self._xnext)
+            buf[6:20] = self._xnext
+            self._fresh = False
         else:
+            self._u[:, 0] = u
             self.kf.predict(u=self._u)
 
     def corner_estimate(self) -> CornerEstimate:
@@ -353,7 +477,7 @@ class Estimator:
         sensor sees: it is the finite difference of the estimated tyre deflection
         between two cycles (the only form an ECU can have of the paper's eq. 18).
         """
-        v = self._corner_rows @ self.kf.x[:, 0]
+        v = self._out[8 + N_STATES:].copy() if self._fresh else self._corner_rows @ self.kf.x[:, 0]
         self.last_quantities = v
         tire = v[4:6]
         rate = np.zeros(2) if self._last_tire is None else (tire - self._last_tire) / self.dt
@@ -363,9 +487,16 @@ class Estimator:
 
     def consistency(self, alpha: float = 0.05) -> dict[str, float]:
         """Mean NIS against its two-sided chi-square bounds (``m`` = 4 per update), and per
-        channel (``channels``, :meth:`ChannelNis.consistency`)."""
+        channel (``channels``, :meth:`ChannelNis.consistency`); the learnt road model (``road_model``)."""
+        from scipy.stats import chi2
+
         nis = np.asarray(self.nis)
-        extra: dict[str, int] = {"resets": self.resets} if self.resets else {}
+        extra: dict[str, object] = {"resets": self.resets} if self.resets else {}
+        if self.adapter is not None:
+            a = self.adapter
+            extra["road_model"] = {"adaptive": True, "scales": dict(a.scales), "windows": a.windows,
+                                   "adaptations": a.adaptations, "steady_gain_recomputations": self.gain_recomputations,
+                                   "last_window_nis_ratio": dict(a.last_ratios)}
         finite = np.isfinite(nis)
         if not finite.all():
             extra["non_finite_nis"] = int(nis.size - finite.sum())
@@ -384,128 +515,3 @@ class Estimator:
             "expected_fraction": 1 - alpha, "steady_state_from_update": self.steady_at,
             "channels": self.channels.consistency(alpha), **extra,
         }
-
-
-def verdict(ratio: float, lo: float, hi: float, what: str) -> tuple[str, float, str]:
-    """``(word, percent, sentence)`` for ``ratio`` = the measured variance of ``what`` (``"innovation"``,
-    ``"estimate error"``) over the variance the filter assumes for it (1 for a consistent filter),
-    against its 95 % bounds ``lo..hi``; ``word`` is ``"matches"``, ``"overstates"`` or ``"understates"``.
-
-    The percentage is ``100 |1 - ratio|``: how much smaller (overstates) or larger (understates) the
-    measured variance is than the filter's, relative to the filter's.  Innovations scaled by 0.8 give a
-    ratio 0.64: "overstates its uncertainty by 36 %".
-    """
-    pct = 100.0 * abs(1.0 - ratio)
-    if lo <= ratio <= hi:
-        return "matches", pct, "the filter's uncertainty matches its errors"
-    word = "overstates" if ratio < lo else "understates"
-    return word, pct, f"the filter {word} its uncertainty by {pct:.0f} % ({what} variance {ratio:.2f} of what it assumes)"
-
-
-def kurtosis_limit(n: int) -> float:
-    """Excess kurtosis above which ``n`` normalised innovations count as heavy-tailed:
-    :data:`KURTOSIS_LIMIT`, or 5 standard errors of a Gaussian's sample kurtosis (``sqrt(24/n)``)."""
-    return max(KURTOSIS_LIMIT, 5.0 * math.sqrt(24.0 / max(n, 1)))
-
-
-class ChannelNis:
-    """Per-channel NIS bookkeeping: ``q_i = y_i^2 / S_ii`` of every update, cheaply.
-
-    :meth:`add` writes the values into a preallocated block; each full block is folded into running
-    sums (count, ``q``, ``q^2``) and a decimating reservoir (every update until it is full, then every
-    2nd, 4th, ... of the whole run, so it stays a uniform sample of the run with bounded memory).
-    Non-finite values are left out of both.
-    """
-
-    def __init__(self, names: tuple[str, ...] = CHANNELS, block: int = _Q_BLOCK, reservoir: int = _RESERVOIR) -> None:
-        m = len(names)
-        self.names = names
-        self._block = np.zeros((block, m))
-        self._pos = 0
-        self._base = 0  # values folded so far
-        self._sums = np.zeros((3, m))  # finite count, sum q, sum q^2
-        self._cap = reservoir
-        self._res = np.zeros((reservoir + block, m))
-        self._res_n = 0
-        self._stride = 1
-
-    def add(self, y: np.ndarray, inv_s: np.ndarray) -> None:
-        """One update's innovations ``y`` and ``1 / diag(S)``."""
-        q = self._block[self._pos]
-        np.multiply(y, y, out=q)
-        q *= inv_s
-        self._pos += 1
-        if self._pos == len(self._block):
-            self._fold()
-
-    def _fold(self) -> None:
-        n = self._pos
-        if n == 0:
-            return
-        block = self._block[:n]
-        finite = np.isfinite(block)
-        b = np.where(finite, block, 0.0)
-        self._sums += np.vstack([finite.sum(axis=0), b.sum(axis=0), (b * b).sum(axis=0)])
-        # the reservoir holds the values whose index is a multiple of the stride, from the first
-        take = block[(-self._base) % self._stride::self._stride]
-        r = self._res_n
-        self._res[r:r + len(take)] = take
-        r += len(take)
-        while r > self._cap:  # full: keep every other one, and from now on every (2 stride)-th
-            half = (r + 1) // 2
-            self._res[:half] = self._res[0:r:2].copy()
-            r, self._stride = half, 2 * self._stride
-        self._res_n = r
-        self._base += n
-        self._pos = 0
-
-    def sums(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[np.ndarray]]:
-        """Per channel: finite values, sum of ``q``, sum of ``q^2``, and the reservoir's finite ``q``."""
-        self._fold()
-        res = self._res[:self._res_n]
-        n, s1, s2 = self._sums
-        return n.copy(), s1.copy(), s2.copy(), [res[np.isfinite(res[:, i]), i] for i in range(len(self.names))]
-
-    def consistency(self, alpha: float = 0.05) -> dict[str, dict[str, object]]:
-        """Per channel, from the counts, sums of ``q = y_i^2 / S_ii`` and of ``q^2``, and a sample of ``q``:
-
-        * ``nis_mean`` with its 95 % bounds ``chi2.ppf([a/2, 1-a/2], N) / N`` (chi-square, 1 dof);
-        * ``excess_kurtosis`` of ``y_i / sqrt(S_ii)``, ``E[q^2] / E[q]^2 - 3`` (0 for a Gaussian);
-          above :func:`kurtosis_limit` the innovations are heavy-tailed (``gaussian`` False), the mean is
-          dominated by the tails, and the measure is the median instead: ``median_ratio``
-          = median(q) / :data:`CHI2_1_MEDIAN`, with 95 % bounds from the binomial spread of the sample
-          median (``chi2.ppf(0.5 -+ z/(2 sqrt(M)), 1) / 0.4549`` for ``M`` samples);
-        * ``measure`` (``"mean"`` or ``"median"``), its ``ratio`` and ``bounds``, and ``verdict``,
-          ``by_percent`` and ``text`` (:func:`verdict`).
-        """
-        out: dict[str, dict[str, object]] = {}
-        z = float(norm.ppf(1 - alpha / 2))
-        count, s1, s2, samples = self.sums()
-        for i, name in enumerate(self.names):
-            n = int(count[i])
-            if n == 0:
-                out[name] = {"updates": 0}
-                continue
-            mean = float(s1[i] / n)
-            lo, hi = (float(b) for b in chi2.ppf([alpha / 2, 1 - alpha / 2], n) / n)
-            kurt = float(s2[i] / n / mean ** 2 - 3.0) if mean > 0 else None  # None: all innovations 0
-            limit = kurtosis_limit(n)
-            gaussian = kurt is None or kurt <= limit
-            c: dict[str, object] = {"updates": n, "nis_mean": mean, "nis_mean_bounds": [lo, hi],
-                                    "excess_kurtosis": kurt, "kurtosis_limit": limit, "gaussian": gaussian}
-            sample = samples[i]
-            if sample.size:
-                m = sample.size
-                med = float(np.median(sample)) / CHI2_1_MEDIAN
-                half = z * 0.5 / math.sqrt(m)
-                mlo, mhi = (float(b) for b in chi2.ppf([max(0.5 - half, 1e-12), min(0.5 + half, 1 - 1e-12)], 1)
-                            / CHI2_1_MEDIAN)
-                c.update(median_ratio=med, median_ratio_bounds=[mlo, mhi], median_samples=m)
-            if gaussian or not sample.size:
-                ratio, bounds, measure = mean, [lo, hi], "mean"
-            else:
-                ratio, bounds, measure = c["median_ratio"], c["median_ratio_bounds"], "median"
-            word, pct, text = verdict(ratio, bounds[0], bounds[1], "innovation" if gaussian else "typical innovation")
-            c.update(measure=measure, ratio=ratio, bounds=bounds, verdict=word, by_percent=pct, text=text)
-            out[name] = c
-        return out

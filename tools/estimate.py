@@ -30,9 +30,10 @@ are the previous one again, once rejected by the E2E counter, once used: two row
 for one of them at 10 %).
 
 Variants: NAME=JSON with the estimator's settings, e.g.
-  --variant today={} --variant iso='{"road_tau": 0.5, "road_std": 0.02}'
-(settings: road_std m, road_tau s, accel_model_psd, steady_tol, steady_cycles, noise and cal as
-objects of their fields)."""
+  --variant today={} --variant adaptive='{"adapt": {}}' --variant iso='{"road_tau": 0.5, "road_std": 0.02}'
+(settings: road_std m, road_tau s, accel_model_psd, steady_tol, steady_cycles; adapt, the learnt
+road model, as an object of its fields every, band, gain, lo, hi ({} for the defaults), or null
+for a fixed road model, the default; noise and cal as objects of their fields)."""
 
 
 def parse_variant(text: str) -> tuple[str, dict]:

@@ -213,7 +213,7 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
              f"(cantools codec, numpy) alternating:",
              line("today: all (after 200 warm-up)", new["overall"]), line("today: converging gain (full KF)",
                                                                           new["converging_gain"]),
-             line("today: steady gain (filterpy ss)", new["steady_gain"]),
+             line("today: steady gain (fused step)", new["steady_gain"]),
              line("former: all (after 200 warm-up)", old["overall"]),
              line("former: steady gain", old["steady_gain"]),
              f"  {phase.replace('_', ' ')}: former / today p50 {rep['speedup']['p50']:.2f}x, "
