@@ -288,6 +288,23 @@ def test_modal_path_matches_stepping_path(vehicle, tau):
     assert np.max(np.abs(a.forces)) > 10.0  # the law really acted
 
 
+def test_modal_chunks_carry_the_modal_state(monkeypatch):
+    """The single run's outputs come from the modal states chunk by chunk: chunks that do not divide
+    the run (and a one-sample last chunk) give the stepped path's outputs and forces."""
+    from hil_suspension.sim import offline
+
+    model, zr = half_car(HALF_CARS["iwm"]), paper_road(2, seconds=1.501, delay_steps=120)
+    lin = close_loop(model, make_law("groundhook", c_grd=4000.0), DT, Actuator(tau=0.01))
+    step = close_loop(model, make_law("groundhook", c_grd=4000.0, f_max=1e12), DT, Actuator(tau=0.01))
+    n = zr.shape[1] - 1
+    monkeypatch.setattr(offline, "MODAL_CHUNK", (n - 1) // 3)  # four chunks, the last of one sample
+    assert n % offline.MODAL_CHUNK == 1
+    a, b = simulate(lin, zr), simulate(step, zr)
+    for name in a.outputs:
+        assert rel_err(a[name], b[name]) < 1e-9, name
+    assert rel_err(a.forces, b.forces) < 1e-9
+
+
 @pytest.mark.parametrize("tau", [0.0, 0.015])
 def test_body_accel_output_includes_delivered_force(tau):
     """Newton on the body, by hand: ms zs'' = -ks s - bs (zs' - zu') + f, f the delivered force."""

@@ -101,7 +101,11 @@ def test_sweep_library_takes_typed_values_and_reports_progress():
     rep = sweep.sweep([0.0, 2000.0], ["paper"], ["iwm", "iwm"], model="half", duration=0.5, progress=Bar)
     assert rep["dt"] == contract_dt() and rep["values"] == [0.0, 2000.0] and rep["variants"] == ["iwm"]
     assert [(b.total, b.done, b.closed) for b in bars] == [(500, 500, True)]
-    assert len(sweep.summary(rep)) == 2 and sweep.summary(rep)[0].startswith("hil sweep: groundhook c_grd over 2 values")
+    lines = sweep.summary(rep)
+    assert len(lines) == 3 and lines[0].startswith("hil sweep: groundhook c_grd over 2 values")
+    # three stable loops (two gains and the passive car), each solved in closed form, and said so
+    assert rep["methods"] == {"closed_form": 3} and lines[-1] == "simulated by closed_form (3 loops)"
+    assert [p["method"] for p in rep["roads"]["paper"]["variants"]["iwm"]["points"]] == ["closed_form"] * 2
     for kwargs, match in [({"values": []}, "gain values"), ({"values": [1.0], "roads": []}, "roads"),
                           ({"values": [1.0], "variants": []}, "variants"), ({"values": ["x"]}, "must be a number"),
                           ({"values": [1.0], "model": "full"}, "unknown model")]:
@@ -113,8 +117,8 @@ def test_bench_offline_smoke(capsys):
     rc = main(["bench", "offline", "--duration", "2", "--batch", "4", "--repeats", "1"])
     out = capsys.readouterr().out
     assert rc == 0
-    for field in ("sim.offline", "real-time factor", "solve_ivp", "signal.lsim", "aggregate real-time factor",
-                  "body accel RMS vs offline"):
+    for field in ("sim.offline", "real-time factor", "solve_ivp", "signal.lsim", "reference simulate_batch",
+                  "linear    auto [closed_form]", "nonlinear auto [", "the reference", "body accel RMS vs offline"):
         assert field in out
     assert "PASS" in out or "MISS" in out
 
@@ -123,5 +127,7 @@ def test_bench_offline_json(capsys):
     rc = main(["bench", "offline", "--duration", "1", "--batch", "4", "--repeats", "1", "--json"])
     rep = json.loads(capsys.readouterr().out)
     assert rc == 0 and rep["bench"] == "offline"
-    assert set(rep["targets"]) == {"offline_rtf", "solve_ivp_ratio", "batch_aggregate_rtf"}
+    assert set(rep["targets"]) == {"offline_rtf", "solve_ivp_ratio", "batch_linear_rtf", "batch_nonlinear_rtf"}
+    assert rep["batch"]["methods"]["linear"] == ["closed_form"] and rep["batch"]["agreement"]["linear"] < 1e-9
+    assert rep["batch"]["agreement"]["nonlinear"] < 1e-9
     assert rep["agreement"]["body_accel_rms_rel_diff_lsim"] < 0.02

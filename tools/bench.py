@@ -7,9 +7,10 @@ hil bench offline
     metrics), against scipy.integrate.solve_ivp (RK45, max_step = dt, road
     velocity held per step; timed on a slice and scaled linearly when the run is
     long) and scipy.signal.lsim (ZOH input) on the same continuous closed loop
-    and road; then a batch of scenarios (gains x variants x roads) through
-    hil_suspension.sim.batch.simulate_batch.  Prints real-time factors, PASS/MISS
-    per target and each method's metrics so they can be seen to agree.
+    and road; then batches of linear and of nonlinear (semi-active, force-limited)
+    scenarios (gains x variants x roads) through hil_suspension.sim.batch.simulate_batch
+    with the method it chooses, against today's stepped batch in the same run.  Prints
+    real-time factors, ratios, PASS/MISS per target and how closely the methods agree.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import json
 from pathlib import Path
 from typing import Any, Callable
 
-from hil_suspension.benchmarks import attack, busload, compute, latency, loop, secoc
+from hil_suspension.benchmarks import attack, busload, compute, latency, loop, secoc, uds
 from hil_suspension.benchmarks.attack import KINDS as ATTACKS
 from hil_suspension.benchmarks.busload import bench_busload
 from hil_suspension.benchmarks.common import Limit, check_limits
@@ -59,7 +60,7 @@ def _check_flags(args: argparse.Namespace) -> dict[str, str]:
 def _offline_args(p: argparse.ArgumentParser) -> None:
     lim = compute.OFFLINE_LIMITS
     _number(p, "--duration", lim["duration"], 600.0, "simulated seconds", shown="600")
-    _number(p, "--batch", lim["batch"], 256, "scenarios in the batch run (gains x 2 variants x 2 roads)")
+    _number(p, "--batch", lim["batch"], 256, "scenarios in each batch run, linear and nonlinear (gains x 2 variants x 2 roads)")
     _number(p, "--dt", lim["dt"], None, "step, s", shown=f"{sensor_cycle_s():g}")
     _number(p, "--repeats", lim["repeats"], 3, "best of this many runs where cheap")
     _number(p, "--ivp-slice", lim["ivp_slice"], 20.0, "longest solve_ivp run, s; longer runs are timed on this "
@@ -153,6 +154,15 @@ def _busload(args: argparse.Namespace, names: dict[str, str]) -> Result:
     return bench_busload(channel=args.channel, bitrate=args.bitrate, frames=args.frames, gap_ms=args.gap_ms,
                          out=args.out, vm=args.vm, names=names)
 
+def _uds_args(p: argparse.ArgumentParser) -> None:
+    _number(p, "--requests", uds.LIMITS["requests"], 100_000, "fuzzed requests")
+    _number(p, "--idle-cycles", uds.LIMITS["idle_cycles"], 2000, "control cycles timed without a request")
+
+
+def _uds(args: argparse.Namespace, names: dict[str, str]) -> Result:
+    report = uds.fuzz_uds(args.requests, idle_cycles=args.idle_cycles, names=names)
+    return report, uds.format_fuzz(report)
+
 
 # Benchmarks by name: (help, add_args, run). Adding a benchmark is one function pair and one dict
 # entry: add_args(parser) adds its options (numeric ones with _number, so their range is checked
@@ -170,6 +180,8 @@ BENCHES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
               _secoc),
     "attack": ("a third node forging, replaying and brute-forcing frames against a lock-step loop", _attack_args,
                _attack),
+    "uds-fuzz": ("random UDS requests over ISO-TP against the ECU's diagnostics, each answer checked, the loop "
+                 "compared", _uds_args, _uds),
 }
 
 

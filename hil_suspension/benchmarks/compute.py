@@ -5,9 +5,12 @@
     cycle, 1 ms) with :mod:`hil_suspension.sim.offline` (``close_loop`` + ``simulate`` +
     metrics), against ``scipy.integrate.solve_ivp`` (RK45, ``max_step = dt``, road velocity held
     per step; timed on a slice and scaled linearly when the run is long) and
-    ``scipy.signal.lsim`` (ZOH input) on the same continuous closed loop and road; then a batch
-    of scenarios (gains x variants x roads) through :func:`hil_suspension.sim.batch.simulate_batch`.
-    Real-time factors, PASS/MISS per target and each method's metrics so they can be seen to agree.
+    ``scipy.signal.lsim`` (ZOH input) on the same continuous closed loop and road; then batches
+    of scenarios (gains x variants x roads) through :func:`hil_suspension.sim.batch.simulate_batch`:
+    linear loops and nonlinear ones (semi-active, force limit) with the method it chooses,
+    against today's stepped batch (``method="stepped"``) in the same run, and how closely they
+    agree. Real-time factors, ratios to the reference, PASS/MISS per target and each method's
+    metrics so they can be seen to agree.
 
 The ECU's per-cycle benchmark is :mod:`hil_suspension.benchmarks.ecu`.
 Each returns ``(report, lines)``: a JSON-ready dict and the text ``hil bench`` prints.
@@ -35,9 +38,12 @@ from hil_suspension.sim.offline import close_loop, road_delays, road_velocity, s
 from hil_suspension.benchmarks.common import BenchArgumentError, Limit, check_limits, verdict
 
 #: targets of ``hil bench offline``
-TARGET_RTF = 2000.0
+TARGET_RTF = 4000.0
 TARGET_IVP_RATIO = 50.0
-TARGET_BATCH_RTF = 100_000.0
+TARGET_BATCH_RTF = 200_000.0  # linear loops, aggregate
+TARGET_BATCH_NL_RTF = 30_000.0  # semi-active / saturated loops, aggregate
+#: seconds of the nonlinear batch checked against simulate() (Python stepping is slow)
+NL_CHECK_S = 20.0
 AGREE_TOL = 0.01  # relative difference of body accel RMS counted as agreement
 
 CHECK_OUTPUTS = ("body_accel", "tire_deflection_front", "tire_deflection_rear")
@@ -193,34 +199,86 @@ def bench_offline(duration: float = 600.0, batch: int = 256, dt: float | None = 
     lines.append(f"  body accel RMS vs offline: solve_ivp {d_ivp * 100:.3f} %, lsim {d_lsim * 100:.3f} % "
                  f"(continuous feedback vs 1 kHz sampled; within {AGREE_TOL * 100:g} %: {verdict(agree)})")
 
-    # --- batch: gains x variants x roads
+    # --- batch: gains x variants x roads, today's stepped batch the reference in the same run
     n_gains = max(1, batch // 4)
     gains = np.linspace(0.0, 8000.0, n_gains)
-    roads = ("paper", "iso:C")
     t0 = time.perf_counter()
-    loops = [close_loop(build_model(HALF_CARS[v]), make_law("groundhook", c_grd=float(g)), dt)
-             for v in ("normal", "iwm") for g in gains]
+    linear = [close_loop(build_model(HALF_CARS[v]), make_law("groundhook", c_grd=float(g)), dt)
+              for v in ("normal", "iwm") for g in gains]
+    # nonlinear: semi-active clipping everywhere, a force limit on every other loop
+    nonlinear = [close_loop(build_model(HALF_CARS[v]), make_law("groundhook", c_grd=float(g), semi_active=True,
+                                                                f_max=1500.0 if k % 2 else None), dt)
+                 for v in ("normal", "iwm") for k, g in enumerate(gains)]
     t_build = time.perf_counter() - t0
-    t_batch, n_sim = 0.0, 0
-    for spec in roads:
-        rd = make_road(spec, speed=20.0, seed=0)
-        zb = rd.profiles(dt, n, road_delays(params, rd.speed))
-        t0 = time.perf_counter()
-        out = simulate_batch(loops, zb, metric_outputs(loops[0]))
-        t_batch += time.perf_counter() - t0
-        n_sim += int(out["stable"].sum())
-    agg = n_sim * duration / t_batch
-    rep["batch"] = {"scenarios": len(loops) * len(roads), "simulated": n_sim, "gains": n_gains,
-                    "seconds": t_batch, "build_seconds": t_build, "aggregate_rtf": agg,
-                    "per_scenario_step_ns": t_batch / (n_sim * n) * 1e9 if n_sim else None}
-    lines.append(f"batch {len(loops) * len(roads)} scenarios ({n_gains} gains x 2 variants x 2 roads, "
-                 f"{n_sim} stable) in {t_batch:.3f} s (+{t_build:.3f} s closing the loops): "
-                 f"aggregate real-time factor {agg:10.0f}x   (target >= {TARGET_BATCH_RTF:g}x: "
-                 f"{verdict(agg >= TARGET_BATCH_RTF)}); "
-                 f"{rep['batch']['per_scenario_step_ns']:.1f} ns per scenario-step")
+    outs = metric_outputs(linear[0])
+    warm = simulate_batch(nonlinear[:1], zr[:, :11], outs)  # numba's compile (or cache load) is not timed
+    b = _batch_runs(linear, nonlinear, outs, n, dt, params)
+    agg = {k: b["simulated"][k] * duration / b["seconds"][k] if b["seconds"][k] else 0.0 for k in b["seconds"]}
+    ref = agg["reference"]
+    rep["batch"] = {"scenarios": len(linear) * 2, "gains": n_gains, "build_seconds": t_build,
+                    "seconds": b["seconds"], "simulated": b["simulated"], "aggregate_rtf": agg,
+                    "ratio_to_reference": {k: v / ref for k, v in agg.items()} if ref else None,
+                    "methods": b["methods"], "notes": b["notes"], "agreement": b["agreement"],
+                    "warm_up_method": list(warm["method"])}
+    lines.append(f"batch of {len(linear) * 2} scenarios ({n_gains} gains x 2 variants x 2 roads), "
+                 f"{duration:g} s each (+{t_build:.3f} s closing the loops):")
+    lines.append(f"  reference simulate_batch(method='stepped'), linear: {b['seconds']['reference']:8.3f} s  "
+                 f"aggregate {ref:10.0f}x")
+    targets = {"linear": TARGET_BATCH_RTF, "nonlinear": TARGET_BATCH_NL_RTF}
+    for key, target in targets.items():
+        lines.append(f"  {key:9s} auto [{', '.join(sorted(b['methods'][key]))}]: {b['seconds'][key]:8.3f} s  "
+                     f"aggregate {agg[key]:10.0f}x  = {agg[key] / ref:6.1f}x the reference   "
+                     f"(target >= {target:g}x: {verdict(agg[key] >= target)}); "
+                     f"max relative difference {b['agreement'][key]:.2e} against {b['against'][key]}")
+    for note in b["notes"]:
+        lines.append(f"  note: {note}")
+    single_ratio = rtf / (ref / max(1, b["simulated"]["reference"])) if ref else float("nan")
+    lines.append(f"  single run {rtf:.0f}x is {single_ratio:.1f}x the reference's per-scenario rate")
+    rep["offline"]["ratio_to_reference_per_scenario"] = single_ratio
     rep["targets"] = {
         "offline_rtf": {"target": TARGET_RTF, "measured": rtf, "pass": rtf >= TARGET_RTF},
         "solve_ivp_ratio": {"target": TARGET_IVP_RATIO, "measured": ratio_ivp, "pass": ratio_ivp >= TARGET_IVP_RATIO},
-        "batch_aggregate_rtf": {"target": TARGET_BATCH_RTF, "measured": agg, "pass": agg >= TARGET_BATCH_RTF},
+        "batch_linear_rtf": {"target": TARGET_BATCH_RTF, "measured": agg["linear"],
+                             "pass": agg["linear"] >= TARGET_BATCH_RTF},
+        "batch_nonlinear_rtf": {"target": TARGET_BATCH_NL_RTF, "measured": agg["nonlinear"],
+                                "pass": agg["nonlinear"] >= TARGET_BATCH_NL_RTF},
     }
     return rep, lines
+
+
+def _batch_runs(linear: list, nonlinear: list, outs: list[str], n: int, dt: float, params: Any) -> dict[str, Any]:
+    """Time the reference (stepped), linear (auto) and nonlinear (auto) batches on the paper and ISO C
+    roads; their agreement: linear against the reference, nonlinear against
+    :func:`hil_suspension.sim.offline.simulate` of two loops on the first :data:`NL_CHECK_S` s."""
+    keys = ("reference", "linear", "nonlinear")
+    seconds, simulated = dict.fromkeys(keys, 0.0), dict.fromkeys(keys, 0)
+    methods: dict[str, set[str]] = {k: set() for k in keys}
+    notes: list[str] = []
+    agree = {"linear": 0.0, "nonlinear": 0.0}
+    m = min(n, int(round(NL_CHECK_S / dt)))
+    for spec in ("paper", "iso:C"):
+        rd = make_road(spec, speed=20.0, seed=0)
+        zb = rd.profiles(dt, n, road_delays(params, rd.speed))
+        res = {}
+        for key, loops, how in (("reference", linear, "stepped"), ("linear", linear, "auto"),
+                                ("nonlinear", nonlinear, "auto")):
+            t0 = time.perf_counter()
+            res[key] = simulate_batch(loops, zb, outs, method=how)
+            seconds[key] += time.perf_counter() - t0
+            simulated[key] += int(res[key]["stable"].sum())
+            methods[key] |= {str(x) for x in res[key]["method"] if x}
+            notes += res[key]["notes"]
+        ok = res["reference"]["stable"]
+        agree["linear"] = max(agree["linear"], max(float(np.max(np.abs(res["linear"][k][ok] / res["reference"][k][ok] - 1)))
+                                                   for k in outs + ["body_accel_wk_rms"]))
+        picks = [i for i in (0, len(nonlinear) - 1) if nonlinear[i].stability.stable]
+        short = simulate_batch([nonlinear[i] for i in picks], zb[:, :m + 1], outs)
+        for j, i in enumerate(picks):
+            ref = simulate(nonlinear[i], zb[:, :m + 1], outs)
+            for k in outs:
+                agree["nonlinear"] = max(agree["nonlinear"], abs(short[k][j] / rms(ref[k]) - 1))
+            agree["nonlinear"] = max(agree["nonlinear"], abs(short["body_accel_wk_rms"][j]
+                                                             / wk_rms(ref["body_accel"], 1.0 / dt, settle=0.0) - 1))
+    against = {"linear": "the reference", "nonlinear": f"simulate() of 2 loops a road over {m * dt:g} s"}
+    return {"seconds": seconds, "simulated": simulated, "methods": {k: sorted(v) for k, v in methods.items()},
+            "notes": sorted(set(notes)), "agreement": agree, "against": against}

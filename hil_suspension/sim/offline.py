@@ -15,7 +15,8 @@ For a linear law without clipping, ``u_k = K x_k + Kr w_k`` and the loop is the
 LTI system ``x_{k+1} = (Phi + Gamma_u K) x_k + (Gamma_r + Gamma_u Kr) w_k``.  It is
 solved in modal coordinates ``x = V z`` with one first-order recursion per mode
 (``scipy.signal.lfilter``), which is exact and about a thousand times faster than
-stepping.  Nonlinear laws (semi-active, saturated, user laws) and force limits are
+stepping; the outputs come straight from the modal states, chunk by chunk
+(:data:`MODAL_CHUNK` samples), without forming the state history.  Nonlinear laws (semi-active, saturated, user laws) and force limits are
 stepped one sample at a time.
 
 Every loop carries its stability: the eigenvalues of the continuous-time closed
@@ -212,8 +213,14 @@ def road_velocity(zr: np.ndarray, dt: float) -> np.ndarray:
     return np.diff(zr, axis=1) / dt
 
 
-def _modal_states(A: np.ndarray, B: np.ndarray, W: np.ndarray) -> np.ndarray | None:
-    """States ``x_k`` (k < N) of ``x_{k+1} = A x_k + B w_k``, ``x_0 = 0``, solved per mode.
+#: samples per chunk of the modal single run: its modal states and outputs stay in the cache
+MODAL_CHUNK = 4096
+
+
+def _modal_outputs(A: np.ndarray, B: np.ndarray, Cx: np.ndarray, Dw: np.ndarray, W: np.ndarray,
+                   chunk: int) -> np.ndarray | None:
+    """Rows ``Cx x_k + Dw w_k`` (k < N) of ``x_{k+1} = A x_k + B w_k``, ``x_0 = 0``, solved per mode
+    chunk by chunk (each mode's state carried across chunks) without forming the state history.
 
     Returns ``None`` when ``A`` is too close to defective for the modal form.
     """
@@ -224,12 +231,28 @@ def _modal_states(A: np.ndarray, B: np.ndarray, W: np.ndarray) -> np.ndarray | N
     # eigenvectors), so one of each pair is solved and counted twice.
     keep = lam.imag >= -1e-12 * np.maximum(np.abs(lam), 1.0)
     weight = np.where(np.abs(lam.imag) > 1e-12 * np.maximum(np.abs(lam), 1.0), 2.0, 1.0)[keep]
-    drive = np.linalg.solve(V, B)[keep] @ W  # modal inputs, (n_kept, N)
-    Z = np.zeros(drive.shape, dtype=complex)
-    for i, li in enumerate(lam[keep]):
-        # z_{k+1} = lam z_k + d_k  ->  y[k] = d[k] + lam y[k-1] gives y[k] = z_{k+1}
-        Z[i, 1:] = lfilter([1.0], [1.0, -li], drive[i, :-1])
-    return np.ascontiguousarray(((V[:, keep] * weight) @ Z).real)
+    lam_k = lam[keep]
+    Bm = np.linalg.solve(V, B)[keep]  # modal input rows
+    Cm = Cx @ (V[:, keep] * weight)  # y = Re(Cm z) + Dw w
+    # Re(Cm z) as one real product over [Re z_0, Im z_0, Re z_1, ...], the complex states' memory
+    Ci = np.empty((Cx.shape[0], 2 * lam_k.size))
+    Ci[:, 0::2], Ci[:, 1::2] = Cm.real, -Cm.imag
+    N = W.shape[1]
+    Y = np.empty((Cx.shape[0], N))
+    z = np.zeros(lam_k.size, dtype=complex)  # modal state at the chunk's first sample
+    Zt = np.empty((min(chunk, N), lam_k.size), dtype=complex)  # a chunk of modal states, time first
+    for k0 in range(0, N, chunk):
+        L = min(chunk, N - k0)
+        Wc = W[:, k0:k0 + L]
+        drive = Bm @ Wc
+        Zt[0] = z
+        for i, li in enumerate(lam_k):
+            # z_{k+1} = lam z_k + d_k: y[j] = d[j] + lam y[j-1] with y[-1] = z_k0 gives y[j] = z_{k0+j+1}
+            nxt = lfilter([1.0], [1.0, -li], drive[i, :L], zi=[li * z[i]])[0]
+            Zt[1:L, i] = nxt[:L - 1]
+            z[i] = nxt[L - 1]
+        Y[:, k0:k0 + L] = Ci @ Zt[:L].view(float).T + Dw @ Wc
+    return Y
 
 
 def _stepped(loop: ClosedLoop, W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -284,19 +307,24 @@ def simulate(
         raise HilError(f"road profiles: expected {nw} wheel(s), got {W.shape[0]}")
     names = list(outputs) if outputs is not None else default_outputs(loop.vehicle)
     plant = loop.plant
-    X = None
+    outs = [plant.outputs[name] if name in plant.outputs else loop.vehicle.output(name) for name in names]
+    C, Du, Dr = (np.vstack([getattr(o, m) for o in outs]) if outs else np.zeros((0, n_))
+                 for m, n_ in (("C", plant.n_states), ("Du", loop.vehicle.n_corners), ("Dr", nw)))
+    Y = None
     if loop.is_linear and loop.K is not None and loop.Kr is not None:
-        X = _modal_states(loop.Phi + loop.Gamma_u @ loop.K, loop.Gamma_r + loop.Gamma_u @ loop.Kr, W)
-    if X is not None:
-        U = loop.K @ X + loop.Kr @ W
+        # outputs and delivered forces straight from the modal states: with u = K x + Kr w,
+        # y = (C + Du K) x + (Dr + Du Kr) w and f = (force_C + force_D K) x + force_D Kr w
+        Cx = np.vstack([C + Du @ loop.K, plant.force_C + plant.force_D @ loop.K])
+        Dw = np.vstack([Dr + Du @ loop.Kr, plant.force_D @ loop.Kr])
+        Y = _modal_outputs(loop.Phi + loop.Gamma_u @ loop.K, loop.Gamma_r + loop.Gamma_u @ loop.Kr, Cx, Dw, W,
+                           MODAL_CHUNK)
+    if Y is not None:
+        Y, forces = Y[:len(names)], Y[len(names):]
     else:
         X, U = _stepped(loop, W)
-    outs = [plant.outputs[name] if name in plant.outputs else loop.vehicle.output(name) for name in names]
-    # all outputs in three matrix products: Y = C X + Du U + Dr W
-    Y = (np.vstack([o.C for o in outs]) @ X + np.vstack([o.Du for o in outs]) @ U
-         + np.vstack([o.Dr for o in outs]) @ W)
+        Y = C @ X + Du @ U + Dr @ W  # all outputs in three matrix products
+        forces = plant.force_C @ X + plant.force_D @ U
     ys = dict(zip(names, Y))
-    forces = plant.force_C @ X + plant.force_D @ U
     N = W.shape[1]
     return SimResult(
         dt=loop.dt, t=np.arange(N) * loop.dt, outputs=ys, forces=forces,

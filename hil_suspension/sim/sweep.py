@@ -3,8 +3,10 @@
 For every road and vehicle variant the loop is closed for each gain value with
 ideal state feedback sampled at ``dt`` (as hil_suspension.sim.offline does; by
 default the DBC's sensor cycle time), its eigenvalues are checked, and all stable
-loops of one road and model shape are simulated together in one vectorised batch
-(hil_suspension.sim.batch.simulate_batch).  Unstable gains are reported as such
+loops of one road and model shape are simulated together in one batch
+(hil_suspension.sim.batch.simulate_batch, which chooses the method per loop: closed form
+from the road's autocorrelation for linear loops, compiled stepping for nonlinear ones;
+each point and the summary say which).  Unstable gains are reported as such
 and never simulated.
 
 Writes ``sweep_<law>_<gain>.json`` (every gain: stability, largest eigenvalue real
@@ -163,6 +165,8 @@ def sweep(values: Sequence[float], roads: Sequence[str] = DEFAULT_ROADS,
         "variants": variants, "duration": duration, "dt": dt, "seed": seed, "speed": speed,
         "x_metric": tire_key(model)[0], "roads": {},
     }
+    methods: dict[str, int] = {}  # simulated loops per batch method (hil_suspension.sim.batch)
+    notes: list[str] = []
     try:
         for spec, road in built.items():
             entry: dict[str, Any] = {"label": road.label, "variants": {}}
@@ -171,6 +175,7 @@ def sweep(values: Sequence[float], roads: Sequence[str] = DEFAULT_ROADS,
                 batch = [lp for v in vs for lp in loops[v]]
                 res = simulate_batch(batch, zr, metric_outputs(batch[0]),
                                      progress=bar.update if bar is not None else None)
+                notes.extend(n for n in res["notes"] if n not in notes)
                 metrics = batch_metrics(batch, res)
                 k = 0
                 for v in vs:
@@ -178,7 +183,10 @@ def sweep(values: Sequence[float], roads: Sequence[str] = DEFAULT_ROADS,
                     for lp in loops[v]:
                         st = lp.stability
                         rows.append({"stable": bool(st.stable), "max_real_part": st.max_real_part,
-                                     "spectral_radius": float(st.spectral_radius), "metrics": metrics[k]})
+                                     "spectral_radius": float(st.spectral_radius), "metrics": metrics[k],
+                                     "method": str(res["method"][k]) or None})
+                        if res["method"][k]:
+                            methods[str(res["method"][k])] = methods.get(str(res["method"][k]), 0) + 1
                         k += 1
                     points = [dict(value=float(g), **r) for g, r in zip(values, rows[:-1])]
                     entry["variants"][v] = {
@@ -186,6 +194,7 @@ def sweep(values: Sequence[float], roads: Sequence[str] = DEFAULT_ROADS,
                         "unstable_values": [p["value"] for p in points if not p["stable"]],
                     }
             report["roads"][spec] = entry
+        report["methods"], report["method_notes"] = methods, notes
     finally:
         if bar is not None:
             bar.close()
@@ -258,7 +267,8 @@ def stability_limit(loop: ClosedLoop, law: str, gain: str, top: float, iteration
 
 def summary(report: dict[str, Any]) -> list[str]:
     """A first line saying what was swept (values, vehicle, roads, run, unstable values), then one
-    line per road and variant: the passive car, the gain of the lowest tyre metric, unstable gains."""
+    line per road and variant: the passive car, the gain of the lowest tyre metric, unstable gains;
+    last, the batch methods that ran the loops and any fallback."""
     key, gain = report["x_metric"], report["gain"]
     vals = report["values"]
     unstable = sum(len(d["unstable_values"]) for e in report["roads"].values() for d in e["variants"].values())
@@ -278,6 +288,10 @@ def summary(report: dict[str, Any]) -> list[str]:
             if data["unstable_values"]:
                 line += f"; UNSTABLE at {len(data['unstable_values'])} value(s) from {min(data['unstable_values']):g}"
             lines.append(line)
+    methods = report.get("methods") or {}
+    if methods:  # how the batch ran them (hil_suspension.sim.batch), last
+        lines.append("simulated by " + ", ".join(f"{how} ({count} loops)" for how, count in sorted(methods.items()))
+                     + "".join(f"; {note}" for note in report.get("method_notes", [])))
     return lines
 
 
