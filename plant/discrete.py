@@ -13,11 +13,12 @@ so a piecewise-linear road profile between samples is reproduced exactly.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import expm
 
 
 def zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Return ``(Phi, Gamma)`` of the exact ZOH discretisation of ``(A, B)`` at ``dt``."""
+    from scipy.linalg import expm  # lazy: scipy.linalg is needed by a model, not by a node's --help
+
     n, m = B.shape
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A

@@ -141,6 +141,10 @@ class PlantNode(BusNode):
         self._u = np.zeros(2)
         self._since_command = 0
         self.loop: PeriodicLoop | None = None
+        # the lock-step step under way (begin_step ... end_step): its times and its answer
+        self._t0 = self._t_sent = 0
+        self._answer: CommandFrame | None = None
+        self._answer_stamp = 0.0
 
     # ------------------------------------------------------------------ frames
     def _send_step(self, bus: can.BusABC, k: int) -> None:
@@ -244,35 +248,57 @@ class PlantNode(BusNode):
             self._run_realtime(bus, stop)
 
     def _run_lockstep(self, bus: can.BusABC, stop: StopFlag) -> None:
-        core = self.core
-        while not core.done and not stop.is_set():
-            k = core.k
-            t0 = time.monotonic_ns()
-            self._send_step(bus, k)
-            t_sent = time.monotonic_ns()
+        while not self.core.done and not stop.is_set():
+            k = self.begin_step(bus)
             deadline = time.monotonic() + self.config.lockstep_timeout
-            cmd = None
-            stamp = 0.0
             while True:
                 msg = bus.recv(timeout=0.05)
                 if msg is not None:
-                    if msg.arbitration_id == self._cmd_id and not msg.is_extended_id:
-                        if self._forged(msg):
-                            continue  # not the ECU's: never this step's answer
-                        cmd = self._command(msg, verified=True)  # this step's one answer, None when not usable
-                        stamp = msg.timestamp
+                    if self.take_frame(msg):
                         break
-                    self._command(msg)
                 elif stop.is_set():
                     return
                 elif time.monotonic() > deadline:
                     raise LockstepTimeout(f"lockstep: no command for step {k} within "
                                           f"{self.config.lockstep_timeout:g} s; is the ECU running on the same bus?")
-            t_rx = time.monotonic_ns()
-            self._apply(cmd, k, t_rx, stamp)
-            core.advance(self._u)
-            self.compute.record(t_sent - t0 + time.monotonic_ns() - t_rx)  # the step's work, not the wait
-            self.tick_status()
+            self.end_step()
+
+    # a lock-step step in three calls, so one thread can also step the plant with other nodes
+    # (runtime.coop): begin_step, take_frame for each frame received until it says the step's
+    # answer came, end_step
+    @property
+    def done(self) -> bool:
+        """Whether every step of the run has been advanced."""
+        return self.core.done
+
+    def begin_step(self, bus: can.BusABC) -> int:
+        """Send step ``k``'s frames (lock-step); return ``k``."""
+        k = self.core.k
+        self._t0 = time.monotonic_ns()
+        self._send_step(bus, k)
+        self._t_sent = time.monotonic_ns()
+        self._answer, self._answer_stamp = None, 0.0
+        return k
+
+    def take_frame(self, msg: can.Message) -> bool:
+        """Take one frame received during the step; True when it is the step's answer (any frame on
+        ``ACT_CMD``'s 11-bit ID that passes SecOC; its command kept when usable)."""
+        if msg.arbitration_id == self._cmd_id and not msg.is_extended_id:
+            if self._forged(msg):
+                return False  # not the ECU's: never this step's answer
+            self._answer = self._command(msg, verified=True)  # None when not usable
+            self._answer_stamp = msg.timestamp
+            return True
+        self._command(msg)
+        return False
+
+    def end_step(self) -> None:
+        """Apply the step's answer and advance the vehicle by one step."""
+        t_rx = time.monotonic_ns()
+        self._apply(self._answer, self.core.k, t_rx, self._answer_stamp)
+        self.core.advance(self._u)
+        self.compute.record(self._t_sent - self._t0 + time.monotonic_ns() - t_rx)  # the step's work, not the wait
+        self.tick_status()
 
     def _run_realtime(self, bus: can.BusABC, stop: StopFlag) -> None:
         core = self.core

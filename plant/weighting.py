@@ -38,8 +38,6 @@ import functools
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import signal as _signal
-
 from hil_suspension.dbc.errors import HilError
 
 __all__ = [
@@ -190,7 +188,9 @@ def _wk_sos_cached(fs: float) -> np.ndarray:
         wp = _TAU * min(f_char, 0.25 * fs)
         k = wp / np.tan(wp / (2.0 * fs))
         # scipy's bilinear uses s = 2 fs' (z - 1)/(z + 1), so fs' = K / 2
-        bz, az = _signal.bilinear(bs, as_, fs=k / 2.0)
+        from scipy.signal import bilinear  # lazy: scipy.signal is a third of a node's start-up
+
+        bz, az = bilinear(bs, as_, fs=k / 2.0)
         rows.append(np.concatenate([bz, az]) / az[0])
     return np.array(rows)
 
@@ -213,7 +213,9 @@ def wk_filter(signal: ArrayLike, fs: float, axis: int = -1) -> np.ndarray:
         Weighted acceleration :math:`a_w`, same shape as `signal`.
     """
     x = np.asarray(signal, dtype=float)
-    return _signal.sosfilt(wk_sos(fs), x, axis=axis)
+    from scipy.signal import sosfilt  # lazy, as in wk_sos
+
+    return sosfilt(wk_sos(fs), x, axis=axis)
 
 
 def wk_rms(signal: ArrayLike, fs: float, settle: float = 2.0) -> float:

@@ -301,14 +301,20 @@ def open_bus(
     if config.bitrate is not None:
         kwargs["bitrate"] = int(config.bitrate)
     try:
-        bus = can.Bus(
-            interface=interface,
-            channel=config.channel,
-            can_filters=filters,
-            receive_own_messages=receive_own_messages,
-            ignore_config=True,
-            **kwargs,
-        )
+        if interface == "virtual":  # python-can's virtual bus, its per-frame copy made cheap (runtime.virtual)
+            from .virtual import LocalVirtualBus
+
+            bus = LocalVirtualBus(channel=config.channel, can_filters=filters,
+                                  receive_own_messages=receive_own_messages, **kwargs)
+        else:
+            bus = can.Bus(
+                interface=interface,
+                channel=config.channel,
+                can_filters=filters,
+                receive_own_messages=receive_own_messages,
+                ignore_config=True,
+                **kwargs,
+            )
     except (can.CanError, OSError, ImportError) as exc:
         raise BusUnavailableError(
             f"cannot open CAN bus {config.describe()}: {_one_line(exc) or type(exc).__name__}"

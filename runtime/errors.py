@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from hil_suspension.dbc.errors import HilError
 
-__all__ = ["BusUnavailableError", "RuntimeConfigError", "NodeStateError"]
+__all__ = ["BusUnavailableError", "RuntimeConfigError", "NodeStateError", "LockstepStall"]
 
 
 class BusUnavailableError(HilError, OSError):
@@ -21,3 +21,7 @@ class RuntimeConfigError(HilError, ValueError):
 
 class NodeStateError(HilError, RuntimeError):
     """A node was asked to do something its life cycle does not allow (start twice, restart)."""
+
+
+class LockstepStall(HilError, RuntimeError):
+    """A cooperative lock-step step (:mod:`runtime.coop`) whose answer can never come."""

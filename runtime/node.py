@@ -367,9 +367,18 @@ class BusNode(Node):
 
     def run(self, stop: StopFlag, ready: Any = None) -> None:
         """Start if needed, apply the real-time options to this thread, call ``ready()`` once
-        listening, then :meth:`_serve` until done or ``stop``. The garbage collector's existing
-        objects are frozen meanwhile (no long collections of start-up garbage in the loop);
-        the thread goes back to normal scheduling afterwards."""
+        listening, then :meth:`_serve` until done or ``stop`` (all of it :meth:`serving`)."""
+        with self.serving(ready) as bus:
+            self._serve(bus, stop)
+
+    @contextlib.contextmanager
+    def serving(self, ready: Any = None) -> Iterator[Any]:
+        """Within the block the node serves its bus (yielded) from the calling thread: started if
+        needed, the real-time options applied to this thread, ``ready()`` called once listening, the
+        garbage collector's existing objects frozen (no long collections of start-up garbage in the
+        loop), the status written by its thread; afterwards the thread goes back to normal
+        scheduling and the final status is written. :meth:`run` serves its own loop in it; a
+        cooperative scheduler (:mod:`runtime.coop`) steps several nodes inside theirs."""
         if not self.running:
             self.start()
         before = saved_scheduling()
@@ -380,7 +389,7 @@ class BusNode(Node):
         self.write_status()
         self._status_writer = _StatusWriter(self) if self.status_file is not None else None
         try:
-            self._serve(self._bus, stop)
+            yield self._bus
         finally:
             _gc_unfreeze()
             restore_scheduling(before)

@@ -99,6 +99,33 @@ def test_same_scenario_and_seed_are_bit_identical(skyhook_run, tmp_path):
     assert np.array_equal(e1["force"], e2["force"]) and np.array_equal(e1["estimate"], e2["estimate"])
 
 
+def test_cooperative_scheduler_is_bit_identical_to_threads(tmp_path):
+    """The default in-process lock-step (both nodes stepped by one thread, runtime.coop) against
+    the ECU in a thread of its own, on a run whose faults remove sensor frames (the step marker),
+    corrupt them and make the ECU fall back and recover: metrics, every command frame sent (the
+    ECU's forces, the plant's applied forces, their freshness) and the log's frames."""
+    faults = ("--fault", "silent@0.15+0.05", "--fault", "crc@0.3+0.05:axle=rear", "--no-png")
+    runs = {}
+    for name, extra in (("coop", ()), ("threads", ("--threads",))):
+        rep = in_process(tmp_path / name, *GROUNDHOOK, *faults, *extra, duration=0.5)
+        runs[name] = rep, np.load(tmp_path / name / "plant.npz"), np.load(tmp_path / name / "ecu.npz")
+    (r1, p1, e1), (r2, p2, e2) = runs["coop"], runs["threads"]
+    assert {k: v["can"] for k, v in r1["metrics"].items()} == {k: v["can"] for k, v in r2["metrics"].items()}
+    assert r1["ecu"]["fallbacks"] >= 1 and r1["ecu"]["fallbacks"] == r2["ecu"]["fallbacks"]
+    for name in ("force", "command_fresh", "truth"):
+        assert np.array_equal(p1[name], p2[name]), name
+    for name in ("force", "estimate", "flags", "mode", "counter"):
+        assert np.array_equal(e1[name], e2[name]), name
+    assert p1["force"].shape == (2, 500) and len(set(e1["mode"].tolist())) >= 2  # active, fallback, ...
+
+    def commands(out: Path) -> list[bytes]:  # the authentic PDUs (each run signs with a fresh key)
+        contract = Codec().contract
+        cmd, n = contract.frame_id("ACT_CMD"), contract.secoc("ACT_CMD").authentic
+        return [bytes(m.data[:n]) for m in can.LogReader(str(out / "run.log")) if m.arbitration_id == cmd]
+
+    assert commands(tmp_path / "coop") == commands(tmp_path / "threads") and len(commands(tmp_path / "coop")) == 500
+
+
 def test_another_seed_gives_another_road(skyhook_run, tmp_path):
     _, rep1 = skyhook_run
     rep2 = in_process(tmp_path, *SKYHOOK, duration=1.0, seed=1)

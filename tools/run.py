@@ -45,6 +45,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--live", action="store_true",
                    help="show the running loop a few times a second on stderr (instead of the progress bar)")
     p.add_argument("--no-png", action="store_true", help="do not write the response plot response.png")
+    p.add_argument("--threads", action="store_true",
+                   help="in-process lock-step: run the ECU in a thread of its own instead of stepping both nodes "
+                        "from one thread (same results bit for bit, slower; real time always uses threads)")
     p.set_defaults(func=main)
 
 
@@ -113,7 +116,8 @@ def main(args: argparse.Namespace) -> int:
     show = _Live(sys.stderr) if args.live else _Bar(sys.stderr)
     with install_signal_handlers(stop):
         try:
-            report = execute(scenario, stop=stop, watch=show, png=not args.no_png)
+            report = execute(scenario, stop=stop, watch=show, png=not args.no_png,
+                             scheduler="threads" if args.threads else "cooperative")
         except RunStopped as exc:
             show.close()
             print(f"error: {exc}", file=sys.stderr)

@@ -36,6 +36,7 @@ from hil_suspension.plant.config import PlantConfig
 from hil_suspension.plant.node import PlantNode
 from hil_suspension.runtime import BusConfig, StopFlag, socketcan_available
 from hil_suspension.runtime.canbits import bus_load_report
+from hil_suspension.runtime.coop import run_lockstep
 from hil_suspension.runtime.cli import write_node_file
 from hil_suspension.runtime.process import NodeProcess, NodeProcessError, Stall, preload
 
@@ -106,15 +107,64 @@ def _as_run_error(node: str, exc: BaseException) -> RunError:
     return RunError(f"{node}: {text}")
 
 
-def run_in_process(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig, stop: StopFlag | None = None,
-                   nodes: tuple[EcuNode, PlantNode] | None = None) -> None:
-    """Both nodes in this process, the ECU in a thread, until the plant is done or ``stop``.
+#: how an in-process run steps its nodes: one thread for both (lock-step only), or a thread each
+SCHEDULERS = ("cooperative", "threads")
 
-    ``nodes``: the two nodes already built (:func:`build_nodes`), else they are built here. A node
+
+def cooperative(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig, scheduler: str = "cooperative") -> bool:
+    """Whether an in-process run of these nodes is stepped by the cooperative scheduler: asked
+    for, both nodes in lock-step (real time needs each node on its own clock) and no emulated bit
+    rate (its bus holds each frame for its transmission time, as each node's own thread sees it)."""
+    if scheduler not in SCHEDULERS:
+        raise RunError(f"unknown scheduler {scheduler!r}; choose from {', '.join(SCHEDULERS)}")
+    return (scheduler == "cooperative" and pcfg.mode == "lockstep" and ecfg.mode == "lockstep"
+            and not bus.emulate_bitrate)
+
+
+class _NodeFailed(Exception):
+    """A node's error inside the cooperative loop, with the node's name (the loop runs both)."""
+
+    def __init__(self, node: str, exc: BaseException) -> None:
+        super().__init__(node)
+        self.node, self.exc = node, exc
+
+
+def _run_cooperative(ecu: EcuNode, plant: PlantNode, stop: StopFlag,
+                     after_step: tuple[Callable[[], object], ...]) -> None:
+    """Both lock-step nodes stepped from this thread (:func:`runtime.coop.run_lockstep`)."""
+
+    def ecu_take(bus: object, msg: object) -> None:
+        try:
+            ecu.take_lockstep_frame(bus, msg)  # type: ignore[arg-type]
+        except Exception as exc:
+            raise _NodeFailed("ECU", exc) from exc
+
+    try:
+        with ecu, plant, ecu.serving() as ecu_bus, plant.serving() as plant_bus:
+            run_lockstep(plant, plant_bus, [(ecu_bus, ecu_take)], stop, after_step)
+    except _NodeFailed as failed:
+        raise _as_run_error(failed.node, failed.exc) from failed.exc
+    except Exception as exc:
+        raise _as_run_error("plant", exc) from exc
+
+
+def run_in_process(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig, stop: StopFlag | None = None,
+                   nodes: tuple[EcuNode, PlantNode] | None = None, *, scheduler: str = "cooperative",
+                   after_step: tuple[Callable[[], object], ...] = ()) -> None:
+    """Both nodes in this process until the plant is done or ``stop``: in lock-step stepped by one
+    thread (``scheduler="cooperative"``, the default, :mod:`runtime.coop`: the same frames in
+    the same order for each node as with threads, so the same results bit for bit, several times
+    faster), else the ECU in a thread of its own (``"threads"``, and always in real time).
+
+    ``nodes``: the two nodes already built (:func:`build_nodes`), else they are built here.
+    ``after_step``: called once per step by the cooperative scheduler (a recorder's pump). A node
     that fails stops the other and is raised as a :class:`RunError` naming it (the ECU failing
     at a step ends the plant's wait for that step's answer at once)."""
     ecu, plant = nodes if nodes is not None else build_nodes(pcfg, ecfg, bus)
     stop = stop if stop is not None else StopFlag()
+    if cooperative(pcfg, ecfg, bus, scheduler):
+        _run_cooperative(ecu, plant, stop, after_step)
+        return
     stop_ecu, stop_plant = StopFlag(), StopFlag()
     errors: list[BaseException] = []
     ready = threading.Event()
@@ -295,7 +345,7 @@ _REPLACED = ("plant.npz", "ecu.npz", "response.png", "plant.status.json", "ecu.s
 
 
 def execute(scenario: Scenario, *, stop: StopFlag | None = None, watch: Callable[[Progress], None] | None = None,
-            png: bool = False) -> RunReport:
+            png: bool = False, scheduler: str = "cooperative") -> RunReport:
     """Run ``scenario``; write the log, the nodes' results, the response picture (``png``) and
     ``report.json`` to its ``out`` folder, and return the report.
 
@@ -304,7 +354,8 @@ def execute(scenario: Scenario, *, stop: StopFlag | None = None, watch: Callable
     (:attr:`RunReport.stopped`). ``watch`` is called a few times a second from another thread with
     the nodes' latest status (:class:`~hil_suspension.bench.live.Progress`), and once at the end.
     A note for the user (the fallback to the in-process bus) goes to stderr only once the run's
-    contract, bus load and nodes have been checked."""
+    contract, bus load and nodes have been checked. ``scheduler``: how an in-process run steps its
+    nodes (:func:`run_in_process`); on separate processes it has no effect."""
     run = scenario.run
     stop = stop if stop is not None else StopFlag()
     notes: list[str] = []
@@ -326,13 +377,15 @@ def execute(scenario: Scenario, *, stop: StopFlag | None = None, watch: Callable
     for note in notes:
         print(note, file=sys.stderr)
     stamps = SimulatedStamps.for_contract(contract) if pcfg.mode == "lockstep" else None
-    recorder = BackgroundRecorder(bus, out / "run.log", STALL_S, stamps=stamps)
+    coop = in_process and cooperative(pcfg, ecfg, bus, scheduler)
+    # stepped with the nodes, once per step, by the cooperative scheduler; else its own thread
+    recorder = BackgroundRecorder(bus, out / "run.log", STALL_S, stamps=stamps, threaded=not coop)
     watcher = StatusWatcher(out, watch) if watch is not None else None
     try:
         if watcher is not None:
             watcher.start()
         if in_process:
-            run_in_process(pcfg, ecfg, bus, stop, nodes)
+            run_in_process(pcfg, ecfg, bus, stop, nodes, scheduler=scheduler, after_step=(recorder.pump,))
         else:
             run_processes(pcfg, ecfg, bus, out, recorder, stop)
     except BaseException:

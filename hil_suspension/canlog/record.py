@@ -3,10 +3,11 @@
 - :func:`record`: one recording, from opening the bus to closing the file, until a stop flag,
   a duration or a frame count; returns a :class:`Recording` (frames, reason, kernel drops).
 - :class:`Recorder`: the loop itself on a bus and a writer the caller owns.
-- :class:`BackgroundRecorder`: the same recorder in a thread (``hil run``'s ``run.log``).
+- :class:`BackgroundRecorder`: the same recorder in a thread, or pumped by the caller (``hil run``'s ``run.log``).
 - :class:`LiveView`: the latest decoded value of each message, shown from its own thread.
-- :class:`SimulatedStamps`: stamps a lock-step run's frames with simulated time (``hil log
-  --sim-time``, ``hil run``'s lock-step ``run.log``), so the log shows the run's real rhythm.
+- :class:`SimulatedStamps` (from :mod:`~hil_suspension.canlog.stamps`): stamps a lock-step run's frames
+  with simulated time (``hil log --sim-time``, ``hil run``'s lock-step ``run.log``), so the log shows
+  the run's real rhythm.
 
 The file is flushed to the kernel after every batch read from the bus (what is queued, at
 most 256 frames): a ``.log`` survives SIGKILL up to its last complete line (an ``.asc`` lacks
@@ -25,19 +26,19 @@ import struct
 import sys
 import threading
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
 import can
 
-from hil_suspension.dbc.codec import Contract
 from hil_suspension.dbc.errors import HilError
-from hil_suspension.dbc.values import ConfigError, check_int, check_number, one_line
+from hil_suspension.dbc.values import check_int, check_number, one_line
 from hil_suspension.runtime import BusConfig, Clock, MonotonicClock, Node, StopFlag, open_bus
 from hil_suspension.runtime.process import Stall
 
+from hil_suspension.canlog.stamps import SimulatedStamps  # noqa: F401  (exported here, as before)
 from hil_suspension.canlog.logio import (Database, Decoder, check_writable, format_value, id_filters, open_writer,
                                          select)
 
@@ -226,97 +227,6 @@ def view_selection(database: Database, names: str) -> dict[str, tuple[str, ...]]
     return select(database.db, ",".join(messages) or None)
 
 
-# -- simulated time stamps -----------------------------------------------------------------
-
-
-class SimulatedStamps:
-    """Stamps the frames of a lock-step run with simulated time instead of the wall clock.
-
-    A lock-step run goes as fast as the machine allows, so wall-clock stamps misstate its rhythm
-    (jitter, bus load, replay). One step: the plant's step frames (``SENS_FRONT``, ``SENS_REAR``
-    or its ``STEP_END`` stand-in), its slower frames (``PLANT_TRUTH_F/R``, ``SENS_HEIGHT``, which
-    the ECU's answer may overtake), the ECU's answer ``ACT_CMD``, then its other frames of the
-    cycle (``ECU_STATUS``, maybe after the next step's first frames); the plant sends the next
-    step only once it has the answer. So the step ``k`` starts at 0 and goes up by one at the
-    first ``plant_ids`` frame after a ``step_end_id`` frame. A frame gets ``t0 + k * step_s``
-    (``t0``: the wall-clock stamp of the first frame, so the stamps still read as dates): a plant
-    frame and the answer with the current ``k``, any other frame with the ``k`` of the last answer.
-
-    Parameters
-    ----------
-    step_s
-        The plant's step, s (the contract's ``SENS_FRONT`` cycle time).
-    step_end_id
-        The 11-bit ID of the frame that ends a step: the ECU's answer, ``ACT_CMD`` (not the
-        ``STEP_END`` message, which only stands in for a ``SENS_REAR`` that a fault removed).
-    plant_ids
-        The 11-bit IDs of the plant's frames that open a step (sent every step or on event:
-        ``SENS_FRONT``, ``SENS_REAR``, ``STEP_END``).
-    trailer_ids
-        The 11-bit IDs of the plant's slower frames, sent after a step's frames every few steps
-        (``PLANT_TRUTH_F/R``, ``SENS_HEIGHT``): stamped with the current step, never opening one.
-
-    :meth:`for_contract` derives them from a contract. One instance per recording (it counts steps).
-    """
-
-    def __init__(self, step_s: float, step_end_id: int, plant_ids: Collection[int], *,
-                 trailer_ids: Collection[int] = ()) -> None:
-        self.step_s = check_number(step_s, "step_s", unit="s", positive=True)
-        self.step_end_id = check_int(step_end_id, "step_end_id", low=0, high=0x7FF)
-        self.plant_ids = frozenset(check_int(i, "plant_ids", low=0, high=0x7FF) for i in plant_ids)
-        if not self.plant_ids:
-            raise ConfigError("simulated time stamps need the IDs of the plant's step frames, got none")
-        self.trailer_ids = frozenset(check_int(i, "trailer_ids", low=0, high=0x7FF) for i in trailer_ids)
-        both = ({self.step_end_id} & self.plant_ids) | ((self.plant_ids | {self.step_end_id}) & self.trailer_ids)
-        if both:
-            raise ConfigError(f"frame 0x{min(both):03X} has two roles in a lock-step step "
-                              "(a step's end, its opening frames and the plant's slower frames are distinct)")
-        #: the step of the frames stamped last (counted from the first frame seen)
-        self.step = 0
-        self.t0: float | None = None
-        self._ended = False
-        self._answered: int | None = None  # the step of the last answer
-
-    @classmethod
-    def for_contract(cls, contract: Contract) -> SimulatedStamps:
-        """The stamps of a lock-step run of ``contract``: its ``SENS_FRONT`` cycle as the step,
-        ``ACT_CMD`` as the end of a step, the messages the ``PLANT`` sends every step or on event
-        (``GenMsgCycleTime`` 0 or the step) as the ones that open one, and its other messages
-        (a longer cycle) as its slower frames.
-
-        Raises
-        ------
-        DbcError
-            The contract lacks ``SENS_FRONT`` or ``ACT_CMD`` (not a lock-step contract).
-        """
-        step_s = contract.cycle_time_s("SENS_FRONT")
-        answer = contract.frame_id("ACT_CMD")
-        plant = [n for n in contract.message_names if contract.sender(n) == "PLANT"]
-        opening = [n for n in plant if contract.cycle_time_s(n) <= step_s]
-        return cls(step_s, answer, [contract.frame_id(n) for n in opening],
-                   trailer_ids=[contract.frame_id(n) for n in plant if n not in opening])
-
-    def __call__(self, msg: can.Message) -> can.Message:
-        """``msg`` itself, its ``timestamp`` replaced by the simulated time of its step."""
-        if self.t0 is None:
-            self.t0 = msg.timestamp
-        step = self.step if self._answered is None else self._answered
-        if not msg.is_extended_id and not msg.is_error_frame:
-            fid = msg.arbitration_id
-            if fid == self.step_end_id:
-                self._ended, self._answered = True, self.step
-                step = self.step
-            elif fid in self.plant_ids:
-                if self._ended:
-                    self.step += 1
-                    self._ended = False
-                step = self.step
-            elif fid in self.trailer_ids:
-                step = self.step
-        msg.timestamp = self.t0 + step * self.step_s
-        return msg
-
-
 # -- recording -----------------------------------------------------------------------------
 
 
@@ -364,6 +274,7 @@ class Recorder:
         self.max_batch = max_batch
         self.frames = 0
         self.flushes = 0
+        self._unflushed = 0  # frames written by drain() since the last flush
         file = getattr(writer, "file", None)
         # text writers: flush the Python buffer to the kernel; BLF keeps its own containers
         self._flush = file.flush if isinstance(writer, can.io.generic.TextIOMessageWriter) and file else None
@@ -377,6 +288,7 @@ class Recorder:
             self.view.offer(msg)
 
     def flush(self) -> None:
+        self._unflushed = 0
         if self._flush is not None:
             self._flush()
             self.flushes += 1
@@ -432,6 +344,19 @@ class Recorder:
         if self.progress is not None:
             self.progress(self.frames)
         return RecordStats(self.frames, (self.clock.now_ns() - start) * 1e-9, self.flushes, reason)
+
+    def drain(self) -> int:
+        """Write every frame queued on the bus now; return how many (no wait: for a caller that
+        records from its own loop, e.g. a cooperative lock-step run once per step). Flushed once
+        ``max_batch`` frames are unflushed, as :meth:`run` flushes each batch of at most that many."""
+        recv, write, n = self.bus.recv, self._write, 0
+        while (msg := recv(0.0)) is not None:
+            write(msg)
+            n += 1
+        self._unflushed += n
+        if self._unflushed >= self.max_batch:
+            self.flush()
+        return n
 
 
 # -- one recording ---------------------------------------------------------------------------
@@ -541,10 +466,14 @@ class BackgroundRecorder:
     after, so a frame lost by the recorder is counted in the report, never silent.
 
     ``stamps`` restamps every frame before it is written: :class:`SimulatedStamps` for a lock-step
-    run (None: the wall-clock stamps of the bus)."""
+    run (None: the wall-clock stamps of the bus).
+
+    ``threaded=False`` starts no thread: the caller writes what is queued with :meth:`pump` from its
+    own loop (a cooperative lock-step run, once per step, so the log is flushed every step as well)
+    and :meth:`close` writes the rest."""
 
     def __init__(self, bus_config: BusConfig, path: Path, stall_s: float = 120.0,
-                 stamps: Callable[[can.Message], can.Message] | None = None) -> None:
+                 stamps: Callable[[can.Message], can.Message] | None = None, *, threaded: bool = True) -> None:
         self._config = BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate)  # no emulation
         self.bus, self.receive_buffer, self._drops_before = _open_recording_bus(self._config, RECEIVE_BUFFER_BYTES)
         try:
@@ -556,8 +485,10 @@ class BackgroundRecorder:
         self._recorder = Recorder(self.bus, self.writer, stamps=stamps)
         self.stall_s = stall_s
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._record, name="recorder", daemon=True)
-        self._thread.start()
+        self._thread: threading.Thread | None = None
+        if threaded:
+            self._thread = threading.Thread(target=self._record, name="recorder", daemon=True)
+            self._thread.start()
 
     @property
     def frames(self) -> int:
@@ -570,6 +501,14 @@ class BackgroundRecorder:
         except BaseException as exc:  # re-raised by close(): a truncated log is never silent
             self._error = exc
 
+    def pump(self) -> int:
+        """Without a thread: write what is queued now (:meth:`Recorder.drain`); return how many."""
+        try:
+            return self._recorder.drain()
+        except Exception as exc:  # re-raised by close(), as the thread's would be
+            self._error = self._error or exc
+            return 0
+
     def close(self) -> dict[str, Any]:
         """Write what is still queued, close the log and the bus; raise what the recorder hit.
 
@@ -579,8 +518,11 @@ class BackgroundRecorder:
         self._stop.set()
         # it writes what was queued before the stop (seconds of traffic on a slow machine): waited
         # for as long as it writes, given up after stall_s without a frame written
+        if self._thread is None and self._error is None:
+            self.pump()
+            self._recorder.flush()
         written, stall = self._recorder.frames, Stall(self.stall_s)
-        while self._thread.is_alive():
+        while self._thread is not None and self._thread.is_alive():
             self._thread.join(0.5)
             moved, written = self._recorder.frames != written, self._recorder.frames
             if stall.check(moved):

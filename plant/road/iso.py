@@ -8,7 +8,6 @@ from typing import ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy import fft as _fft
 
 from .base import SNAP, Road, RoadError, check_positive, check_seed, integer_shift
 
@@ -166,6 +165,8 @@ class IsoRoad(Road):
 
     def _profiles(self, dt: float, n_steps: int, delays: np.ndarray) -> np.ndarray:
         pre = max(int(np.ceil(delays.max() / dt * (1 - SNAP))), int(np.ceil(ISO_PRE_HISTORY_S / dt)))
+        from scipy import fft as _fft  # lazy: scipy.fft is a fifth of a node's start-up
+
         n = _fft.next_fast_len(n_steps + 1 + pre, real=True)
         spectrum = self._spectrum(dt, n)
         k = np.arange(n_steps + 1)
