@@ -46,6 +46,7 @@ from hil_suspension.runtime.rt import RtConfig, add_rt_arguments
 
 from .config import MODES, EcuConfig
 from .core import EcuCore, stuck_counts
+from .diag.ecu import EcuDiagnostics
 from .estimator import Estimator, SensorNoise
 from .law_types import LawError
 from .laws import describe_law, is_firmware, make_law
@@ -123,9 +124,11 @@ class EcuNode(BusNode):
                             body_lsb=self.contract.signal_resolution("BODY_ACC_F"),
                             wheel_lsb=self.contract.signal_resolution("WHEEL_ACC_F"))
         stuck = stuck_counts(noise, self.period_s) if config.stuck_count is None else config.stuck_count or None
-        self.core = EcuCore(self.codec, CheckedLaw(law, config.law), Estimator(dt=self.period_s, noise=noise, road_std=config.road_std, road_tau=config.road_tau),
+        self.core = EcuCore(self.codec, CheckedLaw(law, config.law), Estimator(dt=self.period_s, noise=noise, **config.estimator_options()),
                             config.timeout_cycles, config.recover_cycles, stuck_count=stuck,
                             nis_limit=config.nis_limit, nis_cycles=config.nis_cycles)
+        #: UDS over ISO-TP (:mod:`hil_suspension.ecu.diag`): gets the diagnostic request frames, runs once per cycle
+        self.diag = EcuDiagnostics.for_node(self)
         self._rear_id = self.contract.frame_id("SENS_REAR")
         self._step_end_id = self.contract.frame_id("STEP_END") if "STEP_END" in self.contract.message_names else -1
         self._capacity = n = config.capacity
@@ -192,6 +195,8 @@ class EcuNode(BusNode):
         self._record(res, t1)
         if self.core.cycles % self.status_every == 0:
             bus.send(self._sign(self.codec.encode(self.core.status_frame())))
+        for frame in self.diag.cycle():
+            bus.send(frame)
         self.tick_status()
 
     def _forged(self, msg: can.Message) -> bool:
@@ -209,19 +214,28 @@ class EcuNode(BusNode):
             self._serve_realtime(bus, stop)
 
     def _serve_lockstep(self, bus: can.BusABC, stop: StopFlag) -> None:
-        rear, step_end = self._rear_id, self._step_end_id
         while not stop.is_set():
             msg = bus.recv(timeout=0.05)
-            if msg is None or self._forged(msg):
-                continue  # a forged frame neither feeds the ECU nor ends a step
-            if msg.is_extended_id or msg.arbitration_id not in (rear, step_end):
-                self.core.on_frame(msg)
-                continue
-            # SENS_REAR (valid or not, as E2E judges it) ends a step; so does the end-of-step marker
-            # (STEP_END on a secured contract, a remote SENS_REAR on the plain one), with no fresh data
-            if msg.arbitration_id == rear and not msg.is_remote_frame:
-                self.core.on_frame(msg)
-            self._run_cycle(bus, time.monotonic_ns(), msg.timestamp)
+            if msg is not None:
+                self.take_lockstep_frame(bus, msg)
+
+    def take_lockstep_frame(self, bus: can.BusABC, msg: can.Message) -> None:
+        """One frame received in lock-step: SecOC first, then the core; a frame that ends a step is
+        answered at once with a cycle and its command on ``bus``. The threaded loop calls it for
+        every frame it receives, a cooperative scheduler (:mod:`runtime.coop`) likewise."""
+        if self._forged(msg):
+            return  # a forged frame neither feeds the ECU nor ends a step
+        if self.diag.wants(msg):
+            self.diag.on_frame(msg)
+            return
+        if msg.is_extended_id or msg.arbitration_id not in (self._rear_id, self._step_end_id):
+            self.core.on_frame(msg)
+            return
+        # SENS_REAR (valid or not, as E2E judges it) ends a step; so does the end-of-step marker
+        # (STEP_END on a secured contract, a remote SENS_REAR on the plain one), with no fresh data
+        if msg.arbitration_id == self._rear_id and not msg.is_remote_frame:
+            self.core.on_frame(msg)
+        self._run_cycle(bus, time.monotonic_ns(), msg.timestamp)
 
     def _serve_realtime(self, bus: can.BusABC, stop: StopFlag) -> None:
         self.loop = loop = PeriodicLoop(int(round(self.period_s * 1e9)), MonotonicClock(),
@@ -231,6 +245,9 @@ class EcuNode(BusNode):
             t_rx, stamp = time.monotonic_ns(), 0.0
             while (msg := bus.recv(timeout=0.0)) is not None:
                 if self._forged(msg):
+                    continue
+                if self.diag.wants(msg):
+                    self.diag.on_frame(msg)
                     continue
                 self.core.on_frame(msg)
                 t_rx, stamp = time.monotonic_ns(), msg.timestamp
@@ -264,12 +281,14 @@ class EcuNode(BusNode):
             saturated=dict(self.codec.saturated),
             rt=self.rt_report,
             records=self.records_kept(),
+            diag=self.diag.report(),
         )
         return rep
 
     def write_result(self, path: str | Path) -> None:
         """The report and the kept records in cycle order (``first_cycle`` ...), and the detection log
         (``changes_cycle``, ``changes_time_ns``, ``changes_flags``, ``changes_mode``)."""
+        self.diag.close()  # the operation cycle ends with the node
         n, cap = self.n, self.config.capacity
         start = n % cap if n > cap else 0
 

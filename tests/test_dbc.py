@@ -64,6 +64,10 @@ EXPECTED_IDS = {
     "ECU_STATUS": 0x300,
     "PLANT_TRUTH_F": 0x7F0,
     "PLANT_TRUTH_R": 0x7F1,
+    # UDS over ISO-TP (on event): functional request, physical request, response
+    "DIAG_REQ_FUNC": 0x7DF,
+    "DIAG_REQ_PHYS": 0x7E0,
+    "DIAG_RESP": 0x7E8,
 }
 EXPECTED_CYCLE_S = {
     "SENS_FRONT": 0.001,
@@ -73,6 +77,9 @@ EXPECTED_CYCLE_S = {
     "ECU_STATUS": 0.010,
     "PLANT_TRUTH_F": 0.010,
     "PLANT_TRUTH_R": 0.010,
+    "DIAG_REQ_FUNC": 0.0,
+    "DIAG_REQ_PHYS": 0.0,
+    "DIAG_RESP": 0.0,
 }
 EXPECTED_DATA_IDS = {
     "SENS_FRONT": tuple(range(16, 32)),
@@ -295,9 +302,10 @@ def test_receive_ids_are_python_can_filters(contract: Contract) -> None:
         assert all(f["can_mask"] == 0x7FF and f["extended"] is False for f in filters)
         return [f["can_id"] for f in filters]
 
-    assert ids("ECU") == ([0x100, 0x101, STEP_END_ID, 0x110] if contract.secured else [0x100, 0x101, 0x110])
+    diag = [0x7DF, 0x7E0]  # the UDS requests (functional, physical)
+    assert ids("ECU") == ([0x100, 0x101, STEP_END_ID, 0x110] if contract.secured else [0x100, 0x101, 0x110]) + diag
     assert ids("PLANT") == [0x200, 0x300]
-    assert ids("TESTER") == [0x300, 0x7F0, 0x7F1]
+    assert ids("TESTER") == [0x300, 0x7E8, 0x7F0, 0x7F1]
     with pytest.raises(DbcError, match="unknown node 'GATEWAY'; choose from"):
         contract.receive_ids("GATEWAY")
 

@@ -1,0 +1,1 @@
+"""UDS diagnostics (ISO 14229-1) of the ECU over ISO-TP."""

@@ -1,0 +1,223 @@
+"""The fault memory: one DTC per supervision fault flag, ISO 14229-1 status bits, maturation and aging.
+
+Every control cycle runs every test once (:meth:`FaultMemory.report`): a DTC's test *fails* in
+a cycle whose fault flags (:attr:`EcuCore.faults <hil_suspension.ecu.core.EcuCore.faults>`) hold
+its flag, and *passes* otherwise. The status byte (ISO 14229-1 D.2) follows:
+
+===  ====================================  ===================================================
+bit  name                                  set / cleared
+===  ====================================  ===================================================
+0    testFailed                            the latest result failed / it passed
+1    testFailedThisOperationCycle          a failure in this cycle / a new operation cycle
+2    pendingDTC                            a failure / the end of a cycle that completed
+                                           without failure
+3    confirmedDTC                          failed in ``confirm_cycles`` operation cycles in a
+                                           row (counted while pending) / aged out
+4    testNotCompletedSinceLastClear        at a clear / the first result
+5    testFailedSinceLastClear              a failure / a clear, or aged out
+6    testNotCompletedThisOperationCycle    at the start of a cycle / the first result in it
+===  ====================================  ===================================================
+
+Aging: a confirmed DTC whose test passed without failure in ``aging_cycles`` operation cycles
+in a row loses confirmedDTC and testFailedSinceLastClear, and its snapshots are erased.
+bit 7 (warningIndicatorRequested) is not supported (the status availability mask is 0x7F).
+
+An operation cycle is one run of the ECU or the time between two ECUResets: :meth:`start_cycle`
+and :meth:`end_cycle` are called by the diagnostics at those points, never by the memory itself.
+The memory persists in a JSON file (written atomically at each status change and at the end of
+a cycle), so maturation and aging carry across runs on the same file.
+
+Snapshots (freeze frames): at a DTC's first failure since the last clear, record
+``snapshot_record`` holds the snapshot DIDs' bytes at that cycle; at every new failure (testFailed
+rising) record ``latest_record`` is overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from .spec import DiagError, DiagSpec, DtcSpec
+
+__all__ = ["FaultMemory", "DtcRecord", "STATUS_BITS", "status_names", "TF", "TFTOC", "PDTC", "CDTC", "TNCSLC", "TFSLC", "TNCTOC", "AVAILABILITY"]
+
+TF, TFTOC, PDTC, CDTC, TNCSLC, TFSLC, TNCTOC = (1 << i for i in range(7))
+#: the status bits this ECU supports
+AVAILABILITY = 0x7F
+#: status of a DTC never tested since the last clear (ISO 14229-1 D.2: bits 4 and 6)
+CLEARED = TNCSLC | TNCTOC
+#: ISO 14229-1 names of the status bits, bit 0 first
+STATUS_BITS = ("testFailed", "testFailedThisOperationCycle", "pendingDTC", "confirmedDTC",
+               "testNotCompletedSinceLastClear", "testFailedSinceLastClear", "testNotCompletedThisOperationCycle",
+               "warningIndicatorRequested")
+
+
+def status_names(status: int) -> list[str]:
+    """The names of the bits set in a DTC status byte."""
+    return [name for i, name in enumerate(STATUS_BITS) if status >> i & 1]
+
+
+@dataclass(slots=True)
+class DtcRecord:
+    """One DTC's state: status byte, maturation counters, snapshots (record number -> DID -> bytes)."""
+
+    spec: DtcSpec
+    status: int = CLEARED
+    failed_cycles: int = 0  # operation cycles with a failure while pending, for confirmation
+    passed_cycles: int = 0  # operation cycles in a row without failure since confirmed, for aging
+    snapshots: dict[int, dict[int, bytes]] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        return {"status": self.status, "failed_cycles": self.failed_cycles, "passed_cycles": self.passed_cycles,
+                "snapshots": {str(r): {f"{d:04X}": v.hex() for d, v in s.items()} for r, s in self.snapshots.items()}}
+
+    def load(self, d: dict[str, Any]) -> None:
+        self.status = int(d["status"]) & AVAILABILITY
+        self.failed_cycles, self.passed_cycles = int(d["failed_cycles"]), int(d["passed_cycles"])
+        self.snapshots = {int(r): {int(k, 16): bytes.fromhex(v) for k, v in s.items()} for r, s in d["snapshots"].items()}
+
+
+class FaultMemory:
+    """The ECU's DTCs, fed once per control cycle with the supervision's fault flags.
+
+    Parameters
+    ----------
+    spec
+        The diagnostics contract (DTC list, thresholds, snapshot DIDs).
+    path
+        The JSON file the memory persists in (None: kept in memory only).
+    snapshot
+        Called at a failure: the snapshot DIDs' bytes at that cycle (DID -> bytes).
+    """
+
+    def __init__(self, spec: DiagSpec, path: str | Path | None = None,
+                 snapshot: Callable[[], dict[int, bytes]] = dict) -> None:
+        self.spec = spec
+        self.path = Path(path) if path is not None else None
+        self._snapshot = snapshot
+        self.records = {d.number: DtcRecord(d) for d in spec.dtcs}
+        self._by_flag = [(int(d.flag), self.records[d.number]) for d in spec.dtcs]
+        self.operation_cycle = 0
+        self.in_cycle = False
+        self._dirty = False
+        self._last_flags = -1  # report() with the same flags again changes nothing: skipped
+        if self.path is not None and self.path.exists():
+            self._load()
+
+    def _load(self) -> None:
+        assert self.path is not None
+        try:
+            data = json.loads(self.path.read_text(encoding="utf-8"))
+            self.operation_cycle = int(data["operation_cycle"])
+            for key, rec in data["dtcs"].items():
+                if int(key, 16) in self.records:
+                    self.records[int(key, 16)].load(rec)
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise DiagError(f"fault memory {self.path} is unreadable ({type(exc).__name__}: {exc}); "
+                            f"move it away to start with an empty memory") from None
+
+    def save(self) -> None:
+        """Write the memory atomically (a temporary file renamed over the old one)."""
+        self._dirty = False
+        if self.path is None:
+            return
+        data = {"operation_cycle": self.operation_cycle, "in_cycle": self.in_cycle,
+                "dtcs": {f"{n:06X}": r.to_json() for n, r in self.records.items()}}
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
+        os.replace(tmp, self.path)
+
+    # ------------------------------------------------------------------ operation cycles
+    def start_cycle(self) -> None:
+        """A new operation cycle: testFailedThisOperationCycle cleared, not completed this cycle."""
+        self.operation_cycle += 1
+        self.in_cycle = True
+        self._last_flags = -1
+        for rec in self.records.values():
+            rec.status = (rec.status & ~TFTOC) | TNCTOC
+        self.save()
+
+    def end_cycle(self) -> None:
+        """The end of an operation cycle: pending cleared where the test completed and passed;
+        the confirmation counter reset there, the aging counter advanced."""
+        if not self.in_cycle:
+            return
+        self.in_cycle = False
+        for rec in self.records.values():
+            if rec.status & TNCTOC:
+                continue  # not tested this cycle: nothing matures, nothing ages
+            if rec.status & TFTOC:
+                rec.passed_cycles = 0
+                continue
+            rec.status &= ~PDTC
+            rec.failed_cycles = 0
+            if rec.status & CDTC:
+                rec.passed_cycles += 1
+                if rec.passed_cycles >= self.spec.aging_cycles:
+                    rec.status &= ~(CDTC | TFSLC)
+                    rec.passed_cycles = 0
+                    rec.snapshots.clear()
+        self.save()
+
+    # ------------------------------------------------------------------ tests
+    def report(self, flags: int) -> None:
+        """The result of every DTC's test in this control cycle: failed where ``flags`` holds its flag."""
+        if not self.in_cycle or flags == self._last_flags:
+            return
+        self._last_flags = flags
+        for bit, rec in self._by_flag:
+            old = rec.status
+            if flags & bit:
+                self._failed(rec, old)
+            elif old & (TF | TNCTOC | TNCSLC):
+                rec.status = old & ~(TF | TNCTOC | TNCSLC)
+            if rec.status != old:
+                self._dirty = True
+        if self._dirty:
+            self.save()
+
+    def _failed(self, rec: DtcRecord, old: int) -> None:
+        if old & TF:
+            return  # still failing: nothing new
+        first_in_cycle = not old & TFTOC
+        snap = self._snapshot()
+        if self.spec.snapshot_record not in rec.snapshots:
+            rec.snapshots[self.spec.snapshot_record] = snap
+        rec.snapshots[self.spec.latest_record] = snap
+        status = (old | TF | TFTOC | PDTC | TFSLC) & ~(TNCTOC | TNCSLC)
+        if first_in_cycle:
+            rec.failed_cycles += 1
+            rec.passed_cycles = 0
+            if rec.failed_cycles >= self.spec.confirm_cycles:
+                status |= CDTC
+        rec.status = status
+
+    # ------------------------------------------------------------------ tester
+    def clear(self, group: int) -> bool:
+        """ClearDiagnosticInformation of ``group`` (0xFFFFFF: all DTCs, else one DTC number);
+        False when the group names no DTC of this ECU."""
+        if group == 0xFFFFFF:
+            chosen: Iterable[DtcRecord] = self.records.values()
+        elif group in self.records:
+            chosen = (self.records[group],)
+        else:
+            return False
+        for rec in chosen:
+            rec.status = CLEARED
+            rec.failed_cycles = rec.passed_cycles = 0
+            rec.snapshots.clear()
+        self._last_flags = -1
+        self.save()
+        return True
+
+    def matching(self, mask: int) -> list[DtcRecord]:
+        """The DTCs whose status has any bit of ``mask`` (ISO 14229-1: status & mask != 0)."""
+        return [r for r in self.records.values() if r.status & mask & AVAILABILITY]
+
+    def status_of(self, code: str) -> int:
+        """The status byte of the DTC ``code`` (``'C1001-00'``)."""
+        return self.records[self.spec.dtc_of(code).number].status

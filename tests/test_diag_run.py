@@ -1,0 +1,32 @@
+"""A fault injected in a lock-step run (library API), then read through UDS: the DTC's status after
+the run and its snapshot against the ECU's own records of the detection cycle."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from hil_suspension import Bench
+from hil_suspension.dbc import EcuMode, FaultFlag
+from hil_suspension.ecu.diag.client import open_memory
+
+
+def test_silent_fault_in_a_lockstep_run_is_a_pending_dtc_with_its_snapshot(tmp_path):
+    out = tmp_path / "run"
+    Bench(bus="inprocess", out=out, duration=0.5,
+          faults=[{"kind": "silent", "start": 0.3, "duration": 0.05}]).run()
+    ecu = np.load(out / "ecu.npz")
+    first = int(np.flatnonzero(ecu["flags"] & int(FaultFlag.SENSOR_TIMEOUT))[0])  # the detection cycle
+    report = json.loads(str(ecu["report"]))
+    assert report["diag"]["dtcs"]["C1001-00"] == 0x26  # after the run: TFTOC, pending, TFSLC; recovered
+    with open_memory(out / "ecu.dtc.json") as cl:
+        # powered up again: a new operation cycle, pending still set, TFTOC clear, not completed yet
+        assert cl.read_dtcs(0x04)["C1001-00"] == 0x64
+        snap = cl.snapshots("C1001-00")[1]
+    assert snap["ecu_cycle"] == ecu["first_cycle"] + first + 1  # cycles counted from 1
+    assert snap["mode"] == int(EcuMode.PASSIVE_FALLBACK) == ecu["mode"][first]
+    assert snap["fault_flags"] == ecu["flags"][first]
+    assert snap["estimated_velocities"] == pytest.approx(tuple(ecu["estimate"][first]), rel=1e-6)
+    assert snap["estimated_deflections"] == pytest.approx(tuple(ecu["deflection"][first]), rel=1e-6)
