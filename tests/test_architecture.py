@@ -29,7 +29,8 @@ LAYERS = {
     "sim": {"dbc", "runtime", "plant", "ecu"},
     "bench": {"dbc", "runtime", "plant", "ecu", "sim", "canlog"},
     "benchmarks": {"dbc", "runtime", "plant", "ecu", "sim", "canlog", "bench"},
-    "cli": {"dbc", "runtime", "plant", "ecu", "sim", "canlog", "bench", "benchmarks", ""},
+    "campaign": {"dbc", "runtime", "plant", "ecu", "sim", "canlog", "bench"},
+    "cli": {"dbc", "runtime", "plant", "ecu", "sim", "canlog", "bench", "benchmarks", "campaign", ""},
     "": {"bench", "sim", "canlog", "dbc", "runtime"},  # hil_suspension/__init__.py: the public API
 }
 

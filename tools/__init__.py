@@ -23,7 +23,7 @@ from hil_suspension.dbc.values import one_line
 from hil_suspension.runtime.cli import OneLineParser
 
 #: subcommand modules, in the order ``hil --help`` lists them
-SUBCOMMANDS = ["run", "plant", "ecu", "log", "decode", "plot", "replay", "paper", "sweep", "estimate", "bench", "jitter", "keys", "vcan", "vm"]
+SUBCOMMANDS = ["run", "plant", "ecu", "log", "decode", "plot", "replay", "paper", "sweep", "estimate", "bench", "jitter", "keys", "vcan", "vm", "campaign", "diag"]
 
 
 #: subcommands that are a node process: everything after their name is the node's own command line
