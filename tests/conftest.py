@@ -7,6 +7,14 @@ import threading
 import pytest
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    """``--fuzz-frames N``: the size of tests/test_fuzz.py's random-frame streams. The unit suite runs a
+    fifth of a million per contract, within its CI budget; ``pytest tests/test_fuzz.py --fuzz-frames
+    1000000 -s`` is the million-frame run (it prints the count and the rate)."""
+    parser.addoption("--fuzz-frames", type=int, default=200_000, metavar="N",
+                     help="frames per contract in tests/test_fuzz.py's random stream (default 200000)")
+
+
 @pytest.fixture
 def no_leaked_threads():
     """Fail a test that leaves a thread (a node, notifier or bus thread) running behind it.

@@ -1,7 +1,8 @@
 """Fuzzing the ECU's one ingress: ``EcuCore.on_frame`` and ``cycle()`` interleaved, no bus.
 
-A numpy-generated stream of 1 000 000 frames (``-s`` prints the count and the
-rate): random 11-bit and some 29-bit IDs with the ECU's sensor IDs at a high
+A numpy-generated stream of 200 000 frames per contract (``--fuzz-frames N`` sets the
+size, e.g. ``pytest tests/test_fuzz.py --fuzz-frames 1000000 -s`` for the million-frame run;
+``-s`` prints the count and the rate): random 11-bit and some 29-bit IDs with the ECU's sensor IDs at a high
 share, DLC 0-8, random payloads, remote and error frames, and sensor frames
 with a correct E2E CRC (computed here by an independent numpy CRC8H2F) and
 mostly consecutive counters, so they pass E2E and reach the range checks.
@@ -36,7 +37,6 @@ from hil_suspension.ecu.laws import make_law
 
 pytestmark = pytest.mark.timeout(120)
 
-N_FRAMES = 1_000_000
 CHUNK = 50_000
 CYCLE_EVERY = 10  # one control cycle per 10 frames
 FD_LENGTHS = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64])
@@ -172,7 +172,8 @@ def stream(rng: np.random.Generator, n: int, counters: dict[int, int], wire: Wir
 
 
 @pytest.mark.parametrize("wire", WIRES)
-def test_a_million_random_frames_through_the_ingress(capsys, wire: Wire):
+def test_a_stream_of_random_frames_through_the_ingress(capsys, request, wire: Wire):
+    n_frames = request.config.getoption("--fuzz-frames")
     core = make_core(wire)
     rng = np.random.default_rng(20261213)
     counters = {fid: 0 for fid in wire.sensor_ids}
@@ -180,9 +181,9 @@ def test_a_million_random_frames_through_the_ingress(capsys, wire: Wire):
     worst = 0.0
     build = 0.0
     t0, c0 = time.perf_counter(), time.process_time()
-    while fed < N_FRAMES:
+    while fed < n_frames:
         tb = time.perf_counter()
-        msgs = stream(rng, min(CHUNK, N_FRAMES - fed), counters, wire)
+        msgs = stream(rng, min(CHUNK, n_frames - fed), counters, wire)
         build += time.perf_counter() - tb
         for i, msg in enumerate(msgs):
             core.on_frame(msg)  # anything escaping fails the test
@@ -199,10 +200,11 @@ def test_a_million_random_frames_through_the_ingress(capsys, wire: Wire):
         assert np.all(np.isfinite(core.estimator.x)), core.estimator.x
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     accounted = sum(core.accepted.values()) + sum(core.rejected.values())
-    assert fed == N_FRAMES and accounted == fed, (accounted, dict(core.accepted), dict(core.rejected))
-    assert cycles == N_FRAMES // CYCLE_EVERY == core.cycles
-    # the stream reached every layer: E2E-valid sensor frames were used, and range checks fired
-    assert core.accepted["sensor"] > 50_000 and core.updates > 1000
+    assert fed == n_frames and accounted == fed, (accounted, dict(core.accepted), dict(core.rejected))
+    assert cycles == n_frames // CYCLE_EVERY == core.cycles
+    # the stream reached every layer: E2E-valid sensor frames were used (about 9 % of the stream on
+    # either contract; 0.3 % of it complete estimator updates), and range checks fired
+    assert core.accepted["sensor"] > n_frames // 20 and core.updates > n_frames // 1000
     reasons = ["unknown_id", "bad_length", "wrong_crc", "out_of_range", "not_for_ecu"]
     # a classical frame on a secured (FD) message and an FD one on a classical message
     reasons += ["wrong_format"] if wire.secured else []

@@ -4,10 +4,10 @@ plain text for users, no Sphinx/reST markup and no notes meant for the project's
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -43,13 +43,53 @@ def _commands() -> list[tuple[str, ...]]:
 COMMANDS = _commands()
 
 
-@pytest.fixture(scope="module")
-def helps() -> dict[tuple[str, ...], subprocess.CompletedProcess]:
-    def run(cmd: tuple[str, ...]) -> subprocess.CompletedProcess:
-        return subprocess.run([str(HIL), *cmd, "--help"], capture_output=True, text=True, timeout=120)
+#: one Python process imports the ``hil`` command once and forks a child per command; each child runs
+#: what the ``hil`` script runs (``sys.exit(main())`` with its own ``sys.argv``), its stdout and stderr
+#: being real file descriptors redirected to files, so the text is the real output of a fresh process
+#: without paying the imports ~40 times (test_hil_script_itself_prints_the_same_help runs the installed script)
+FORKING_RUNNER = r"""
+import importlib, json, os, sys
+from hil_suspension.cli import NODES, build_parser, main
+build_parser()  # imports every subcommand's module here, once (a fork server's preload)
+for module, _ in NODES.values():
+    importlib.import_module(module)
+out_dir, commands = sys.argv[1], json.loads(sys.argv[2])
+status = []
+for i, cmd in enumerate(commands):
+    pid = os.fork()
+    if pid == 0:
+        for fd, name in ((1, "out"), (2, "err")):
+            os.dup2(os.open(os.path.join(out_dir, f"{i}.{name}"), os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
+        sys.argv = ["hil", *cmd, "--help"]
+        try:
+            code = main()
+        except SystemExit as exc:
+            code = exc.code
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code if isinstance(code, int) else 1)
+    status.append(os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]))
+print(json.dumps(status))
+"""
 
-    with ThreadPoolExecutor(max_workers=2) as pool:  # a shared two-core machine
-        return dict(zip(COMMANDS, pool.map(run, COMMANDS)))
+
+@pytest.fixture(scope="module")
+def helps(tmp_path_factory) -> dict[tuple[str, ...], subprocess.CompletedProcess]:
+    out = tmp_path_factory.mktemp("helps")
+    runner = subprocess.run([sys.executable, "-c", FORKING_RUNNER, str(out), json.dumps(COMMANDS)],
+                            capture_output=True, text=True, timeout=300, stdin=subprocess.DEVNULL)
+    assert runner.returncode == 0, runner.stderr
+    status = json.loads(runner.stdout)
+    return {cmd: subprocess.CompletedProcess(["hil", *cmd, "--help"], code, (out / f"{i}.out").read_text(),
+                                             (out / f"{i}.err").read_text())
+            for i, (cmd, code) in enumerate(zip(COMMANDS, status, strict=True))}
+
+
+def test_hil_script_itself_prints_the_same_help(helps):
+    """The installed ``hil`` script, as a user runs it, prints what the forked ``main()`` printed
+    (``hil --help`` builds every subcommand's parser, so it covers them all)."""
+    real = subprocess.run([str(HIL), "--help"], capture_output=True, text=True, timeout=120, stdin=subprocess.DEVNULL)
+    assert (real.returncode, real.stdout, real.stderr) == (helps[()].returncode, helps[()].stdout, helps[()].stderr)
 
 
 def test_the_list_is_complete():

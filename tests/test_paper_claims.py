@@ -124,11 +124,17 @@ def test_holding_ranges():
     assert paper.holding_ranges([0, 1], [False, False]) == []
 
 
-@pytest.mark.parametrize("model", ["quarter", "half"])
-def test_gain_range_edges_bracket_the_threshold_on_the_single_run_path(model):
+@pytest.fixture(scope="module")
+def swept_report() -> dict:
+    """One 5 s run of every case and the c_sky sweep, both models (run_paper always runs both), shared
+    by the two models' tests below."""
     setup = paper.PaperSetup(roads=("paper",), duration=5.0, road_seeds=2, c_sky_sweep=(0.0, 8000.0, 200.0))
-    rep, _ = paper.run_paper(setup)
-    claim = next(c for c in rep["claims"] if c["model"] == model and c["id"] == "skyhook_improves_comfort")
+    return paper.run_paper(setup)[0]
+
+
+@pytest.mark.parametrize("model", ["quarter", "half"])
+def test_gain_range_edges_bracket_the_threshold_on_the_single_run_path(model, swept_report):
+    claim = next(c for c in swept_report["claims"] if c["model"] == model and c["id"] == "skyhook_improves_comfort")
     g = claim["gain_range"]
     (lo, hi), = g["ranges"]
     assert 0.0 < lo and hi == 8000.0  # a lower edge inside the swept span, holding to its end
