@@ -125,6 +125,8 @@ KEYS: tuple[Key, ...] = (
     _k("ecu", "wheel_noise", "ecu.wheel_density", "ecu_wheel_noise", "--ecu-wheel-noise"),
     _k("ecu", "road_std", "ecu.road_std", "ecu_road_std", "--ecu-road-std"),
     _k("ecu", "road_tau", "ecu.road_tau", "ecu_road_tau", "--ecu-road-tau"),
+    _k("ecu", "road_adapt_every", "ecu.road_adapt_every", "ecu_road_adapt_every", "--ecu-road-adapt-every"),
+    _k("ecu", "road_adapt_band", "ecu.road_adapt_band", "ecu_road_adapt_band", "--ecu-road-adapt-band"),
     _k("ecu", "timeout_cycles", "ecu.timeout_cycles", "ecu_timeout_cycles", "--ecu-timeout-cycles"),
     _k("ecu", "recover_cycles", "ecu.recover_cycles", "ecu_recover_cycles", "--ecu-recover-cycles"),
     _k("ecu", "stuck_count", "ecu.stuck_count", "ecu_stuck_count", "--ecu-stuck-count"),
