@@ -52,7 +52,8 @@ def given(argv: list[str]) -> dict:
 #: a valid value of each repeatable or free-text option, as a TOML key takes it
 SAMPLES = {"gain": ["c_sky=3000"], "param": ["ms=1300"], "fault": ["silent@1"], "law": "groundhook",
            "road": "iso:C", "interface": "virtual", "channel": "x", "cpu": "0", "dbc": "my.dbc", "out": "runs/x",
-           "key": "my.key", "ecu_road_adapt_every": 1024}  # a path: a run needs the file (mode 0600), a Scenario only stores the path
+           "key": "my.key",  # a path: a run needs the file (mode 0600), a Scenario only stores the path
+           "ecu_road_adapt_every": 1024}  # updates per adaptation window (0 or at least 64)
 
 
 def sample_for(action: argparse.Action):
