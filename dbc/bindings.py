@@ -3,12 +3,14 @@ bytes E2E and SecOC cover, resolved once per codec (the hot path reads only thes
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Callable
 from typing import Any
 
+from .errors import DbcError, FrameValueError
 from .frames import Axle, CommandFrame, EcuMode, FaultFlag, Frame, HeightFrame, SensorFrame, StatusFrame, StepEndFrame, TruthFrame
 
-__all__ = ["Binding", "REQUIRED_SIGNALS", "limits"]
+__all__ = ["Binding", "REQUIRED_SIGNALS", "limits", "stamp_modulo"]
 
 #: per required message, the signals the codec reads and writes
 REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
@@ -27,6 +29,30 @@ REQUIRED_SIGNALS: dict[str, tuple[str, ...]] = {
     "PLANT_TRUTH_F": ("TRUTH_BODY_VEL_F", "TRUTH_WHEEL_VEL_F", "TRUTH_SUSP_DEFL_F", "TRUTH_TIRE_DEFL_F"),
     "PLANT_TRUTH_R": ("TRUTH_BODY_VEL_R", "TRUTH_WHEEL_VEL_R", "TRUTH_SUSP_DEFL_R", "TRUTH_TIRE_DEFL_R"),
 }
+
+
+def _stamp_signal(contract: Any, name: str) -> Any:
+    """The optional sample stamp ``<name>_STAMP`` of a sensor message (cantools signal), or None."""
+    return next((s for s in contract.message(name).signals if s.name == f"{name}_STAMP"), None)
+
+
+def stamp_modulo(contract: Any) -> int | None:
+    """The wrap of the sensor frames' sample stamp, or None when the contract has none (the plain one).
+
+    The stamp is an unsigned integer signal of ``n`` bits in ``SENS_FRONT`` and ``SENS_REAR``; its
+    largest raw value ``2^n - 1`` is ``SNA`` (no stamp), so the stamps are the step modulo ``2^n - 1``.
+    Both messages must carry the same kind of stamp, or none: a malformed one is one
+    :class:`~hil_suspension.dbc.errors.DbcError` line.
+    """
+    found = [_stamp_signal(contract, n) for n in ("SENS_FRONT", "SENS_REAR")]
+    if all(s is None for s in found):
+        return None
+    shapes = {None if s is None else (s.length, s.is_signed, s.scale, s.offset) for s in found}
+    if len(shapes) != 1 or None in shapes or found[0].is_signed or (found[0].scale, found[0].offset) != (1, 0) \
+            or found[0].length < 2:
+        raise DbcError(f"DBC {contract.source}: SENS_FRONT_STAMP and SENS_REAR_STAMP must be the same unsigned "
+                       f"integer signal of at least 2 bits, scale 1, offset 0")
+    return (1 << found[0].length) - 1
 
 
 def limits(signal: Any) -> tuple[float, float]:
@@ -77,13 +103,32 @@ class Binding:
 def sensor_binding(contract: Any, axle: Axle) -> Binding:
     name = "SENS_FRONT" if axle is Axle.FRONT else "SENS_REAR"
     crc, cnt, body, wheel = REQUIRED_SIGNALS[name]
+    modulo = stamp_modulo(contract)
+    if modulo is None:  # the plain contract: no room for a stamp, a late frame cannot be told
+
+        def to_values(f: SensorFrame) -> dict[str, Any]:
+            return {crc: 0, cnt: f.counter, body: f.body_accel, wheel: f.wheel_accel}
+
+        def from_values(v: dict[str, Any]) -> SensorFrame:
+            return SensorFrame(axle, v[cnt], v[body], v[wheel])
+
+        return Binding(contract, name, (cnt,), to_values, from_values)
+    stamp, sna = f"{name}_STAMP", modulo
 
     def to_values(f: SensorFrame) -> dict[str, Any]:
-        return {crc: 0, cnt: f.counter, body: f.body_accel, wheel: f.wheel_accel}
+        s = f.stamp
+        if s is not None:
+            try:
+                s = operator.index(s) % modulo
+            except TypeError:
+                raise FrameValueError(f"{name}.stamp must be an integer step or None; got {s!r}") from None
+        return {crc: 0, cnt: f.counter, body: f.body_accel, wheel: f.wheel_accel, stamp: sna if s is None else s}
 
     def from_values(v: dict[str, Any]) -> SensorFrame:
-        return SensorFrame(axle, v[cnt], v[body], v[wheel])
+        s = int(v[stamp])
+        return SensorFrame(axle, v[cnt], v[body], v[wheel], None if s == sna else s)
 
+    # the stamp's range is its whole raw range: its range check and saturation never act
     return Binding(contract, name, (cnt,), to_values, from_values)
 
 

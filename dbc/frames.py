@@ -70,12 +70,19 @@ class SensorFrame:
         Vertical body acceleration above the wheel, m/s^2, up positive, gravity removed.
     wheel_accel
         Vertical wheel acceleration, m/s^2, up positive, gravity removed.
+    stamp
+        The plant step the accelerations were sampled at (``<MSG>_STAMP``, secured contract only),
+        ``None`` when the frame carries none (the plain contract; ``SNA`` on the wire). Encoded
+        modulo the signal's wrap (:func:`~hil_suspension.dbc.bindings.stamp_modulo`), decoded as
+        that wrapped value: a frame sent late keeps its sample's stamp, which the alive counter
+        cannot reveal.
     """
 
     axle: Axle
     counter: int
     body_accel: float
     wheel_accel: float
+    stamp: int | None = None
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,7 +4,7 @@
 Profile 2, length, range) and accounts for each one by reason.  ``cycle()`` runs
 one control period::
 
-    complete, fresh sensor set?  -> Kalman update (else predict only)
+    complete, fresh sensor set?  -> Kalman update (else predict only); a late one at its own step
     supervision                  -> ACTIVE, or PASSIVE_FALLBACK (zero force)
     control law on the estimate  -> force demand
     Kalman predict with it       -> the command frame to send
@@ -36,6 +36,18 @@ A control law whose demand is not finite (a firmware step fault) gets zero force
 cycle and ``ESTIMATOR_DIVERGENCE`` in that cycle only, without a fallback (the law is
 called again the next cycle).
 
+Late sets (secured contract): each sensor frame carries the step it was sampled at
+(``SENS_*_STAMP``, 16 bits, wrapping). A set's age is the ECU's own step (its cycle count; in
+lock-step the plant step it answers) minus the stamp unwrapped against it; its lateness is that age
+minus the smallest age seen (the timely transport: 0 in lock-step once a timely set has arrived; in
+real time it absorbs the offset between the two nodes' step counts). A timely set goes to
+:meth:`~ecu.estimator.Estimator.update`, a set ``1 <= L <= max_lag`` steps late to
+:meth:`~ecu.estimator.Estimator.update_late` with the force that acted when it was sampled (a ring
+of the latest cycles' forces), which places it at its own step; a later one is not used and is not
+fresh (it counts towards ``SENSOR_TIMEOUT``, like a missing set), and a sample already applied is
+never applied again. On the plain contract (no stamp) a late set is used as a fresh one: a constant
+delay is invisible there. Counts in :meth:`EcuCore.report` ``late_sets``.
+
 Each rising flag is counted in :attr:`EcuCore.detected`.  Tests drive all of it
 through :meth:`on_frame` and :meth:`cycle` without a bus.
 """
@@ -63,6 +75,8 @@ from hil_suspension.dbc import (
     SensorFrame,
     StatusFrame,
 )
+
+from hil_suspension.dbc.bindings import stamp_modulo
 
 from .estimator import Estimator, SensorNoise
 from .laws import CycleEstimate, Law
@@ -94,6 +108,17 @@ def stuck_counts(noise: SensorNoise, dt: float, false_alarm: float = 1e-9) -> np
     lsb = np.array([noise.body_lsb, noise.body_lsb, noise.wheel_lsb, noise.wheel_lsb])
     p = np.minimum(lsb / (2 * np.sqrt(np.pi) * sigma), 0.5)
     return (1 + np.ceil(np.log(false_alarm) / np.log(p))).astype(int)
+
+
+def describe_late_sets(late: dict[str, Any]) -> str:
+    """One line on the late sensor sets of :meth:`EcuCore.report` (``late_sets``), for the run report."""
+    if not late["stamped"]:
+        return ("late sensor sets: not detectable (this contract's sensor frames carry no sample stamp, as the "
+                "plain classical-CAN one): a late set is used as a fresh one")
+    return (f"late sensor sets (by their sample stamp): {late['applied']} applied at their own step (up to "
+            f"{late['max_lateness_steps']} steps late), {late['too_late']} too late (over {late['max_lag_steps']} "
+            f"steps, or older than the filter's history: not used, missing to the supervision), "
+            f"{late['duplicate']} already applied (not used again)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -149,6 +174,16 @@ class EcuCore:
         self.cycles = 0
         self.updates = 0
         self._u = np.zeros(2)  # the force applied since the last cycle, N (the estimator's input)
+        # late sets: the stamp's wrap (None: the contract has none), the smallest age seen, the
+        # forces of the latest cycles and the samples applied, both indexed by ECU step % ring
+        self._stamp_mod = stamp_modulo(codec.contract)
+        self.max_lag = int(estimator.max_lag)
+        self._ring = self.max_lag + 2
+        self._forces = np.zeros((self._ring, 2))
+        self._applied = [-1] * self._ring
+        self._age_base: int | None = None
+        self.late: Counter[str] = Counter()  # late sets: applied, too_late, duplicate
+        self.max_lateness = 0  # steps, of the sets applied late
         self._tx_counter = 0
         self._echo = 0  # sensor counter echoed in the command
         self._status_counter = 0
@@ -172,7 +207,7 @@ class EcuCore:
                 return False
             self._latest[i] = frame
             other = self._latest[1 - i]
-            return other is not None and other.counter == frame.counter
+            return other is not None and other.counter == frame.counter and other.stamp == frame.stamp
         if isinstance(frame, HeightFrame):
             status = self._rx_height.check(frame.counter, decoded.crc_ok)
             if self._accept(status, decoded.in_range, "height"):
@@ -196,28 +231,58 @@ class EcuCore:
 
     # ------------------------------------------------------------------ cycle
     def _take_sensor_set(self) -> tuple[tuple[float, float, float, float], int] | None:
-        """The fresh front+rear set ``(body_f, body_r, wheel_f, wheel_r)`` and its counter, if complete."""
+        """The fresh front+rear set ``(body_f, body_r, wheel_f, wheel_r)`` and its counter, if complete
+        (both frames of one sample: the same counter and stamp)."""
         front, rear = self._latest
-        if front is None or rear is None or front.counter != rear.counter:
+        if front is None or rear is None or front.counter != rear.counter or front.stamp != rear.stamp:
             return None
         self._latest[0] = self._latest[1] = None
         return (front.body_accel, rear.body_accel, front.wheel_accel, rear.wheel_accel), front.counter
 
+    def _lateness(self, step: int, stamp: int | None) -> int:
+        """Steps the set sampled at ``stamp`` is late at ECU step ``step`` (0: timely; 0 without a stamp).
+
+        The stamp is unwrapped against the step (the nearest step with that stamp), so its age is
+        ``step - sample``; the lateness counts from the smallest age seen."""
+        if stamp is None or self._stamp_mod is None:
+            return 0
+        mod = self._stamp_mod
+        age = (step - stamp) % mod
+        if age > mod // 2:  # sampled "after" this step: the two step counts are offset (real time)
+            age -= mod
+        base = self._age_base
+        if base is None or age < base:
+            self._age_base = base = age
+        return age - base
+
     def cycle(self) -> CycleResult:
         """One control period on whatever arrived since the previous one."""
         self.cycles += 1
+        step = self.cycles - 1
+        front = self._latest[0]
+        stamp = None if front is None else front.stamp  # the set's, when it is complete
         taken = self._take_sensor_set()
         est = self.estimator
         implausible = FaultFlag.NONE
         diverged = False
         if taken is not None:
             accel, counter = taken
-            self._echo = counter
+            lateness = self._lateness(step, stamp)
+            if lateness > self.max_lag:
+                self.late["too_late"] += 1
+                taken = None  # not used, not fresh
+            elif stamp is not None and self._applied[(step - lateness) % self._ring] == step - lateness:
+                self.late["duplicate"] += 1
+                taken = None  # this sample was applied already
+        if taken is not None:
             if self._stuck_at is not None and self._stuck(accel):
+                self._echo = counter
                 implausible |= FaultFlag.STUCK_SENSOR  # not used: predict only
                 self._high_nis = 0
+            elif (nis := self._correct(accel, step, lateness)) is None:
+                taken = None  # older than the filter's history: not used, not fresh
             else:
-                nis = est.update(np.array(accel), self._u)
+                self._echo = counter
                 self.updates += 1
                 if self.nis_limit is not None:
                     # "not <=": a NaN NIS is above any limit
@@ -228,7 +293,7 @@ class EcuCore:
                 if self.use_height and self._height is not None:
                     est.update_height(np.array([self._height.susp_defl_front, self._height.susp_defl_rear]))
                     self._height = None
-        else:
+        if taken is None:
             counter = None
             self._high_nis = 0  # "in a row" counts cycles, not updates
         if diverged or not est.finite():
@@ -246,10 +311,29 @@ class EcuCore:
         u = self._u
         u[0] = u0
         u[1] = u1
+        self._forces[step % self._ring] = u
         est.predict(u)
         cmd = CommandFrame(self._tx_counter, self._echo, u0, u1)
         self._tx_counter = (self._tx_counter + 1) & 0xF
         return CycleResult(cmd, self.mode, taken is not None, counter)
+
+    def _correct(self, accel: tuple[float, float, float, float], step: int, lateness: int) -> float | None:
+        """The Kalman correction with the set sampled ``lateness`` steps before ``step``: at once when
+        timely, at its own step when late (with the force that acted then: the one of the cycle before
+        it); its NIS, or None when the filter's history no longer reaches its step (after a reset)."""
+        est, sample = self.estimator, step - lateness
+        if lateness == 0:
+            nis = est.update(np.array(accel), self._u)
+        else:
+            refused = est.late_rejected
+            nis = est.update_late(np.array(accel), self._forces[(sample - 1) % self._ring].copy(), lateness)
+            if est.late_rejected != refused:
+                self.late["too_late"] += 1
+                return None
+            self.late["applied"] += 1
+            self.max_lateness = max(self.max_lateness, lateness)
+        self._applied[sample % self._ring] = sample
+        return nis
 
     def _demand(self, corner: Any) -> tuple[float, float]:
         """The law's force demand ``(front, rear)``, N, clipped to what the wire carries (what the
@@ -325,6 +409,9 @@ class EcuCore:
             "fallbacks": self.fallbacks, "fallback_reasons": dict(self.fallback_reasons),
             "detected": dict(self.detected), "accepted": dict(self.accepted),
             "rejected": dict(self.rejected), "overruns": self.overruns,
+            "late_sets": {"stamped": self._stamp_mod is not None, "applied": self.late["applied"],
+                          "too_late": self.late["too_late"], "duplicate": self.late["duplicate"],
+                          "max_lateness_steps": self.max_lateness, "max_lag_steps": self.max_lag},
             "estimator_consistency": self.estimator.consistency(),
             "estimator_covariance": self.estimator.quantity_covariance(predictions=0),
             "estimated_bias_mps2": [float(b) for b in self.estimator.x[N_VEHICLE:N_VEHICLE + N_BIAS]],

@@ -27,6 +27,10 @@ noise      white noise of std ``value`` added (a noise burst)                   
 ``axle`` is ``front``, ``rear`` or ``both`` (default); ``sensor`` one of
 ``body_front``, ``body_rear``, ``wheel_front``, ``wheel_rear`` or ``all``.
 
+Sample stamp: each sensor frame carries the step it was sampled at (``SENS_*_STAMP``, on the
+secured contract only), so a ``delay`` keeps its frames' stamps and the ECU can tell how late
+each one is; the plain contract has no stamp, there a constant delay stays undetectable.
+
 Lock-step marker: in lock-step mode the ECU answers once per frame carrying the
 ``SENS_REAR`` ID.  A step whose ``SENS_REAR`` the faults removed (drop, delay,
 silent) ends with a remote frame of that ID instead (:func:`lockstep_marker`),
@@ -301,7 +305,8 @@ class FaultSchedule:
                 f = self.faults[i]
                 if f.kind == "counter" and axle in _targets(f.params["axle"]):
                     counter = self._frozen.setdefault((i, axle), (self.windows[i][0] - 1) & 0xF)
-            msg: can.Message | None = self.encode(SensorFrame(axle, counter, float(body), float(wheel)))
+            # stamped with the step it was sampled at: a delayed frame keeps it (on the secured contract)
+            msg: can.Message | None = self.encode(SensorFrame(axle, counter, float(body), float(wheel), k))
             fresh = msg
             for i in active:
                 f = self.faults[i]

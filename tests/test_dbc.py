@@ -92,15 +92,18 @@ EXPECTED_DATA_IDS = {
 STEP_END_ID = 0x102
 EXPECTED_SECURED_IDS = {**EXPECTED_IDS, "STEP_END": STEP_END_ID}
 SECURED_MESSAGES = ("SENS_FRONT", "SENS_REAR", "SENS_HEIGHT", "ACT_CMD", "ECU_STATUS")
-#: per secured message: SecOCDataID, authentic PDU length (the plain frame), secured frame length
+#: per secured message: SecOCDataID, authentic PDU length (the plain frame; the sensor frames' with
+#: their 2-byte sample stamp), secured frame length
 EXPECTED_SECOC = {
-    "SENS_FRONT": (0x100, 6, 12),
-    "SENS_REAR": (0x101, 6, 12),
+    "SENS_FRONT": (0x100, 8, 12),
+    "SENS_REAR": (0x101, 8, 12),
     "SENS_HEIGHT": (0x110, 6, 12),
     "ACT_CMD": (0x200, 6, 12),
     "ECU_STATUS": (0x300, 8, 12),
     "STEP_END": (STEP_END_ID, 1, 8),
 }
+#: the secured messages whose authentic PDU ends with a 16-bit sample stamp (bytes 6..7)
+STAMPED = ("SENS_FRONT", "SENS_REAR")
 CONTRACTS = ["plain", "secured"]
 DBC_FILES = [pytest.param(PLAIN_DBC_PATH, id="plain"), pytest.param(DBC_PATH, id="secured")]
 
@@ -120,8 +123,12 @@ def name_of(contract: Contract, frame_id: int) -> str:
 def on_contract(contract: Contract, frame_id: int, plain: bytes) -> bytes:
     """The bytes a frame of the plain contract has on ``contract``: on the secured one a secured
     message's plain bytes (its authentic PDU) are followed by the trailer, unsigned (FV 0, MAC 0),
-    and padding (0) up to the FD frame length."""
-    return plain + bytes(contract.dlc(name_of(contract, frame_id)) - len(plain))
+    and padding (0) up to the FD frame length. A sensor frame's authentic PDU there also carries
+    its sample stamp (``SNA``, 0xFFFF, for a frame without one), so its E2E CRC covers 2 more bytes."""
+    name = name_of(contract, frame_id)
+    if contract.secured and name in STAMPED and len(plain) == 6:
+        plain = with_p02_crc(plain + b"\xff\xff", contract.data_id_list(name)[plain[1] & 0x0F])
+    return plain + bytes(contract.dlc(name) - len(plain))
 
 
 def frame_on(contract: Contract, frame_id: int, data: bytes) -> can.Message:
@@ -794,7 +801,8 @@ def test_secoc_layout_of_each_secured_message(secured: Contract, plain: Contract
     assert layout.secured_end == authentic + 4 <= length
     if name != "STEP_END":
         assert authentic in (6, 8) and length == 12
-        assert authentic == plain.dlc(name)  # the authentic PDU is the plain contract's frame
+        # the authentic PDU is the plain contract's frame (and the sensor frames' stamp)
+        assert authentic == plain.dlc(name) + 2 * (name in STAMPED)
         assert plain.secoc(name) is None
     msg = secured.message(name)
     fv = msg.get_signal_by_name(f"{name}_FV")
@@ -823,11 +831,13 @@ def test_secured_e2e_crc_equals_the_plain_contracts(plain: Contract, secured: Co
     plain_msg, secured_msg = Codec(plain).encode(frame), Codec(secured).encode(frame)
     n = len(plain_msg.data)
     assert secured_msg.arbitration_id == plain_msg.arbitration_id
-    assert secured_msg.data[0] == plain_msg.data[0]
-    assert bytes(secured_msg.data[:n]) == bytes(plain_msg.data)
-    assert bytes(secured_msg.data[n:]) == bytes(12 - n)  # FV, MAC (unsigned: 0) and padding
-    data_ids = secured.data_id_list(name_of(secured, secured_msg.arbitration_id))
-    assert bytes(secured_msg.data[:n]) == with_p02_crc(bytes(plain_msg.data), data_ids[plain_msg.data[1] & 0x0F])
+    # FV, MAC (unsigned: 0) and padding after the authentic PDU (a sensor frame's with its stamp)
+    assert bytes(secured_msg.data) == on_contract(secured, plain_msg.arbitration_id, bytes(plain_msg.data))
+    if not isinstance(frame, SensorFrame):
+        assert bytes(secured_msg.data[:n]) == bytes(plain_msg.data)
+    name = name_of(secured, secured_msg.arbitration_id)
+    a = secured.secoc(name).authentic  # the E2E CRC, computed independently over the authentic PDU
+    assert bytes(secured_msg.data[:a]) == with_p02_crc(bytes(secured_msg.data[:a]), secured.data_id_list(name)[plain_msg.data[1] & 0x0F])
     got_plain, got_secured = Codec(plain).decode(plain_msg), Codec(secured).decode(secured_msg)
     assert got_secured.crc_ok and got_plain.crc_ok
     assert got_secured.frame == got_plain.frame

@@ -141,11 +141,12 @@ def test_sensor_frame_golden_bytes(codec: Codec):
     crc = crc8h2f(body + bytes([ids[3]]))
     assert crc == 0x16  # the golden CRC, frozen
     if codec.contract.secured:
-        # a 12-byte CAN FD frame: the same authentic PDU (the CRC covers only it), then the SecOC
-        # trailer as the codec leaves it for the node to sign (FV 0, MAC 0) and 2 padding bytes
+        # a 12-byte CAN FD frame: the authentic PDU with the sample stamp (SNA 0xFFFF: none given; the
+        # CRC covers only the PDU), then the SecOC trailer as the codec leaves it for the node to sign (FV 0, MAC 0)
         assert (msg.arbitration_id, msg.is_extended_id, msg.dlc, msg.is_fd, msg.bitrate_switch) == (
             0x100, False, 12, True, True)
-        assert bytes(msg.data) == bytes([0x16]) + body + bytes(6)
+        pdu = body + b"\xff\xff"
+        assert bytes(msg.data) == bytes([crc8h2f(pdu + bytes([ids[3]]))]) + pdu + bytes(4)
     else:
         assert (msg.arbitration_id, msg.is_extended_id, msg.dlc, bool(msg.is_fd)) == (0x100, False, 6, False)
         assert bytes(msg.data) == bytes([0x16]) + body

@@ -152,9 +152,9 @@ def test_text_and_table_forms_round_trip(fault):
 
 
 def plain(k: int, accel: np.ndarray, codec: Codec = CODEC) -> list[can.Message]:
-    """The frames of step k without faults, built here from the typed frames."""
-    return [codec.encode(SensorFrame(Axle.FRONT, k & 0xF, float(accel[0]), float(accel[2]))),
-            codec.encode(SensorFrame(Axle.REAR, k & 0xF, float(accel[1]), float(accel[3])))]
+    """The frames of step k without faults, built here from the typed frames (stamped with k)."""
+    return [codec.encode(SensorFrame(Axle.FRONT, k & 0xF, float(accel[0]), float(accel[2]), k)),
+            codec.encode(SensorFrame(Axle.REAR, k & 0xF, float(accel[1]), float(accel[3]), k))]
 
 
 def readings(n: int, seed: int = 5) -> np.ndarray:
@@ -176,10 +176,12 @@ def test_no_fault_sends_exactly_the_plain_frames(codec):
     acc = readings(40)
     for k, sent in enumerate(run_schedule([], 40, codec=codec)):
         assert key(sent) == key(plain(k, acc[k], codec))
-        # the secured frames: 12-byte FD frames, the plain authentic bytes then FV/MAC/padding zero until signed
+        # the secured frames: 12-byte FD frames, the plain authentic bytes and the sample stamp k,
+        # then FV/MAC zero until signed
         if codec is SECURED:
             assert all(m.is_fd and m.bitrate_switch and m.dlc == 12 for m in sent)
-            assert [bytes(m.data) for m in sent] == [bytes(m.data) + bytes(6) for m in plain(k, acc[k])]
+            assert [bytes(m.data)[1:] for m in sent] == [bytes(m.data)[1:] + k.to_bytes(2, "little") + bytes(4)
+                                                         for m in plain(k, acc[k])]
 
 
 def test_fault_window_in_steps():
@@ -232,8 +234,8 @@ def test_repeat_counter_crc_dlc():
 
 
 def test_a_dlc_fault_on_the_secured_contract_is_a_frame_no_signature_carries(secoc_key):
-    """The secured SENS_REAR is 12 bytes: a dlc=8 fault cuts it to 8 (the authentic PDU and FV/MAC
-    bytes); such a frame cannot be signed (sent as it is) and the ECU's SecOC refuses it."""
+    """The secured SENS_REAR is 12 bytes: a dlc=8 fault cuts it to 8 (the authentic PDU, its
+    sample stamp included); such a frame cannot be signed (sent as it is) and the ECU's SecOC refuses it."""
     acc = readings(20)
     dlc = run_schedule(["dlc@0.005+0.001:dlc=8,axle=rear"], 20, codec=SECURED)
     ref = plain(5, acc[5], SECURED)

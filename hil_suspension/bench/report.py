@@ -10,13 +10,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import gammaincinv
 
 from hil_suspension.canlog.record import buffer_note
 from hil_suspension.dbc import Contract
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import one_line
 from hil_suspension.ecu.config import EcuConfig
+from hil_suspension.ecu.core import describe_late_sets
 from hil_suspension.ecu.estimator import CHI2_1_MEDIAN, QUANTITIES, verdict
 from hil_suspension.ecu.laws import make_law
 from hil_suspension.plant.actuator import Actuator
@@ -125,7 +126,9 @@ def estimator_nees(plant: Any, ecu: Any, covariance: Mapping[str, Any] | None, d
     nees = np.einsum("ki,ij,kj->k", e, np.linalg.inv(C), e)
     n, d = int(idx.size), len(names)
     mean = float(nees.mean())
-    lo, hi = (float(b) for b in chi2.ppf([alpha / 2, 1 - alpha / 2], n * d) / n)
+    # chi2.ppf(q, k) = 2 gammaincinv(k/2, q), as scipy.stats computes it (scipy.stats itself costs
+    # about a second of start-up, most of it building its docstrings)
+    lo, hi = (float(b) for b in 2 * gammaincinv(n * d / 2, [alpha / 2, 1 - alpha / 2]) / n)
     word, pct, text = verdict(mean / d, lo / d, hi / d, "estimate error")
     per = np.mean(e ** 2, axis=0) / np.diag(C)
     return {**base, "matched": n, "dof": d, "nees_mean": mean, "nees_mean_bounds": [lo, hi],
@@ -234,7 +237,7 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
                                          "force_range", "loop")},
         "ecu": {**{k: erep[k] for k in ("cycles", "updates", "mode", "fallbacks", "accepted", "rejected",
                                         "overruns", "saturated", "loop", "detected", "fallback_reasons")},
-                "records": erep.get("records")},
+                "records": erep.get("records"), "late_sets": erep.get("late_sets")},
         "faults": fault_section(prep, plant, ecu, dt),
         "log": str(out / "run.log"),
     }
@@ -316,6 +319,8 @@ def format_report(rep: dict[str, Any]) -> str:
     e, p = rep["ecu"], rep["plant"]
     lines.append(f"  ECU: {e['cycles']} cycles, {e['updates']} updates, {e['fallbacks']} fallbacks, mode {e['mode']}, "
                  f"rejected {e['rejected'] or 0}")
+    if e.get("late_sets"):
+        lines.append("  " + describe_late_sets(e["late_sets"]))
     kept = e.get("records") or {}
     if kept.get("dropped"):
         lines.append(f"  ECU records: the last {kept['kept']} cycles kept ({kept['first_cycle']}..{kept['last_cycle']}), "

@@ -1,0 +1,140 @@
+"""Late sensor frames as estimator inputs: the sample stamp on the secured (CAN FD) contract, the
+ECU's lateness from it, and a lock-step run with a constant delay.
+
+The secured SENS_FRONT / SENS_REAR carry ``<MSG>_STAMP`` (bytes 6..7, the plant step modulo 65535,
+65535 = SNA) inside the authentic PDU, so the E2E CRC and the SecOC MAC cover it; the plain
+contract has no stamp, there a late set is used as a fresh one (undetectable).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hil_suspension.cli import main as hil
+from hil_suspension.dbc import Axle, Codec, Contract, FaultFlag, SensorFrame
+from hil_suspension.dbc.guard import SecOcGuard
+from hil_suspension.ecu.core import EcuCore
+from hil_suspension.ecu.estimator import Estimator
+from hil_suspension.ecu.laws import make_law
+
+pytestmark = pytest.mark.timeout(120)
+
+SECURED, PLAIN = Codec(Contract.load()), Codec(Contract.load_plain())
+TRUTH = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear")
+
+
+def crc8h2f(data: bytes) -> int:
+    """AUTOSAR CRC8H2F bit by bit (poly 0x2F, init 0xFF, final XOR 0xFF), independent of the codec."""
+    crc = 0xFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ 0xFF
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "cantools"])
+@pytest.mark.parametrize("step, wire", [(0, 0), (1234, 1234), (65534, 65534), (65535, 0), (70000, 4465), (None, 0xFFFF)])
+def test_the_stamp_on_the_wire_both_ways(compiled: bool, step: int | None, wire: int) -> None:
+    codec = Codec(SECURED.contract, compiled=compiled)
+    msg = codec.encode(SensorFrame(Axle.REAR, 7, 0.5, -1.0, step))
+    data = bytes(msg.data)
+    assert msg.is_fd and msg.dlc == 12 and int.from_bytes(data[6:8], "little") == wire
+    ids = SECURED.contract.data_id_list("SENS_REAR")
+    assert data[0] == crc8h2f(data[1:8] + bytes([ids[7]]))  # the CRC covers bytes 1..7, the stamp included
+    assert data[8:] == bytes(4)  # FV and MAC, unsigned until the node signs
+    decoded = codec.decode(msg)
+    assert decoded.crc_ok and decoded.in_range
+    assert decoded.frame.stamp == (None if step is None else wire)
+    flipped = bytearray(data)
+    flipped[7] ^= 0x01
+    assert not codec.decode(msg.__class__(arbitration_id=msg.arbitration_id, is_extended_id=False, data=bytes(flipped),
+                                          is_fd=True, bitrate_switch=True)).crc_ok
+
+
+def test_the_mac_covers_the_stamp_and_the_plain_contract_has_none(secoc_key: str) -> None:
+    plant, ecu = SecOcGuard(SECURED.contract, "PLANT", secoc_key), SecOcGuard(SECURED.contract, "ECU", secoc_key)
+    genuine = plant.sign(SECURED.encode(SensorFrame(Axle.FRONT, 2, 0.1, 0.2, 500)))
+    forged = bytearray(genuine.data)
+    forged[6] ^= 0x01  # another sample's stamp, the E2E CRC made right again
+    forged[0] = crc8h2f(bytes(forged[1:8]) + bytes([SECURED.contract.data_id_list("SENS_FRONT")[2]]))
+    fake = genuine.__class__(arbitration_id=genuine.arbitration_id, is_extended_id=False, data=bytes(forged),
+                             is_fd=True, bitrate_switch=True)
+    assert SECURED.decode(fake).crc_ok and ecu.verify(fake) == "secoc_bad_mac"
+    assert ecu.verify(genuine) is None and SECURED.decode(genuine).frame.stamp == 500
+    plain = PLAIN.encode(SensorFrame(Axle.FRONT, 2, 0.1, 0.2, 500))
+    assert plain.dlc == 6 and not plain.is_fd and PLAIN.decode(plain).frame.stamp is None
+
+
+def _core(codec: Codec) -> EcuCore:
+    return EcuCore(Codec(codec.contract), make_law("skyhook", c_sky=2500.0), Estimator(dt=1e-3),
+                   timeout_cycles=3, recover_cycles=3)
+
+
+def _feed(core: EcuCore, codec: Codec, counter: int, stamp: int | None, accel=(0.2, -0.1, 1.5, -1.0)) -> None:
+    for axle, body, wheel in ((Axle.FRONT, accel[0], accel[2]), (Axle.REAR, accel[1], accel[3])):
+        core.on_frame(codec.encode(SensorFrame(axle, counter & 0xF, body, wheel, stamp)))
+
+
+def test_lateness_unwraps_the_stamp_applies_late_sets_once_and_refuses_too_late_ones() -> None:
+    core = _core(SECURED)
+    first = 65530  # the plant's step count is ahead of the ECU's by 65530 and wraps 65534 -> 0 meanwhile
+    counter = 0
+    for k in range(12):
+        if k != 10:  # the set of step 10 comes late
+            _feed(core, SECURED, counter, first + k)
+            counter += 1
+        assert core.cycle().updated == (k != 10)
+    assert core.late["applied"] == 0 and core.estimator.late_applied == 0  # timely across the wrap
+    _feed(core, SECURED, counter, first + 10)  # at step 12: the set sampled 2 steps ago
+    assert core.cycle().updated
+    assert (core.late["applied"], core.max_lateness, core.estimator.late_applied) == (1, 2, 1)
+    _feed(core, SECURED, counter + 1, first + 10)  # the same sample again (a new counter): never applied twice
+    assert not core.cycle().updated and core.late["duplicate"] == 1
+    updates = core.updates
+    for j in range(14, 18):  # later than max_lag: not used, missing to the supervision
+        _feed(core, SECURED, counter + j - 12, first + j - core.max_lag - 1)
+        core.cycle()
+    assert core.late["too_late"] == 4 and core.updates == updates
+    assert core.faults & FaultFlag.SENSOR_TIMEOUT
+    rep = core.report()["late_sets"]
+    assert rep == {"stamped": True, "applied": 1, "too_late": 4, "duplicate": 1, "max_lateness_steps": 2,
+                   "max_lag_steps": core.max_lag}
+
+
+def test_on_the_plain_contract_a_late_set_is_used_as_fresh() -> None:
+    core = _core(PLAIN)
+    for k in range(10):
+        _feed(core, PLAIN, k, k - 3)  # 3 steps late: the plain frames drop the stamp
+        assert core.cycle().updated
+    assert core.report()["late_sets"]["stamped"] is False and core.late["applied"] == 0
+
+
+def _run(out: Path, duration: float, *extra: str) -> tuple[dict, float]:
+    """A lock-step run with each sensor frame 3 steps late from 1 s on; its ECU report and the
+    relative RMS error of the ECU's wheel-velocity estimates over 1.1..1.6 s against the plant's truth."""
+    assert hil(["run", "--in-process", "--duration", str(duration), "--fault", "delay@1+2:3", "--no-png", "--json",
+                "--out", str(out), *extra]) == 0
+    ecu, plant = np.load(out / "ecu.npz"), np.load(out / "plant.npz")
+    est, truth = ecu["estimate"][1100:1600], np.stack([plant[f"out_{n}"] for n in TRUTH], 1)[1100:1600]
+    rel = np.sqrt(((est - truth) ** 2).mean(0) / (truth ** 2).mean(0))
+    return json.loads(ecu["report"][()]), float(rel[2:].max())
+
+
+def test_a_delayed_run_applies_the_late_sets_at_their_step(tmp_path: Path, capsys) -> None:
+    rep, wheel_err = _run(tmp_path / "secured", 3.0)
+    late = rep["late_sets"]
+    # steps 1000..1002 send nothing (the queue fills: SENSOR_TIMEOUT), then each step 1003..2999 the
+    # set of 3 steps before: 1997 sets, each applied once at its own step, none too late
+    assert (late["applied"], late["max_lateness_steps"], late["too_late"], late["duplicate"]) == (1997, 3, 0, 0)
+    assert rep["updates"] == 3000 - 3 and rep["detected"] == {"sensor_timeout": 1}
+    assert json.loads(capsys.readouterr().out)["ecu"]["late_sets"] == late
+    plain, plain_err = _run(tmp_path / "plain", 1.6, "--no-secoc")  # the same road and seeds, shorter
+    assert plain["late_sets"]["stamped"] is False and plain["updates"] == 1600 - 3
+    # placed at their step, the late sets keep the wheel velocities within 10 % of the truth; used as
+    # fresh (the plain contract cannot tell) the same frames give a 3-step-stale estimate
+    assert wheel_err < 0.10 and wheel_err < 0.5 * plain_err
