@@ -163,3 +163,32 @@ class ChannelNis:
             c.update(measure=measure, ratio=ratio, bounds=bounds, verdict=word, by_percent=pct, text=text)
             out[name] = c
         return out
+
+
+def nis_consistency(nis_values: list[float], channels: ChannelNis, alpha: float = 0.05,
+                    steady_state_from_update: int | None = None, **extra: object) -> dict[str, object]:
+    """A filter's whole-run consistency section: the mean of its NIS values (``m`` = 4 per update)
+    against the two-sided chi-square bounds ``chi2.ppf([a/2, 1-a/2], N m) / N``, the fraction of
+    single values inside ``chi2.ppf([a/2, 1-a/2], m)``, and per channel (:meth:`ChannelNis.consistency`);
+    ``extra`` entries are appended. Non-finite values are left out and counted (``non_finite_nis``)."""
+    from scipy.stats import chi2
+
+    nis = np.asarray(nis_values)
+    finite = np.isfinite(nis)
+    if not finite.all():
+        extra["non_finite_nis"] = int(nis.size - finite.sum())
+        nis = nis[finite]
+    n, m = len(nis), 4
+    if n == 0:
+        return {"updates": 0, "steady_state_from_update": steady_state_from_update, **extra}
+    lo, hi = chi2.ppf([alpha / 2, 1 - alpha / 2], n * m) / n
+    lo1, hi1 = chi2.ppf([alpha / 2, 1 - alpha / 2], m)
+    inside = float(np.mean((nis >= lo1) & (nis <= hi1)))
+    mean = float(nis.mean())
+    return {
+        "updates": n, "dof": m, "nis_mean": mean, "nis_mean_bounds": [float(lo), float(hi)],
+        "nis_mean_consistent": bool(lo <= mean <= hi),
+        "fraction_inside_single_bounds": inside, "single_bounds": [float(lo1), float(hi1)],
+        "expected_fraction": 1 - alpha, "steady_state_from_update": steady_state_from_update,
+        "channels": channels.consistency(alpha), **extra,
+    }

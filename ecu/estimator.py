@@ -34,16 +34,21 @@ band-limited, the model's road velocity is white), which makes every channel con
 velocity worse (ISO C at 20 m/s with sky-hook: 14.8 % -> 24.9 %, ``hil estimate`` table of issue 14),
 so it is not the default.
 
-Steady state: the filter starts with the full (time-varying) recursion of
-filterpy's ``KalmanFilter``; once its gain is within ``steady_tol`` of the
-Riccati (DARE) limit gain it switches to the steady path with that gain, which is what keeps the
-ECU cycle short: one fused step per update (innovation, ``S^-1 y``, corrected state and the truth
-quantities of :meth:`Estimator.corner_estimate` as one ``np.dot`` into preallocated arrays) and
-one per prediction (``[F B] [x; u]``), no filterpy call; it equals filterpy's
-``update_steadystate`` / ``predict_steadystate`` (a test checks it to 1e-12). When the adaptation
-changes the road model in the steady state, the steady gain is recomputed and the steady path goes
-on with it; before the switch, the new model becomes the time-varying filter's ``Q`` and the
-switch's target gain.
+Steady state: the filter starts with the full (time-varying) recursion of filterpy's
+``KalmanFilter``; once its gain is within ``steady_tol`` of its limit for ``steady_cycles`` updates
+it switches to the steady path, which keeps the ECU cycle short: one fused step per update
+(innovation, ``S^-1 y``, corrected state and the quantities of :meth:`Estimator.corner_estimate` as
+one ``np.dot`` into preallocated arrays) and one per prediction (``[F B] [x; u]``), no filterpy
+call. With the accelerometers alone the limit is the DARE's gain (the path equals filterpy's
+``update_steadystate`` / ``predict_steadystate``, a test checks it to 1e-12). With the ride height
+every ``M``-th cycle (after that cycle's accelerometer update) the limit is periodic
+(:mod:`ecu.periodic`: one accelerometer gain per phase and the height's, from the lifted DARE of
+one period): the filter switches once the pattern has held and every phase's gain has been near
+its limit for ``steady_cycles`` updates, and leaves (back to the full recursion from the periodic
+covariance of that point of the cycle) at a drop, a missing or an extra update. Late
+measurements: :meth:`Estimator.update_late` (:mod:`ecu.late`). When the adaptation changes the road
+model in the steady state, the steady gains are recomputed and the steady path goes on with them;
+before the switch, the new model becomes the time-varying filter's ``Q`` and the switch's target.
 
 Consistency: each update's normalised innovation squared ``y' S^-1 y`` is kept;
 for a consistent filter its mean over ``N`` updates lies inside the chi-square
@@ -65,29 +70,29 @@ Non-finite NIS values are left out of :meth:`Estimator.consistency` and counted.
 
 from __future__ import annotations
 
-import functools
 import math
-from dataclasses import dataclass
+from collections import deque
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from hil_suspension.dbc import Contract
-from hil_suspension.dbc.datasheet import BODY_NOISE_DENSITY, WHEEL_NOISE_DENSITY
-from hil_suspension.dbc.values import ConfigError, check_number
+from hil_suspension.dbc.values import ConfigError, check_int, check_number
 
 from .adaptive import AdaptConfig, RoadAdapter
-from .consistency import _Q_BLOCK, CHANNELS, CHI2_1_MEDIAN, KURTOSIS_LIMIT, ChannelNis, kurtosis_limit, verdict
+from .consistency import (_Q_BLOCK, CHANNELS, CHI2_1_MEDIAN, KURTOSIS_LIMIT, ChannelNis, kurtosis_limit,
+                          nis_consistency, verdict)
+from .late import LateMeasurements
 from .laws import CornerEstimate
 from .nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState, nominal_model
+from .periodic import PeriodicGains, dare_gain, fused_update, periodic_gains
+from .sensor_model import SensorNoise, van_loan
 
 if TYPE_CHECKING:  # filterpy and scipy are imported where the filter is built (a cheap ``--help``)
     from filterpy.kalman import KalmanFilter
 
 __all__ = ["CHANNELS", "CHI2_1_MEDIAN", "KURTOSIS_LIMIT", "QUANTITIES", "ROAD_STD", "ROAD_TAU", "AdaptConfig",
            "ChannelNis", "Estimator", "SensorNoise", "kurtosis_limit", "van_loan", "verdict"]
-
-G0 = 9.80665
 
 #: the quantities the plant's truth frames carry, as the estimator gives them (:meth:`Estimator.corner_estimate`
 #: computes all of them, :attr:`Estimator.last_quantities`; :meth:`Estimator.quantity_covariance`)
@@ -99,57 +104,6 @@ ROAD_STD = 0.01
 ROAD_TAU = 0.025
 
 
-@functools.lru_cache(maxsize=8)
-def dbc_resolution(dbc: str | None = None) -> tuple[float, float]:
-    """The body and wheel acceleration resolution of a DBC (the packaged one for ``None``), m/s^2."""
-    contract = Contract.load(dbc)
-    return contract.signal_resolution("BODY_ACC_F"), contract.signal_resolution("WHEEL_ACC_F")
-
-
-@dataclass(frozen=True, slots=True)
-class SensorNoise:
-    """What the ECU assumes about its accelerometers: the datasheet's noise densities
-    (:mod:`hil_suspension.dbc.datasheet`) and the wire's resolution (the DBC's scale factor;
-    ``None``: the packaged DBC's), whose quantisation adds ``lsb^2/12``."""
-
-    body_density: float = BODY_NOISE_DENSITY  # noise density, g/sqrt(Hz)
-    wheel_density: float = WHEEL_NOISE_DENSITY
-    body_lsb: float | None = None  # m/s^2
-    wheel_lsb: float | None = None
-    bias_std: float = 0.5  # prior std of each bias, m/s^2 (about 50 mg)
-    bias_walk: float = 1e-4  # bias random walk, (m/s^2)/sqrt(s)
-
-    def __post_init__(self) -> None:
-        for name in ("body_density", "wheel_density", "bias_std", "bias_walk"):
-            check_number(getattr(self, name), name, nonnegative=True)
-        if self.body_lsb is None or self.wheel_lsb is None:
-            body, wheel = dbc_resolution()
-            object.__setattr__(self, "body_lsb", body if self.body_lsb is None else self.body_lsb)
-            object.__setattr__(self, "wheel_lsb", wheel if self.wheel_lsb is None else self.wheel_lsb)
-
-    def variances(self, dt: float) -> np.ndarray:
-        """Per-sample measurement variances ``(nd g)^2 fs/2 + lsb^2/12`` (m/s^2)^2."""
-        fs = 1.0 / dt
-        body = (self.body_density * G0) ** 2 * fs / 2 + self.body_lsb ** 2 / 12
-        wheel = (self.wheel_density * G0) ** 2 * fs / 2 + self.wheel_lsb ** 2 / 12
-        return np.array([body, body, wheel, wheel])
-
-
-def van_loan(A: np.ndarray, Qc: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """``F = e^{A dt}`` and ``Q = int_0^dt e^{A s} Qc e^{A' s} ds`` (Van Loan 1978)."""
-    from scipy.linalg import expm
-
-    n = A.shape[0]
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = -A
-    M[:n, n:] = Qc
-    M[n:, n:] = A.T
-    E = expm(M * dt)
-    F = E[n:, n:].T
-    Q = F @ E[:n, n:]
-    return F, 0.5 * (Q + Q.T)
-
-
 def _propagate(kf: KalmanFilter, P: np.ndarray, steps: int) -> np.ndarray:
     """``P`` through ``steps`` predictions, ``P <- F P F' + Q``."""
     for _ in range(steps):
@@ -157,14 +111,15 @@ def _propagate(kf: KalmanFilter, P: np.ndarray, steps: int) -> np.ndarray:
     return P
 
 
-class Estimator:
+class Estimator(LateMeasurements):
     """Kalman filter of the half car from four accelerometers (and optional ride height).
 
     Call :meth:`update` with the accelerations sampled at ``t_k`` (or skip it when
     no valid frame came), read :meth:`corner_estimate`, then :meth:`predict` with
     the force commanded for the step. ``adapt``: how the road model is learnt
     (:class:`~ecu.adaptive.AdaptConfig`; ``None``, the default: the model given by ``road_std``,
-    ``road_tau`` and ``accel_model_psd`` stays fixed).
+    ``road_tau`` and ``accel_model_psd`` stays fixed). ``max_lag``: the oldest late measurement
+    :meth:`update_late` applies, in cycles (0: none; keeps no history).
     """
 
     def __init__(
@@ -178,6 +133,7 @@ class Estimator:
         steady_tol: float | None = 0.1,
         steady_cycles: int = 100,
         adapt: AdaptConfig | dict | None = None,
+        max_lag: int = 8,
     ) -> None:
         from filterpy.kalman import KalmanFilter
         from scipy.linalg import expm
@@ -260,6 +216,8 @@ class Estimator:
         self._FB = np.hstack([F, Bd])
         self._M = np.zeros((len(self._out), 4 + 2 + n))
         self._fresh = False  # _out's quantities are those of the current x (an update, nothing since)
+        self._hbuf = np.zeros(2 + n)  # the fused height update: [height(2), x(14)] -> [x+(14), quantities(8)]
+        self._hout = np.zeros(n + len(QUANTITIES))
         # steady-state switch: the limit gain from the discrete Riccati equation; once
         # the time-varying gain is within ``steady_tol`` (relative) of it for
         # ``steady_cycles`` updates in a row, the filter takes that gain and runs the fused steady path
@@ -283,26 +241,45 @@ class Estimator:
         self.channels = ChannelNis(CHANNELS, block=_Q_BLOCK if adapt is None else min(_Q_BLOCK, adapt.every))
         if self.adapter is not None:
             self.channels.on_fold = self.adapter.add
-        self._set_gain()
+        # the periodic steady state with the ride height (module docstring): the gains per period of
+        # the current Q, the one in use while steady (None: the accelerometers' steady state), and the
+        # pattern seen: updates in the current cycle, cycles since the latest height cycle, the gap
+        # between the latest two, accelerometer updates in a row within steady_tol of the periodic gain
+        self._periodic: dict[int, PeriodicGains | None] = {}
+        self._sched: PeriodicGains | None = None
+        self._sphase = 0
+        self._cyc_acc = self._cyc_h = self._pcalm = 0
+        self._hphase: int | None = None
+        self._period: int | None = None
+        self._Mcur, self._inv_s_cur = self._M, None  # the fused update of the current phase
+        self._set_gain()  # sets _inv_s_cur
         self.gain_recomputations = 0  # steady gains recomputed after the road model changed
+        # late measurements: per cycle (the latest max_lag and the current one) what a roll-back needs
+        self.max_lag = check_int(max_lag, "max_lag", low=0)
+        self.late_applied = self.late_rejected = 0
+        self._history: deque[list] = deque(maxlen=self.max_lag + 1)
+        self._open_cycle()
 
     def _set_gain(self) -> None:
         """The DARE gain of the current ``Q``, ``1 / diag(S)`` and the fused step's matrix."""
         kf = self.kf
-        self._K_ss, self._P_ss, self._SI_ss = self._riccati(kf.F, kf.H, kf.Q, kf.R)
+        self._K_ss, self._P_ss, self._SI_ss = dare_gain(kf.F, kf.H, kf.Q, kf.R)
         # per-channel NIS q_i = y_i^2 / S_ii (module docstring), with 1 / diag(S) of the steady state
         self._inv_s_ss = None if self._SI_ss is None else 1.0 / np.diag(np.linalg.inv(self._SI_ss))
-        if self._K_ss is None:
-            return
-        K, H, SI, rows = self._K_ss, kf.H, self._SI_ss, self._corner_rows
-        n = N_STATES
-        M = self._M
-        # y = accel - D u_prev - H x
-        M[0:4, 0:4], M[0:4, 4:6], M[0:4, 6:] = np.eye(4), -self._D, -H
-        M[4:8] = SI @ M[0:4]  # S^-1 y
-        M[8:8 + n] = K @ M[0:4]  # x+ = x + K y
-        M[8:8 + n, 6:] += np.eye(n)
-        M[8 + n:] = rows @ M[8:8 + n]  # the quantities of x+
+        self._periodic.clear()  # of the previous Q
+        if self._sched is None:
+            self._inv_s_cur = self._inv_s_ss
+        if self._K_ss is not None:  # in place: the steady path holds this array
+            self._K_ss_scale = float(np.abs(self._K_ss).max())
+            self._M[:] = fused_update(self._K_ss, self._SI_ss, kf.H, self._D, self._corner_rows)
+
+    def _gains(self, period: int) -> PeriodicGains | None:
+        """The periodic steady state for a height update every ``period`` cycles (computed once per ``Q``)."""
+        if period not in self._periodic:
+            kf = self.kf
+            self._periodic[period] = periodic_gains(kf.F, kf.Q, kf.H, kf.R, self._H_defl, self._R_defl, self._D,
+                                                    self._corner_rows, period)
+        return self._periodic[period]
 
     @property
     def steady(self) -> bool:
@@ -312,14 +289,45 @@ class Estimator:
     @steady.setter
     def steady(self, value: bool) -> None:
         if value and not self._steady:
-            kf = self.kf
-            self._buf[6:6 + N_STATES] = kf.x[:, 0]
-            kf.x = self._buf[6:6 + N_STATES].reshape(N_STATES, 1)  # a view: kf.x is the fused path's x
-            kf.y = self._out[0:4].reshape(4, 1)
-            kf.K, kf.P, kf.SI = self._K_ss.copy(), self._P_ss.copy(), self._SI_ss.copy()
+            self._enter_steady(None)
         elif not value and self._steady:
-            self.kf.x = self.kf.x.copy()
-        self._steady = bool(value)
+            self._leave_steady()
+
+    def _enter_steady(self, gains: PeriodicGains | None, phase: int = 0) -> None:
+        """To the fused path: the accelerometers' steady state (``gains`` None) or the periodic one at
+        the start of cycle ``phase``."""
+        kf = self.kf
+        self._buf[6:6 + N_STATES] = kf.x[:, 0]
+        kf.x = self._buf[6:6 + N_STATES].reshape(N_STATES, 1)  # a view: kf.x is the fused path's x
+        kf.y = self._out[0:4].reshape(4, 1)
+        self._sched = gains
+        if gains is None:
+            kf.K, kf.P, kf.SI = self._K_ss.copy(), self._P_ss.copy(), self._SI_ss.copy()
+            self._Mcur, self._inv_s_cur = self._M, self._inv_s_ss
+        else:
+            self._set_phase(phase)
+            kf.P = gains.P_prior[phase].copy()
+        self._steady = True
+        self._fresh = False
+
+    def _set_phase(self, phase: int) -> None:  # the periodic steady state's fused update for ``phase``
+        g = self._sched
+        self._sphase, self._Mcur, self._inv_s_cur = phase, g.M[phase], g.inv_s[phase]
+
+    def _point_covariance(self) -> np.ndarray:
+        """In the steady state: the covariance of the current estimate (where the cycle stands)."""
+        if self._sched is None:
+            return _propagate(self.kf, self._P_ss, self._predicted)
+        return self._sched.point_covariance(self._sphase, self._cyc_acc > 0, self._cyc_h > 0)
+
+    def _leave_steady(self) -> None:
+        """Back to the full recursion, from the steady state's covariance at this point of the cycle."""
+        kf = self.kf
+        kf.P = self._point_covariance().copy()
+        kf.x = kf.x.copy()
+        self._steady = False
+        self._sched = None
+        self._inv_s_cur = self._inv_s_ss
         self._fresh = False
 
     @property
@@ -352,34 +360,51 @@ class Estimator:
         self.last_quantities = np.zeros(len(QUANTITIES))
         if self.adapter is not None:
             self.adapter.restart()
+        self._cyc_acc = self._cyc_h = self._pcalm = 0
+        self._hphase = self._period = None
+        self._history.clear()  # no roll-back across a restart
+        self._open_cycle()
         self.resets += 1
 
     def update(self, accel: np.ndarray, u_prev: np.ndarray) -> float:
         """Correct with ``accel = [body_f, body_r, wheel_f, wheel_r]`` (m/s^2) sampled
         while ``u_prev`` (N) acted; returns the normalised innovation squared."""
-        self.updates += 1
+        return self._update(accel, u_prev, True)
+
+    def _update(self, accel: np.ndarray, u_prev: np.ndarray, count: bool) -> float:
+        """:meth:`update`; ``count`` False (a replayed update): its NIS is not kept again."""
+        if self.max_lag:
+            self._history[-1][1].append(("a", np.array(accel, dtype=float), np.array(u_prev, dtype=float)))
+        if count:
+            self.updates += 1
         self._predicted = 0
+        if self._steady and self._cyc_acc and self._sched is not None:
+            self._leave_steady()  # a second accelerometer update in one cycle: not the pattern
+        self._cyc_acc += 1
         if self._steady:  # the fused step (module docstring)
             buf, out = self._buf, self._out
             buf[0:4] = accel
             buf[4:6] = u_prev
-            np.dot(self._M, buf[:20], out=out)
+            np.dot(self._Mcur, buf[:20], out=out)
             buf[6:20] = out[8:22]
             nis = float(out[0:4].dot(out[4:8]))
             self._fresh = True
-            self.nis.append(nis)
-            self.channels.add(out[0:4], self._inv_s_ss)
+            if count:
+                self.nis.append(nis)
+                self.channels.add(out[0:4], self._inv_s_cur)
         else:
             z = self._z
             z[:, 0] = accel - self._D @ u_prev
             kf = self.kf
             kf.update(z)
-            self._check_steady()
+            self._fresh = False
             y = kf.y
             nis = float((y.T @ kf.SI @ y)[0, 0])
-            self.nis.append(nis)
-            self.channels.add(y[:, 0], 1.0 / np.diag(kf.S))
-        if self.adapter is not None and self.adapter.due:
+            if count:
+                self.nis.append(nis)
+                self.channels.add(y[:, 0], 1.0 / np.diag(kf.S))
+            self._check_steady()
+        if count and self.adapter is not None and self.adapter.due:
             self._adapt()
         return nis
 
@@ -398,12 +423,23 @@ class Estimator:
         if self._K_ss is None:  # the DARE failed: keep the previous model
             kf.Q = old
             self._K_ss, self._P_ss, self._SI_ss, self._inv_s_ss, self._M[:] = K_old
+            self._inv_s_cur = self._inv_s_cur if self._sched is not None else self._inv_s_ss
             return
-        if self._steady:  # the steady path goes on with the new gain
+        self._history.clear()  # no roll-back across a change of the model
+        self._open_cycle()
+        if self._steady and self._sched is not None:  # the periodic steady path goes on with the new gains
+            g = self._gains(self._sched.period)
+            if g is None:
+                self._leave_steady()
+            else:
+                self._sched = g
+                self._set_phase(self._sphase)
+                self.gain_recomputations += 1
+        elif self._steady:  # the steady path goes on with the new gain
             kf.K, kf.P, kf.SI = self._K_ss.copy(), self._P_ss.copy(), self._SI_ss.copy()
             self.gain_recomputations += 1
         else:
-            self._calm = 0  # the target gain moved: the switch waits for the gain to near it again
+            self._calm = self._pcalm = 0  # the target gain moved: the switch waits for the gain to near it again
 
     def quantity_covariance(self, predictions: int | None = None) -> dict[str, object]:
         """The filter's covariance of the quantities the plant's truth frames carry (:data:`QUANTITIES`),
@@ -414,7 +450,12 @@ class Estimator:
         that many predictions since the latest update (0: the corrected estimates a node records)."""
         rows, kf = self._corner_rows, self.kf
         m = self._predicted if predictions is None else predictions
-        if self.steady:
+        if self.steady and self._sched is not None:  # the latest update's posterior (a drop leaves this state)
+            g = self._sched
+            last = self._sphase if self._predicted == 0 else (self._sphase - 1) % g.period
+            post = g.point_covariance(last, True, self._cyc_h > 0 if self._predicted == 0 else last == 0)
+            P = _propagate(kf, post, m)
+        elif self.steady:
             P = _propagate(kf, self._P_ss, m)
         else:
             P = kf.P_post if m == 0 else kf.P if m == self._predicted else _propagate(kf, kf.P_post, m)
@@ -423,52 +464,111 @@ class Estimator:
         return {"quantities": list(QUANTITIES), "covariance": (0.5 * (cov + cov.T)).tolist(),
                 "source": source if m == 0 else f"{source}, then {m} prediction(s) without update"}
 
-    @staticmethod
-    def _riccati(F: np.ndarray, H: np.ndarray, Q: np.ndarray, R: np.ndarray):
-        """Steady-state gain, posterior covariance and ``S^-1`` (``None`` if the DARE fails)."""
-        from scipy.linalg import solve_discrete_are
+    def _near(self, K: np.ndarray, limit: np.ndarray, scale: float) -> bool:
+        """Whether the gain ``K`` is within ``steady_tol`` of its limit (max-abs, relative to ``scale``,
+        the limit's largest magnitude)."""
+        diff = K - limit
+        return float(np.abs(diff, out=diff).max()) < self.steady_tol * scale
 
-        try:
-            P = solve_discrete_are(F.T, H.T, Q, R)  # prior covariance, P = F (P - K S K') F' + Q
-        except (np.linalg.LinAlgError, ValueError):
-            return None, None, None
-        S = H @ P @ H.T + R
-        SI = np.linalg.inv(S)
-        K = P @ H.T @ SI  # K = P H' S^-1
-        return K, (np.eye(P.shape[0]) - K @ H) @ P, SI
+    def _heights_due(self) -> bool:
+        """Whether ride-height updates come in a pattern whose next one is still due."""
+        return self._hphase is not None and self._period is not None and self._hphase < self._period
 
     def _check_steady(self) -> None:
-        if self.steady_tol is None or self._K_ss is None:
+        """After an accelerometer update of the full recursion: its gain against the steady limit (the
+        periodic one of its phase while height updates come, else the DARE's)."""
+        if self.steady_tol is None:
             return
-        K = self.kf.K
-        change = float(np.max(np.abs(K - self._K_ss)) / np.max(np.abs(self._K_ss)))
-        self._calm = self._calm + 1 if change < self.steady_tol else 0
-        if self._calm >= self.steady_cycles:
-            self.steady = True
-            self.steady_at = self.updates
+        if self._heights_due():
+            g = self._gains(self._period)
+            j = (self._hphase + 1) % self._period
+            near = g is not None and self._near(self.kf.K, g.K[j], g.K_scale[j])
+            self._pcalm = self._pcalm + 1 if near and self._cyc_acc == 1 else 0
+            return
+        if self._K_ss is None:
+            return
+        self._calm = self._calm + 1 if self._near(self.kf.K, self._K_ss, self._K_ss_scale) else 0
 
     def update_height(self, susp_defl: np.ndarray) -> None:
-        """Correct with the ride-height sensors ``[s_f, s_r]`` (m).
+        """Correct with the ride-height sensors ``[s_f, s_r]`` (m), after the cycle's accelerometer update.
 
-        A second measurement model changes the gain every time, so a filter fed
-        ride height keeps the full (time-varying) Kalman recursion.
-        """
-        self.steady_tol = None
-        self.steady = False
-        self.kf.update(np.asarray(susp_defl, dtype=float).reshape(2, 1), R=self._R_defl, H=self._H_defl)
+        Every ``M``-th cycle, the filter converges to the periodic steady state (module docstring) and
+        takes its fused path; a height update out of that pattern leaves it."""
+        h = np.asarray(susp_defl, dtype=float).reshape(2)
+        if self.max_lag:
+            self._history[-1][1].append(("h", h.copy()))
+        self._calm = 0
+        if self._steady:
+            if self._sched is not None and self._sphase == 0 and self._cyc_acc == 1 and not self._cyc_h:
+                self._cyc_h = 1
+                hb = self._hbuf
+                hb[0:2] = h
+                hb[2:] = self._buf[6:20]
+                np.dot(self._sched.Mh, hb, out=self._hout)
+                self._buf[6:20] = self._hout[:N_STATES]
+                self._out[8 + N_STATES:] = self._hout[N_STATES:]  # the quantities of the corrected x
+                return
+            self._leave_steady()
+        self._cyc_h += 1
+        self.kf.update(h.reshape(2, 1), R=self._R_defl, H=self._H_defl)
+        self._fresh = False
+        if self.steady_tol is not None and self._pcalm and self._hphase is not None \
+                and self._hphase + 1 == self._period:  # the height update due: its gain against the limit's
+            g = self._gains(self._period)
+            if g is None or not self._near(self.kf.K, g.Kh, g.Kh_scale):
+                self._pcalm = 0
 
     def predict(self, u: np.ndarray) -> None:
-        """Propagate over one step with the commanded forces ``u`` (N)."""
+        """Propagate over one step with the commanded forces ``u`` (N); closes the cycle."""
         self._predicted += 1
+        if self._steady and self._sched is not None:
+            j = self._sphase
+            if self._cyc_acc != 1 or self._cyc_h != (j == 0):  # a drop, a missing or an extra update
+                self._leave_steady()
         if self._steady:
             buf = self._buf
             buf[20:22] = u
             np.dot(self._FB, buf[6:22], out=self._xnext)
             buf[6:20] = self._xnext
             self._fresh = False
+            self._cyc_acc = self._cyc_h = 0
+            if self._sched is not None:
+                self._hphase = j
+                self._set_phase(j + 1 if j + 1 < self._sched.period else 0)
         else:
+            regular = self._close_cycle()
             self._u[:, 0] = u
             self.kf.predict(u=self._u)
+            if self.steady_tol is not None and self._heights_due():  # the periodic steady state, from the next cycle
+                g = self._gains(self._period) if regular and self._pcalm >= self.steady_cycles else None
+                if g is not None:
+                    self._enter_steady(g, (self._hphase + 1) % self._period)
+                    self.steady_at = self.updates
+            elif self.steady_tol is not None and self._calm >= self.steady_cycles and self._K_ss is not None:
+                self._enter_steady(None)  # the accelerometers' steady state, from the next update
+                self.steady_at = self.updates
+        if self.max_lag:
+            self._history[-1][2] = np.array(u, dtype=float)
+            self._open_cycle()
+
+    def _close_cycle(self) -> bool:
+        """The end of a cycle of the full recursion: the pattern's bookkeeping; whether it was regular
+        (one accelerometer update, at most one height update)."""
+        acc, h = self._cyc_acc, self._cyc_h
+        self._cyc_acc = self._cyc_h = 0
+        regular = acc == 1 and h <= 1
+        if h:
+            gap = None if self._hphase is None else self._hphase + 1
+            if gap != self._period:
+                self._period, self._pcalm = gap, 0
+            self._hphase = 0
+        elif self._hphase is not None:
+            self._hphase += 1
+            if self._period is not None and self._hphase >= self._period:
+                self._pcalm = 0  # the height update that was due did not come
+        if not regular:
+            self._pcalm = 0
+        return regular
 
     def corner_estimate(self) -> CornerEstimate:
         """Per-corner velocities for the control law.
@@ -485,33 +585,16 @@ class Estimator:
         self.last_corner = CornerEstimate(v[0:2], v[2:4], rate)
         return self.last_corner
 
-    def consistency(self, alpha: float = 0.05) -> dict[str, float]:
+    def consistency(self, alpha: float = 0.05) -> dict[str, object]:
         """Mean NIS against its two-sided chi-square bounds (``m`` = 4 per update), and per
         channel (``channels``, :meth:`ChannelNis.consistency`); the learnt road model (``road_model``)."""
-        from scipy.stats import chi2
-
-        nis = np.asarray(self.nis)
         extra: dict[str, object] = {"resets": self.resets} if self.resets else {}
         if self.adapter is not None:
             a = self.adapter
             extra["road_model"] = {"adaptive": True, "scales": dict(a.scales), "windows": a.windows,
                                    "adaptations": a.adaptations, "steady_gain_recomputations": self.gain_recomputations,
                                    "last_window_nis_ratio": dict(a.last_ratios)}
-        finite = np.isfinite(nis)
-        if not finite.all():
-            extra["non_finite_nis"] = int(nis.size - finite.sum())
-            nis = nis[finite]
-        n, m = len(nis), 4
-        if n == 0:
-            return {"updates": 0, "steady_state_from_update": self.steady_at, **extra}
-        lo, hi = chi2.ppf([alpha / 2, 1 - alpha / 2], n * m) / n
-        lo1, hi1 = chi2.ppf([alpha / 2, 1 - alpha / 2], m)
-        inside = float(np.mean((nis >= lo1) & (nis <= hi1)))
-        mean = float(nis.mean())
-        return {
-            "updates": n, "dof": m, "nis_mean": mean, "nis_mean_bounds": [float(lo), float(hi)],
-            "nis_mean_consistent": bool(lo <= mean <= hi),
-            "fraction_inside_single_bounds": inside, "single_bounds": [float(lo1), float(hi1)],
-            "expected_fraction": 1 - alpha, "steady_state_from_update": self.steady_at,
-            "channels": self.channels.consistency(alpha), **extra,
-        }
+        if self.late_applied or self.late_rejected:
+            extra["late_measurements"] = {"applied": self.late_applied, "rejected": self.late_rejected,
+                                          "max_lag": self.max_lag}
+        return nis_consistency(self.nis, self.channels, alpha, steady_state_from_update=self.steady_at, **extra)
