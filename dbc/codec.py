@@ -78,6 +78,30 @@ _REQUIRED_ATTRIBUTES = ("GenMsgCycleTime", "GenMsgSendType", "E2EProfile", "E2ED
 _PROBLEMS_SHOWN = 6
 
 
+_new_message = can.Message.__new__
+
+
+def data_frame(frame_id: int, data: bytearray, is_fd: bool) -> can.Message:
+    """An 11-bit data frame carrying ``data`` (kept, not copied; DLC its length), CAN FD with bit-rate
+    switch when ``is_fd``: what ``can.Message(arbitration_id=..., is_extended_id=False, data=data,
+    is_fd=is_fd, bitrate_switch=is_fd)`` makes, set field by field (its keyword handling is a good
+    part of a frame's cost at 1 kHz)."""
+    msg = _new_message(can.Message)
+    msg.timestamp = 0.0
+    msg.arbitration_id = frame_id
+    msg.is_extended_id = False
+    msg.is_remote_frame = False
+    msg.is_error_frame = False
+    msg.channel = None
+    msg.dlc = len(data)
+    msg.data = data
+    msg.is_fd = is_fd
+    msg.is_rx = True
+    msg.bitrate_switch = is_fd
+    msg.error_state_indicator = False
+    return msg
+
+
 def _listed(problems: list[str], shown: int = _PROBLEMS_SHOWN) -> str:
     """``'a'``, or ``'3 problems: a; b; c'``, or the first ``shown`` and ``'and N more'``."""
     if len(problems) == 1:
@@ -505,11 +529,10 @@ class Codec:
         data = c.encode(values) if c is not None else None
         if data is None:  # not compiled, or a value only cantools may judge
             data = b.msg.encode(values, scaling=True, padding=False, strict=False)
+        data = bytearray(data)
         if b.ids is not None:
-            data = bytearray(data)
-            data[0] = crc8h2f_with_id(data[:b.authentic], b.ids[data[1] & 0x0F])
-        return can.Message(arbitration_id=b.frame_id, is_extended_id=False, dlc=b.dlc, data=data, check=False,
-                           is_fd=b.is_fd, bitrate_switch=b.is_fd)
+            data[0] = crc8h2f_with_id(data, b.ids[data[1] & 0x0F], b.authentic)
+        return data_frame(b.frame_id, data, b.is_fd)
 
     def decode(self, msg: can.Message) -> Decoded:
         """Decode a received CAN frame into a :class:`Decoded` (frame, crc_ok, protected, in_range).
@@ -556,7 +579,7 @@ class Codec:
                     in_range = False
                     break
         ids = b.ids
-        crc_ok = ids is None or data[0] == crc8h2f_with_id(data[:b.authentic], ids[data[1] & 0x0F])
+        crc_ok = ids is None or data[0] == crc8h2f_with_id(data, ids[data[1] & 0x0F], b.authentic)
         try:
             frame = b.from_values(values)
         except ValueError as exc:

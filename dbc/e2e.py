@@ -66,8 +66,9 @@ def _crc8h2f_table() -> tuple[int, ...]:
 _CRC8H2F = _crc8h2f_table()
 
 
-def crc8h2f_with_id(payload: bytes | bytearray, data_id: int) -> int:
-    """CRC8H2F (poly 0x2F, init/xorout 0xFF) of ``payload[1:] + bytes([data_id])``.
+def crc8h2f_with_id(payload: bytes | bytearray, data_id: int, end: int | None = None) -> int:
+    """CRC8H2F (poly 0x2F, init/xorout 0xFF) of ``payload[1:end] + bytes([data_id])`` (``end``: the
+    authentic PDU's length in a longer frame, without a copy of it).
 
     The same value as cantools' ``compute_profile2_crc(payload, data_id)`` (tested
     against it and against the AUTOSAR check values), table-driven because it runs
@@ -75,7 +76,7 @@ def crc8h2f_with_id(payload: bytes | bytearray, data_id: int) -> int:
     """
     table = _CRC8H2F
     crc = 0xFF
-    for b in memoryview(payload)[1:]:
+    for b in memoryview(payload)[1:end]:
         crc = table[crc ^ b]
     crc = table[crc ^ data_id]
     return crc ^ 0xFF

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import can
 
-from .codec import Contract, SecOcLayout
+from .codec import Contract, SecOcLayout, data_frame
 from .freshness import FreshnessStore
 from .secoc import KeyFileError, SecOcKey, SecOcReceiver, SecOcSender, SecOcStatus, load_key
 
@@ -45,9 +45,10 @@ def check_frame(layout: SecOcLayout, receiver: SecOcReceiver, msg: can.Message) 
     data = bytes(msg.data) if msg.data is not None else b""
     if msg.is_remote_frame or msg.is_error_frame or not msg.is_fd or len(data) != layout.length:
         return SecOcStatus.BAD_LENGTH
-    if any(data[layout.secured_end:]):
+    end = layout.secured_end
+    if end < len(data) and any(data[end:]):
         return SecOcStatus.BAD_MAC
-    return receiver.verify(data[:layout.secured_end])[0]
+    return receiver.verify(data[:end] if end < len(data) else data)[0]
 
 
 class SecOcGuard:
@@ -86,13 +87,15 @@ class SecOcGuard:
         if entry is None or msg.is_extended_id:
             return msg
         layout, sender = entry
-        data = bytearray(msg.data)
+        data = msg.data
         if len(data) != layout.length or not msg.is_fd or msg.is_remote_frame:
             return msg  # a frame the contract cannot carry (a wrong-DLC fault): sent as it is, refused
-        secured = sender.protect(bytes(data[:layout.authentic]))
-        data[:len(secured)] = secured
-        return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, dlc=msg.dlc, data=data,
-                           check=False, is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch)
+        authentic = layout.authentic
+        data = bytearray(data)
+        data[authentic:authentic + sender.trailer_bytes] = sender.trailer(data[:authentic])
+        signed = data_frame(msg.arbitration_id, data, True)
+        signed.dlc, signed.bitrate_switch = msg.dlc, msg.bitrate_switch
+        return signed
 
     def carries(self, msg: can.Message) -> bool:
         """Whether ``msg`` has the shape a signed frame of its ID needs (FD, the DBC length)."""

@@ -290,7 +290,7 @@ class SecOcSender:
         :class:`~.freshness.FreshnessStore` that resumes above everything this DataID ever sent from it.
     """
 
-    __slots__ = ("data_id", "profile", "_mac", "_fv", "_store")
+    __slots__ = ("data_id", "profile", "trailer_bytes", "_mac", "_fv", "_store", "_fv_mask", "_fv_bytes")
 
     def __init__(self, key: SecOcKey | bytes | bytearray, data_id: int, profile: SecOcProfile | None = None,
                  freshness: Freshness | int = 0) -> None:
@@ -298,6 +298,9 @@ class SecOcSender:
         self.data_id = _check_data_id(data_id)
         self._mac = _Mac(key, data_id, self.profile.mac_bytes)
         self._store, self._fv = _start(freshness, self.data_id, "tx")
+        #: bytes :meth:`trailer` returns (the profile's, resolved once: it is asked per frame)
+        self.trailer_bytes = self.profile.trailer_bytes
+        self._fv_mask, self._fv_bytes = (1 << self.profile.fv_bits) - 1, self.profile.fv_bytes
 
     @property
     def freshness(self) -> int:
@@ -307,16 +310,19 @@ class SecOcSender:
     def protect(self, payload: bytes | bytearray) -> bytes:
         """``payload || truncated FV || truncated MAC`` with the next FV; advances it (and records it
         in the store, which persists a new reservation first when the last one is used up)."""
+        data = bytes(payload)
+        return data + self.trailer(data)
+
+    def trailer(self, payload: bytes | bytearray) -> bytes:
+        """``truncated FV || truncated MAC`` of ``payload`` with the next FV (what :meth:`protect`
+        appends; advances the FV the same way)."""
         fv = self._fv + 1
         if fv > FV_MAX:
             raise SecOcError(f"SecOC DataID 0x{self.data_id:04X}: freshness values exhausted; use a new key")
         if self._store is not None:
             self._store.sent(self.data_id, fv)
         self._fv = fv
-        p = self.profile
-        data = bytes(payload)
-        trunc = fv & ((1 << p.fv_bits) - 1)
-        return data + trunc.to_bytes(p.fv_bytes, "big") + self._mac(data, fv)
+        return (fv & self._fv_mask).to_bytes(self._fv_bytes, "big") + self._mac(bytes(payload), fv)
 
     def __repr__(self) -> str:
         return f"SecOcSender(data_id=0x{self.data_id:04X}, {self.profile!r}, freshness={self._fv})"
@@ -337,7 +343,7 @@ class SecOcReceiver:
         is BAD_LENGTH.
     """
 
-    __slots__ = ("data_id", "profile", "payload_length", "_mac", "_latest", "_store", "status")
+    __slots__ = ("data_id", "profile", "payload_length", "_mac", "_latest", "_store", "status", "_sizes")
 
     def __init__(self, key: SecOcKey | bytes | bytearray, data_id: int, profile: SecOcProfile | None = None,
                  freshness: Freshness | int = 0, *, payload_length: int | None = None) -> None:
@@ -348,6 +354,8 @@ class SecOcReceiver:
         self._mac = _Mac(key, data_id, self.profile.mac_bytes)
         self._store, self._latest = _start(freshness, self.data_id, "rx")
         self.status: SecOcStatus | None = None  # of the last verify
+        p = self.profile  # its lengths, resolved once (they are asked per frame)
+        self._sizes = (p.trailer_bytes, p.fv_bytes, p.mac_bytes, p.fv_bits, p.window)
 
     @property
     def latest(self) -> int:
@@ -369,19 +377,20 @@ class SecOcReceiver:
         return status, payload if status is SecOcStatus.OK else None
 
     def _check(self, data: bytes) -> tuple[SecOcStatus, bytes, int]:
-        p = self.profile
+        trailer, fv_bytes, mac_bytes, fv_bits, window = self._sizes
         n = len(data)
-        if n < p.trailer_bytes or (self.payload_length is not None and n != self.payload_length + p.trailer_bytes):
+        if n < trailer or (self.payload_length is not None and n != self.payload_length + trailer):
             return SecOcStatus.BAD_LENGTH, b"", 0
-        payload, received, mac = p.split(data)
-        if received >> p.fv_bits:  # a padding bit set: not what a sender of this profile sends
+        end = n - mac_bytes  # as SecOcProfile.split
+        payload, received, mac = data[:end - fv_bytes], int.from_bytes(data[end - fv_bytes:end], "big"), data[end:]
+        if received >> fv_bits:  # a padding bit set: not what a sender of this profile sends
             return SecOcStatus.BAD_MAC, b"", 0
         latest = self._latest
-        fv = reconstruct_fv(latest, received, p.fv_bits)
+        fv = reconstruct_fv(latest, received, fv_bits)
         if latest < fv <= FV_MAX and hmac.compare_digest(self._mac(payload, fv), mac):
-            return (SecOcStatus.OK if fv - latest <= p.window else SecOcStatus.OUT_OF_WINDOW), payload, fv
+            return (SecOcStatus.OK if fv - latest <= window else SecOcStatus.OUT_OF_WINDOW), payload, fv
         # not fresh-and-authentic: is it a genuine frame already seen (the newest FV with these bits)?
-        old = fv if fv <= latest else fv - (1 << p.fv_bits)
+        old = fv if fv <= latest else fv - (1 << fv_bits)
         if 0 <= old <= latest and hmac.compare_digest(self._mac(payload, old), mac):
             return SecOcStatus.REPLAYED, payload, old
         return SecOcStatus.BAD_MAC, payload, fv

@@ -68,6 +68,9 @@ class EcuConfig:
                                         "contract needs one, its freshness values are kept beside it")
     result: str | None = option(None, flag="--result", kind="path", metavar="FILE",
                                 help="write the ECU's report and records here (.npz)")
+    dtc_memory: str | None = option(None, flag="--dtc-memory", kind="path", metavar="PATH",
+                                    help="the ECU's fault memory (DTCs, JSON; default ecu.dtc.json beside --result): "
+                                         "a later run on the same file is its next operation cycle")
     rt: RtConfig = option(flag=None, kind="config", factory=RtConfig, help="real-time scheduling of the node")
 
     #: each field's own check, ``check(value, label)``: one error line that begins with ``label``

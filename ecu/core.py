@@ -45,8 +45,10 @@ real time it absorbs the offset between the two nodes' step counts). A timely se
 :meth:`~ecu.estimator.Estimator.update_late` with the force that acted when it was sampled (a ring
 of the latest cycles' forces), which places it at its own step; a later one is not used and is not
 fresh (it counts towards ``SENSOR_TIMEOUT``, like a missing set), and a sample already applied is
-never applied again. On the plain contract (no stamp) a late set is used as a fresh one: a constant
-delay is invisible there. Counts in :meth:`EcuCore.report` ``late_sets``.
+never applied again. A set stamped further in the future than ``max_lag`` (garbage, or another
+node's clock) is refused without moving the reference; after ``RESYNC_SETS`` refused sets in a row
+(a restarted plant) the next set sets the reference again (counted ``resync``). On the plain
+contract (no stamp) a late set is used as a fresh one: a constant delay is invisible there. Counts in :meth:`EcuCore.report` ``late_sets``.
 
 Each rising flag is counted in :attr:`EcuCore.detected`.  Tests drive all of it
 through :meth:`on_frame` and :meth:`cycle` without a bus.
@@ -90,6 +92,9 @@ _E2E_FAULT = {
     E2EStatus.SYNC: FaultFlag.WRONG_SEQUENCE,
 }
 _REASON_FAULT = {"bad_length": FaultFlag.BAD_LENGTH}
+#: sets in a row refused for their stamp (too late, or sampled after this step by more than any delay
+#: explains) after which the ECU takes the next set's timing as the new reference
+RESYNC_SETS = 50
 _isfinite = math.isfinite
 
 
@@ -182,6 +187,7 @@ class EcuCore:
         self._forces = np.zeros((self._ring, 2))
         self._applied = [-1] * self._ring
         self._age_base: int | None = None
+        self._stamp_refusals = 0  # sets in a row refused for their stamp
         self.late: Counter[str] = Counter()  # late sets: applied, too_late, duplicate
         self.max_lateness = 0  # steps, of the sets applied late
         self._tx_counter = 0
@@ -251,9 +257,20 @@ class EcuCore:
         if age > mod // 2:  # sampled "after" this step: the two step counts are offset (real time)
             age -= mod
         base = self._age_base
-        if base is None or age < base:
+        if base is None or base - self.max_lag <= age < base:  # a timelier set: the transport's own delay
             self._age_base = base = age
+        elif age < base:  # from further in the future than any delay explains: refused, base kept
+            return -1
         return age - base
+
+    def _refused_stamp(self, reason: str) -> None:
+        """Count a set refused for its stamp; after :data:`RESYNC_SETS` in a row the timing changed (a
+        restarted plant, another offset between the nodes' step counts): the next set sets it again."""
+        self.late[reason] += 1
+        self._stamp_refusals += 1
+        if self._stamp_refusals >= RESYNC_SETS:
+            self._age_base, self._stamp_refusals = None, 0
+            self.late["resync"] += 1
 
     def cycle(self) -> CycleResult:
         """One control period on whatever arrived since the previous one."""
@@ -268,12 +285,14 @@ class EcuCore:
         if taken is not None:
             accel, counter = taken
             lateness = self._lateness(step, stamp)
-            if lateness > self.max_lag:
-                self.late["too_late"] += 1
+            if lateness > self.max_lag or lateness < 0:
+                self._refused_stamp("too_late" if lateness > 0 else "from_future")
                 taken = None  # not used, not fresh
             elif stamp is not None and self._applied[(step - lateness) % self._ring] == step - lateness:
                 self.late["duplicate"] += 1
                 taken = None  # this sample was applied already
+            else:
+                self._stamp_refusals = 0
         if taken is not None:
             if self._stuck_at is not None and self._stuck(accel):
                 self._echo = counter
@@ -411,6 +430,7 @@ class EcuCore:
             "rejected": dict(self.rejected), "overruns": self.overruns,
             "late_sets": {"stamped": self._stamp_mod is not None, "applied": self.late["applied"],
                           "too_late": self.late["too_late"], "duplicate": self.late["duplicate"],
+                          "from_future": self.late["from_future"], "resync": self.late["resync"],
                           "max_lateness_steps": self.max_lateness, "max_lag_steps": self.max_lag},
             "estimator_consistency": self.estimator.consistency(),
             "estimator_covariance": self.estimator.quantity_covariance(predictions=0),

@@ -12,9 +12,7 @@ displacement ``r' = -r/tau + w`` with stationary std ``road_std`` (so the road
 velocity ``zr' = -r/tau + w`` has no power at DC, like a real, bounded road).
 The defaults (10 mm, 25 ms) match the paper's held random road (10 mm held
 50 ms); an ISO 8608 road is closer to ``tau ~ 0.5 s`` (its velocity is white
-above ``n_min v``).  A white road velocity (random-walk road) was tried first
-and overstates the road at the body modes, which costs a factor 3 in body
-velocity accuracy.
+above ``n_min v``).  A white road velocity (random-walk road) overstates the road at the body modes (3x worse body velocity).
 
 Discrete model at the control step ``dt`` (exact ZOH, Van Loan for ``Q``)::
 
@@ -50,16 +48,10 @@ measurements: :meth:`Estimator.update_late` (:mod:`ecu.late`). When the adaptati
 model in the steady state, the steady gains are recomputed and the steady path goes on with them;
 before the switch, the new model becomes the time-varying filter's ``Q`` and the switch's target.
 
-Consistency: each update's normalised innovation squared ``y' S^-1 y`` is kept;
-for a consistent filter its mean over ``N`` updates lies inside the chi-square
-bounds ``chi2.ppf([a/2, 1-a/2], N m) / N`` (``m`` = 4 measurements).  Per channel
-(:data:`CHANNELS`) the filter also keeps ``q_i = y_i^2 / S_ii`` (chi-square, 1 dof, for a
-consistent filter): the update writes the four values into a preallocated block, and each
-full block is folded into running sums of ``q`` and ``q^2`` (mean NIS and the excess kurtosis
-of the normalised innovation ``y_i / sqrt(S_ii)``) and a decimating reservoir (every update
-until it is full, then every 2nd, 4th, ... of the whole run: bounded memory, no per-update
-allocation) from which the median comes (:class:`ChannelNis`).  Its ``consistency`` turns that into a
-verdict per channel; :func:`verdict` words the ratio (see there for the percentage).
+Consistency: each update's normalised innovation squared ``y' S^-1 y`` is kept (its mean against the
+chi-square bounds ``chi2.ppf([a/2, 1-a/2], N m) / N``, ``m`` = 4), and per channel ``q_i = y_i^2 / S_ii``
+with its mean, excess kurtosis and median, in bounded memory (:mod:`ecu.consistency`,
+:class:`ChannelNis`); :func:`verdict` words the ratio.
 
 Divergence: :meth:`Estimator.finite` says whether the state is still a number
 (:class:`~ecu.core.EcuCore` checks it, and the NIS, every cycle); :meth:`Estimator.reset`
@@ -85,7 +77,7 @@ from .consistency import (_Q_BLOCK, CHANNELS, CHI2_1_MEDIAN, KURTOSIS_LIMIT, Cha
 from .late import LateMeasurements
 from .laws import CornerEstimate
 from .nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState, nominal_model
-from .periodic import PeriodicGains, dare_gain, fused_update, periodic_gains
+from .periodic import MAX_PATTERNS, PeriodicGains, dare_gain, fused_update, periodic_gains
 from .sensor_model import SensorNoise, van_loan
 
 if TYPE_CHECKING:  # filterpy and scipy are imported where the filter is built (a cheap ``--help``)
@@ -248,7 +240,7 @@ class Estimator(LateMeasurements):
         self._periodic: dict[int, PeriodicGains | None] = {}
         self._sched: PeriodicGains | None = None
         self._sphase = 0
-        self._cyc_acc = self._cyc_h = self._pcalm = 0
+        self._cyc_acc = self._cyc_h = self._pcalm = self._repeats = 0  # _repeats: gaps in a row equal to _period
         self._hphase: int | None = None
         self._period: int | None = None
         self._Mcur, self._inv_s_cur = self._M, None  # the fused update of the current phase
@@ -280,6 +272,12 @@ class Estimator(LateMeasurements):
             self._periodic[period] = periodic_gains(kf.F, kf.Q, kf.H, kf.R, self._H_defl, self._R_defl, self._D,
                                                     self._corner_rows, period)
         return self._periodic[period]
+
+    def _due_gains(self) -> PeriodicGains | None:
+        """:meth:`_gains` of the pattern seen, once it held two periods, and at most ``MAX_PATTERNS`` per
+        ``Q`` (each a lifted DARE of tens of ms: irregular input, a fuzzer, must not stall the loop)."""
+        ok = self._period in self._periodic or (self._repeats >= 2 and len(self._periodic) < MAX_PATTERNS)
+        return self._gains(self._period) if ok else None
 
     @property
     def steady(self) -> bool:
@@ -360,7 +358,7 @@ class Estimator(LateMeasurements):
         self.last_quantities = np.zeros(len(QUANTITIES))
         if self.adapter is not None:
             self.adapter.restart()
-        self._cyc_acc = self._cyc_h = self._pcalm = 0
+        self._cyc_acc = self._cyc_h = self._pcalm = self._repeats = 0
         self._hphase = self._period = None
         self._history.clear()  # no roll-back across a restart
         self._open_cycle()
@@ -480,7 +478,7 @@ class Estimator(LateMeasurements):
         if self.steady_tol is None:
             return
         if self._heights_due():
-            g = self._gains(self._period)
+            g = self._due_gains()
             j = (self._hphase + 1) % self._period
             near = g is not None and self._near(self.kf.K, g.K[j], g.K_scale[j])
             self._pcalm = self._pcalm + 1 if near and self._cyc_acc == 1 else 0
@@ -514,7 +512,7 @@ class Estimator(LateMeasurements):
         self._fresh = False
         if self.steady_tol is not None and self._pcalm and self._hphase is not None \
                 and self._hphase + 1 == self._period:  # the height update due: its gain against the limit's
-            g = self._gains(self._period)
+            g = self._due_gains()
             if g is None or not self._near(self.kf.K, g.Kh, g.Kh_scale):
                 self._pcalm = 0
 
@@ -540,7 +538,7 @@ class Estimator(LateMeasurements):
             self._u[:, 0] = u
             self.kf.predict(u=self._u)
             if self.steady_tol is not None and self._heights_due():  # the periodic steady state, from the next cycle
-                g = self._gains(self._period) if regular and self._pcalm >= self.steady_cycles else None
+                g = self._due_gains() if regular and self._pcalm >= self.steady_cycles else None
                 if g is not None:
                     self._enter_steady(g, (self._hphase + 1) % self._period)
                     self.steady_at = self.updates
@@ -560,7 +558,9 @@ class Estimator(LateMeasurements):
         if h:
             gap = None if self._hphase is None else self._hphase + 1
             if gap != self._period:
-                self._period, self._pcalm = gap, 0
+                self._period, self._pcalm, self._repeats = gap, 0, 0
+            else:
+                self._repeats += 1
             self._hphase = 0
         elif self._hphase is not None:
             self._hphase += 1

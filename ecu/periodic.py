@@ -23,6 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+#: periodic steady states a filter computes per process noise ``Q`` (one per height period seen)
+MAX_PATTERNS = 4
+
 
 def fused_update(K: np.ndarray, SI: np.ndarray, H: np.ndarray, D: np.ndarray, rows: np.ndarray) -> np.ndarray:
     """``M`` with ``M [z, u_prev, x] = [y, S^-1 y, x + K y, rows (x + K y)]``, ``y = z - D u_prev - H x``."""

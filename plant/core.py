@@ -76,7 +76,15 @@ class PlantCore:
         self._Dus = self._Du[self._sense_rows]
         self._force_C, self._force_D = plant.force_C, plant.force_D
         self.sensors = Accelerometers(sensors or SensorConfig(), dt)
-        self.x = np.zeros(plant.n_states)
+        # one step as one product: [records; forces; x_{k+1}] = M [x_k; u_k; w_k] (see advance)
+        n, nf = plant.n_states, self._force_C.shape[0]
+        zeros = np.zeros((nf, self._Gr.shape[1]))
+        self._M = np.block([[self._C, self._Du, self._Dr], [self._force_C, self._force_D, zeros],
+                            [Phi, self._Gu, self._Gr]])
+        self._rows = (len(RECORDED), len(RECORDED) + nf)
+        self._z = np.zeros(self._M.shape[1])  # [x; u; w], filled in place each step
+        self._u_at = (n, n + self._Gu.shape[1])
+        self.x = np.zeros(n)
         self.k = 0
         self._u_prev = np.zeros(2)
         self.records = np.zeros((len(RECORDED), self.n_steps))
@@ -102,13 +110,18 @@ class PlantCore:
         """Apply the command for step ``k`` (through the actuator) and step to ``k + 1``."""
         k = self.k
         u = self.actuator.clip(np.asarray(u_cmd, dtype=float))
-        w = self._W[:, k]
-        self.records[:, k] = self._C @ self.x + self._Du @ u + self._Dr @ w
-        self.forces[:, k] = self._force_C @ self.x + self._force_D @ u
-        self.x = self._Phi @ self.x + self._Gu @ u + self._Gr @ w
+        # y = C x + Du u + Dr w;  f = force_C x + force_D u;  x' = Phi x + Gu u + Gr w, as one product
+        z, (a, b), (r, f) = self._z, self._u_at, self._rows
+        z[:a] = self.x
+        z[a:b] = u
+        z[b:] = self._W[:, k]
+        out = self._M @ z
+        self.records[:, k] = out[:r]
+        self.forces[:, k] = out[r:f]
+        self.x = out[f:]
         self._u_prev = u
         self.k = k + 1
-        if not np.all(np.isfinite(self.x)):
+        if not np.isfinite(self.x).all():
             raise PlantDivergedError(f"plant state became non-finite at step {k} (t = {k * self.dt:.3f} s)")
 
     def outputs(self) -> dict[str, np.ndarray]:

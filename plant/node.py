@@ -99,6 +99,9 @@ class PlantNode(BusNode):
         self.faults = FaultSchedule(list(config.faults), dt, self.codec.encode,
                                     config.fault_seed)
         self._rear_id = self.contract.frame_id("SENS_REAR")
+        #: the 16 STEP_END markers by counter (secured contract), encoded once: most steps need none
+        self._step_ends = ([self.codec.encode(StepEndFrame(c)) for c in range(16)] if self.guard is not None
+                           and config.mode == "lockstep" else [])
         self._cmd_id = self.contract.frame_id("ACT_CMD")
         c = self.contract
         self._ids = frozenset(c.frame_id(name) for name in c.message_names)
@@ -145,6 +148,9 @@ class PlantNode(BusNode):
         self._t0 = self._t_sent = 0
         self._answer: CommandFrame | None = None
         self._answer_stamp = 0.0
+        #: lock-step: the process's CPU time (every thread) at the first step's start and the last
+        #: step's end, ns (0: not reached): what the stepping cost this process, whatever the host's load
+        self.process_cpu_ns = np.zeros(2, dtype=np.int64)
 
     # ------------------------------------------------------------------ frames
     def _send_step(self, bus: can.BusABC, k: int) -> None:
@@ -154,7 +160,7 @@ class PlantNode(BusNode):
             if self.guard is None:
                 frames = lockstep_marker(frames, self._rear_id)
             else:
-                frames = lockstep_marker(frames, self._rear_id, enc(StepEndFrame(k & 0xF)), self.guard.carries)
+                frames = lockstep_marker(frames, self._rear_id, self._step_ends[k & 0xF], self.guard.carries)
         # stamped before sending: a command answering this step (the ECU may run before this thread
         # resumes) is always later than its step's stamp, so commands match their steps by time
         self.send_time[k] = time.monotonic_ns()
@@ -275,6 +281,8 @@ class PlantNode(BusNode):
         """Send step ``k``'s frames (lock-step); return ``k``."""
         k = self.core.k
         self._t0 = time.monotonic_ns()
+        if k == 0:
+            self.process_cpu_ns[0] = time.process_time_ns()
         self._send_step(bus, k)
         self._t_sent = time.monotonic_ns()
         self._answer, self._answer_stamp = None, 0.0
@@ -298,6 +306,8 @@ class PlantNode(BusNode):
         self._apply(self._answer, self.core.k, t_rx, self._answer_stamp)
         self.core.advance(self._u)
         self.compute.record(self._t_sent - self._t0 + time.monotonic_ns() - t_rx)  # the step's work, not the wait
+        if self.core.done:
+            self.process_cpu_ns[1] = time.process_time_ns()
         self.tick_status()
 
     def _run_realtime(self, bus: can.BusABC, stop: StopFlag) -> None:
@@ -369,4 +379,4 @@ class PlantNode(BusNode):
         np.savez(path, report=json.dumps(self.report()), send_time_ns=self.send_time[:k],
                  truth=np.vstack([out[n] for n in ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear")]),
                  **{f"out_{name}": v for name, v in out.items()}, force=self.core.forces[:, :k],
-                 command_fresh=self.command_fresh[:k])
+                 command_fresh=self.command_fresh[:k], process_cpu_ns=self.process_cpu_ns)

@@ -3,12 +3,15 @@
 :class:`can.interfaces.virtual.VirtualBus` copies every sent frame once per receiver with
 ``copy.deepcopy`` (about 12 µs a copy on this project's host, so a frame seen by the other node
 and the recorder costs some 60 µs from send to both receives, more than a node's compute), and
-every ``recv(timeout=0.0)`` goes through a blocking ``queue.Queue.get``. :class:`LocalVirtualBus`
-is that class with two methods replaced, nothing else: :meth:`send` makes the same independent
-copy per receiver (own ``data`` bytearray, the send time as stamp, ``channel`` and ``is_rx`` set
-as python-can sets them) field by field, and a receive that does not wait takes the queue's items
-without blocking, skipping the ones its filters refuse (python-can's ``recv(0.0)`` returns None at
-the first refused frame even when matching ones are queued behind it: here None means empty). It joins python-can's own channel table, so a plain ``VirtualBus`` on the same
+every ``recv(timeout=0.0)`` goes through BusABC's receive loop (two clock reads and a log call
+per frame) and a blocking ``queue.Queue.get``. :class:`LocalVirtualBus` is that class with its
+sending, its non-waiting receive and its queue made cheap, nothing else: :meth:`send` makes the
+same independent copy per receiver (own ``data`` bytearray, the send time as stamp, ``channel``
+and ``is_rx`` set as python-can sets them) field by field, a receive that does not wait pops the
+queue's items without a lock, skipping the ones its filters refuse (python-can's ``recv(0.0)``
+returns None at the first refused frame even when matching ones are queued behind it: here None
+means empty), and a put takes the lock but wakes a waiting thread only when there is one. It
+joins python-can's own channel table, so a plain ``VirtualBus`` on the same
 channel (a test's listener, a tool) sends to it and receives from it as before.
 
 >>> a = LocalVirtualBus(channel="doc-local")
@@ -30,11 +33,13 @@ import time
 from typing import Any
 
 import can
-from can.interfaces.virtual import VirtualBus
+from can.bus import BusABC, CanProtocol
+from can.interfaces.virtual import VirtualBus, channels, channels_lock
 
 __all__ = ["LocalVirtualBus", "copy_frame"]
 
 _new = can.Message.__new__
+_STD_MASK = 0x7FF
 
 
 def copy_frame(msg: can.Message, timestamp: float, channel: Any, is_rx: bool) -> can.Message:
@@ -56,26 +61,81 @@ def copy_frame(msg: can.Message, timestamp: float, channel: Any, is_rx: bool) ->
     return new
 
 
+class _LocalQueue(queue.Queue):
+    """An unbounded :class:`queue.Queue` with a receiver's taking without the waiting machinery:
+    :meth:`put` appends under the queue's lock and wakes a waiter only when one waits (a blocking
+    ``get`` of a thread, which it serves as ``queue.Queue`` does); :meth:`take` pops without a lock
+    (one reader per queue; ``deque.popleft`` is atomic). A plain ``VirtualBus`` on the channel puts
+    into it as into its own queues."""
+
+    def put(self, item: can.Message, block: bool = True, timeout: float | None = None) -> None:
+        with self.mutex:
+            self.queue.append(item)
+            self.unfinished_tasks += 1
+            if self.not_empty._waiters:  # type: ignore[attr-defined]  # nobody waits in lock-step
+                self.not_empty.notify()
+
+    def take(self) -> can.Message | None:
+        """The oldest queued frame, or None when the queue is empty; never waits."""
+        try:
+            return self.queue.popleft()
+        except IndexError:
+            return None
+
+
 class LocalVirtualBus(VirtualBus):
     """A :class:`~can.interfaces.virtual.VirtualBus` whose sends copy each frame cheaply and whose
     non-waiting receives do not block (see the module docstring); same channels, same semantics."""
 
-    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-        if timeout is not None and timeout <= 0.0:
-            # python-can's recv(0.0) gives None at the first queued frame its filters refuse, with
-            # more frames behind it; here None means the queue is empty (a scheduler relies on it)
+    def __init__(self, channel: Any = "channel-0", receive_own_messages: bool = False,
+                 preserve_timestamps: bool = False, **kwargs: Any) -> None:
+        # VirtualBus.__init__ with its queue replaced by a _LocalQueue before it joins the channel
+        # (swapping it afterwards could lose a frame sent meanwhile)
+        BusABC.__init__(self, channel=channel, receive_own_messages=receive_own_messages, **kwargs)
+        self.channel_id = channel
+        self._can_protocol = kwargs.get("protocol", CanProtocol.CAN_20)
+        self.channel_info = f"Virtual bus channel {channel}"
+        self.receive_own_messages = receive_own_messages
+        self.preserve_timestamps = preserve_timestamps
+        self._open = True
+        with channels_lock:
+            self.channel = channels.setdefault(channel, [])
+            self.queue: _LocalQueue = _LocalQueue()
+            self.channel.append(self.queue)
+
+    def _apply_filters(self, filters: Any) -> None:
+        """Filters that each take one 11-bit ID (the contract's: ``extended`` False, the full mask)
+        become a set of IDs, so a receive tests a frame with one lookup; python-can's own test
+        (:meth:`~can.BusABC._matches_filters`) stays for any other filters."""
+        plain = filters is not None and all(
+            f.get("extended") is False and f.get("can_mask") == _STD_MASK for f in filters)
+        self._std_ids = frozenset(f["can_id"] & _STD_MASK for f in filters) if plain else None
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        """python-can's ``recv``; one that does not wait (``timeout <= 0``) takes the queued frames
+        until one passes the filters, without BusABC's per-frame clock reads and log call, and gives
+        None only when nothing that passes is queued (python-can's gives None at the first refused
+        frame even when matching ones are queued behind it; a scheduler relies on None meaning empty)."""
+        if timeout is None or timeout > 0.0:
+            return super().recv(timeout)
+        if not self._open:
             self._check_if_open()
-            get, matches = self.queue.get_nowait, self._matches_filters
-            try:
-                while not matches(msg := get()):
-                    pass
-            except queue.Empty:
-                return None, True
-            return msg, True
-        return super()._recv_internal(timeout)
+        take = self.queue.take
+        if self._filters is None:
+            return take()
+        ids = self._std_ids
+        if ids is not None:  # what _matches_filters says of these filters: standard, ID in the set
+            while (msg := take()) is not None and (msg.is_extended_id or (msg.arbitration_id & _STD_MASK) not in ids):
+                pass
+            return msg
+        matches = self._matches_filters
+        while (msg := take()) is not None and not matches(msg):
+            pass
+        return msg
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        self._check_if_open()
+        if not self._open:
+            self._check_if_open()
         timestamp = msg.timestamp if self.preserve_timestamps else time.time()
         own, channel = self.queue, self.channel_id
         all_sent = True
@@ -83,7 +143,7 @@ class LocalVirtualBus(VirtualBus):
             if bus_queue is own and not self.receive_own_messages:
                 continue
             try:
-                bus_queue.put(copy_frame(msg, timestamp, channel, bus_queue is not own), block=True, timeout=timeout)
+                bus_queue.put(copy_frame(msg, timestamp, channel, bus_queue is not own), True, timeout)
             except queue.Full:
                 all_sent = False
         if not all_sent:

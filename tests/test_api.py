@@ -46,8 +46,9 @@ def test_bench_gives_the_numbers_of_hil_run_json(cli_and_bench):
     data = report.to_dict()
     assert set(data) == set(printed)
     for key in set(data) - set(VOLATILE):
-        if key == "secoc":  # each run makes its own key in its own folder
-            assert {**data[key], "key_file": None} == {**printed[key], "key_file": None}
+        if key in ("secoc", "diag"):  # each run makes its own key and fault memory in its own folder
+            where = "key_file" if key == "secoc" else "memory_file"
+            assert {**data[key], where: None} == {**printed[key], where: None}
             continue
         assert data[key] == printed[key], key  # lock-step: bit for bit
     assert set(data["timing"]) == set(printed["timing"])

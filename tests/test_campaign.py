@@ -12,6 +12,7 @@ import pytest
 
 from hil_suspension import Bench
 from hil_suspension.campaign import CampaignError, from_dict, known_metrics, parse_oracle, run_campaign
+from hil_suspension.campaign.oracle import run_metrics
 from hil_suspension.campaign.store import write_table
 from hil_suspension.cli import main
 
@@ -27,6 +28,27 @@ def test_oracles_compare_a_metric_with_a_number():
     assert o.check({"cycles_to_detection": None, "undetected_faults": 1}) is False  # never detected: fails
     assert parse_oracle("body_accel_rms_offline != 0", METRICS).check({"body_accel_rms_offline": float("nan")}) is False
     assert {"tire_deflection_rms_front", "body_accel_wk_rms", "fallbacks", "nis_mean"} <= set(METRICS)
+
+
+def test_oracles_read_the_dtc_status_bits_at_the_end_of_the_run():
+    # the run report's diag section: C1001 failed in the run and recovered (ISO 14229-1 D.2 bits 1, 2, 5),
+    # C1002 confirmed and failing at the end (bits 0, 1, 2, 3, 5); every other DTC in its cleared state
+    diag = {"dtcs": {"C1001-00": {"status": 0x26}, "C1002-00": {"status": 0x2F}}}
+    m = run_metrics({"metrics": {}, "ecu": {"fallbacks": 0}, "plant": {"command_timeouts": 0}, "diag": diag})
+    assert (m["dtc_C1001"], m["dtc_C1002"], m["dtc_C1003"]) == (0x26, 0x2F, 0)
+    assert (m["dtc_pending_count"], m["dtc_confirmed_count"], m["dtc_failed_count"]) == (2, 1, 1)
+    expect = {"dtc_pending_C1001 == 1": True, "dtc_failed_this_cycle_C1001 == 1": True, "dtc_failed_C1001 == 0": True,
+              "dtc_confirmed_C1001 == 1": False, "dtc_confirmed_C1002 == 1": True, "dtc_failed_C1002 == 0": False,
+              "dtc_pending_C1003 == 0": True, "dtc_failed_since_clear_C1003 != 0": False, "dtc_C1001 == 38": True,
+              "dtc_confirmed_count == 0": False, "dtc_pending_count <= 2": True}
+    assert {t: parse_oracle(t, METRICS).check(m) for t in expect} == expect
+    old = run_metrics({"metrics": {}, "ecu": {"fallbacks": 0}, "plant": {"command_timeouts": 0}})  # no diag section
+    assert parse_oracle("dtc_pending_C1001 == 0", METRICS).check(old) is None  # not applicable
+    assert parse_oracle("dtc_confirmed_count == 0", METRICS).check(old) is None
+    with pytest.raises(CampaignError, match="unknown metric 'dtc_pending_C1999'"):
+        parse_oracle("dtc_pending_C1999 == 0", METRICS)
+    with pytest.raises(CampaignError, match="expected METRIC OP NUMBER"):
+        parse_oracle("dtc_C1001 & 0x04 != 0", METRICS)  # no bit arithmetic: a named bit instead
 
 
 @pytest.mark.parametrize("text, why", [
@@ -108,7 +130,7 @@ def test_a_campaign_on_dask_resumes_and_equals_the_runs_done_one_by_one(tmp_path
     campaign = from_dict({
         "scenario": "paper-iwm-groundhook",
         "base": {"duration": 0.1},
-        "oracles": ["fallbacks < 1", "tire_deflection_rms_front < 0.05"],
+        "oracles": ["fallbacks < 1", "tire_deflection_rms_front < 0.05", "dtc_pending_count == 0"],
         "matrix": {"faults": [[], [{"kind": "silent", "start": 0.05, "duration": 0.02}],
                               [{"kind": "crc", "start": 0.05, "duration": 0.02}]]},
     }, "test")
@@ -128,6 +150,8 @@ def test_a_campaign_on_dask_resumes_and_equals_the_runs_done_one_by_one(tmp_path
         assert (out / "runs" / rows[i]["hash"] / "run.log").stat().st_size > 0
         assert (out / "runs" / rows[i]["hash"] / "report.json").is_file()
         assert rows[i]["cycles_to_detection"] <= 3 and rows[i]["fallbacks"] >= 1
+    # the fault memory at each run's end (ISO 14229-1 D.2): failed in the run, pending, recovered
+    assert (rows[1]["dtc_pending_count"], rows[2]["dtc_C1001"], rows[3]["dtc_C1002"]) == (0, 0x26, 0x26)
     for run in campaign.runs[1:]:  # the Dask runs against the same scenarios run one by one here
         report = Bench(run.scenario, bus="inprocess", out=tmp_path / "serial" / run.key).run()
         assert {k: rows[run.index + 1][k] for k in report.metrics} == report.metrics  # bit for bit

@@ -20,6 +20,7 @@ from hil_suspension.ecu.diag.client import DiagClient, LockstepConnection
 from hil_suspension.ecu.diag.ecu import EcuDiagnostics
 from hil_suspension.ecu.diag.server import compute_key
 from hil_suspension.ecu.diag.spec import DiagError, DiagSpec, dtc_name, dtc_number
+from hil_suspension.ecu.diag.summary import diag_line, run_section
 from hil_suspension.ecu.estimator import Estimator
 from hil_suspension.ecu.laws import make_law
 
@@ -139,12 +140,15 @@ def test_gain_write_needs_extended_session_and_security_and_applies_at_the_cycle
         assert ecu.law.c_sky == 2500.0  # answered in this cycle, taken at the next boundary
         ecu.step()
         assert ecu.law.c_sky == 3000.0
-        assert ecu.diag.view.applied == [(ecu.core.cycles, {"c_sky": 3000.0, "c_grd": 5000.0, "alpha": 0.5})]
+        assert ecu.diag.view.applied == [{"cycle": ecu.core.cycles, "gains": {"c_sky": 3000.0, "c_grd": 5000.0, "alpha": 0.5},
+                                          "changed": {"c_sky": [2500.0, 3000.0]}, "in_force": True}]
         assert cl.read("gains") == "c_sky=3000;c_grd=5000;alpha=0.5"
         with pytest.raises(NegativeResponseException) as e:
             cl.write("gains", "alpha=1.5")  # the law's own check
         assert e.value.response.code == 0x31
     assert ecu.diag.report()["gain_writes"][0]["gains"]["c_sky"] == 3000.0
+    line = diag_line(run_section({"diag": ecu.diag.report()}))
+    assert line == f"diagnostics: no DTC; 1 gain write at cycle {ecu.diag.view.applied[0]['cycle']}: c_sky 2500 -> 3000"
 
 
 def test_gain_write_is_staged_until_the_next_cycle(ecu: Ecu):

@@ -12,8 +12,8 @@ checks the same properties frame by frame on a small number of examples.
 
 The hand-made payloads are classical CAN frames of the plain contract
 (``suspension-plain.dbc``); each test also runs on the secured contract, whose
-sensor frames are 12-byte CAN FD frames (the E2E CRC over the 6-byte authentic
-PDU, then the SecOC trailer and padding): there the stream mixes classical and
+sensor frames are 12-byte CAN FD frames (the E2E CRC over the 8-byte authentic
+PDU, the sample stamp included, then the SecOC trailer): there the stream mixes classical and
 FD frames of any FD length. ``EcuCore`` has no SecOC layer (the node verifies
 before it), so the trailer bytes are random here.
 """
@@ -39,6 +39,9 @@ pytestmark = pytest.mark.timeout(120)
 
 CHUNK = 50_000
 CYCLE_EVERY = 10  # one control cycle per 10 frames
+#: the lateness of the secured sensor frames' stamps, per control cycle (cycling): mostly timely, some
+#: 1-5 steps late, some too late, some from the future
+LATENESS = np.random.default_rng(7).choice(np.r_[np.zeros(80, int), 1, 2, 3, 4, 5, 40, 200, -30, -300], 997)
 FD_LENGTHS = np.array([0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64])
 SENSOR_NAMES = ("SENS_FRONT", "SENS_REAR", "SENS_HEIGHT")
 OTHER_NAMES = ("ACT_CMD", "ECU_STATUS", "PLANT_TRUTH_F", "PLANT_TRUTH_R")
@@ -67,7 +70,8 @@ class Wire:
 PLAIN = Wire(Contract.load_plain())
 SECURED = Wire(Contract.load())
 assert not PLAIN.secured and SECURED.secured
-assert set(SECURED.length.values()) == {12} and set(SECURED.authentic.values()) == {6} and all(SECURED.is_fd.values())
+# the sensor frames' authentic PDU carries the 16-bit sample stamp (8 bytes), the height frame's has none (6)
+assert set(SECURED.length.values()) == {12} and set(SECURED.authentic.values()) == {8, 6} and all(SECURED.is_fd.values())
 WIRES = [pytest.param(PLAIN, id="plain"), pytest.param(SECURED, id="secured")]
 
 # the same on both contracts
@@ -127,11 +131,14 @@ def test_numpy_crc_agrees_with_the_codec(wire: Wire):
     assert profile2_crc(row, wire.data_ids[msg.arbitration_id][[3]])[0] == msg.data[0]
 
 
-def stream(rng: np.random.Generator, n: int, counters: dict[int, int], wire: Wire = PLAIN) -> list[can.Message]:
+def stream(rng: np.random.Generator, n: int, counters: dict[int, int], wire: Wire = PLAIN,
+           first: int = 0) -> list[can.Message]:
     """``n`` random frames; ``counters`` carries each sensor ID's running E2E counter across chunks.
 
     On the plain contract the draws are those of the classical-only stream (the same frames for a
-    seed); on the secured one about half the frames are CAN FD frames of any FD length."""
+    seed); on the secured one about half the frames are CAN FD frames of any FD length, and the
+    valid sensor frames carry a sample stamp (``first``: the index of the chunk's first frame in the
+    whole stream)."""
     sensor_ids, other_ids = wire.sensor_ids, wire.other_ids
     kind = rng.random(n)
     ids = np.where(kind < 0.6, rng.choice(sensor_ids, n),
@@ -154,6 +161,12 @@ def stream(rng: np.random.Generator, n: int, counters: dict[int, int], wire: Wir
         auth = wire.authentic[fid]
         block = data[rows, :auth]
         block[:, 1] = (block[:, 1] & 0xF0) | cnt
+        if auth >= 8:  # the secured sensor frames' 16-bit sample stamp, bytes 6..7 (little-endian)
+            # the cycle that takes the frame, less its window's lateness (a front and a rear frame that
+            # land in different cycles are no set)
+            window = (first + rows) // CYCLE_EVERY
+            stamp = (window - LATENESS[window % LATENESS.size]) % 65535
+            block[:, 6], block[:, 7] = stamp & 0xFF, stamp >> 8
         block[:, 0] = profile2_crc(block, wire.data_ids[fid][cnt])
         data[rows, :auth] = block
         dlc[rows] = wire.length[fid]
@@ -183,7 +196,7 @@ def test_a_stream_of_random_frames_through_the_ingress(capsys, request, wire: Wi
     t0, c0 = time.perf_counter(), time.process_time()
     while fed < n_frames:
         tb = time.perf_counter()
-        msgs = stream(rng, min(CHUNK, n_frames - fed), counters, wire)
+        msgs = stream(rng, min(CHUNK, n_frames - fed), counters, wire, fed)
         build += time.perf_counter() - tb
         for i, msg in enumerate(msgs):
             core.on_frame(msg)  # anything escaping fails the test
@@ -203,8 +216,11 @@ def test_a_stream_of_random_frames_through_the_ingress(capsys, request, wire: Wi
     assert fed == n_frames and accounted == fed, (accounted, dict(core.accepted), dict(core.rejected))
     assert cycles == n_frames // CYCLE_EVERY == core.cycles
     # the stream reached every layer: E2E-valid sensor frames were used (about 9 % of the stream on
-    # either contract; 0.3 % of it complete estimator updates), and range checks fired
-    assert core.accepted["sensor"] > n_frames // 20 and core.updates > n_frames // 1000
+    # either contract; 0.3 % of it complete estimator updates, 0.05 % on the secured one, whose front
+    # and rear frames must also carry the same sample stamp), and range checks fired
+    assert core.accepted["sensor"] > n_frames // 20 and core.updates > n_frames // (4000 if wire.secured else 1000)
+    if wire.secured:  # the stamps reached the late-set paths: applied at their step, and refused
+        assert core.late["applied"] > 0 and core.late["too_late"] > 0 and core.late["from_future"] > 0, core.late
     reasons = ["unknown_id", "bad_length", "wrong_crc", "out_of_range", "not_for_ecu"]
     # a classical frame on a secured (FD) message and an FD one on a classical message
     reasons += ["wrong_format"] if wire.secured else []
@@ -256,13 +272,15 @@ def test_any_frames_are_accounted_for_one_by_one(wire: Wire, data, every):
 def test_e2e_valid_sensor_frames_with_random_values(wire: Wire, frames):
     """Right length and CRC, random counter and values: used, or rejected for E2E sequence or range only.
 
-    On the secured contract the bytes after the authentic PDU (SecOC trailer, padding) are random:
-    the ECU core does not read them (its node's SecOC layer verified them before)."""
+    On the secured contract the sample stamp (the authentic PDU's last two bytes) is random too, and
+    the bytes after the authentic PDU (SecOC trailer) are random: the ECU core does not read them (its
+    node's SecOC layer verified them before)."""
     core = make_core(wire)
     for fid, counter, values, trailer in frames:
-        row = np.frombuffer(bytes([0, counter]) + values, dtype=np.uint8).copy()[None, :]
+        stamp = trailer[:2] if wire.authentic[fid] >= 8 else b""
+        row = np.frombuffer(bytes([0, counter]) + values + stamp, dtype=np.uint8).copy()[None, :]
         row[0, 0] = profile2_crc(row, wire.data_ids[fid][[counter]])[0]
-        payload = row.tobytes() + trailer[:wire.length[fid] - wire.authentic[fid]]
+        payload = row.tobytes() + trailer[len(stamp):len(stamp) + wire.length[fid] - wire.authentic[fid]]
         core.on_frame(can.Message(arbitration_id=fid, is_extended_id=False, dlc=wire.length[fid], data=payload,
                                   is_fd=wire.is_fd[fid], bitrate_switch=wire.is_fd[fid]))
         cmd = core.cycle().command

@@ -102,7 +102,7 @@ def test_lateness_unwraps_the_stamp_applies_late_sets_once_and_refuses_too_late_
     assert core.late["too_late"] == 4 and core.updates == updates
     assert core.faults & FaultFlag.SENSOR_TIMEOUT
     rep = core.report()["late_sets"]
-    assert rep == {"stamped": True, "applied": 1, "too_late": 4, "duplicate": 1, "max_lateness_steps": 2,
+    assert rep == {"stamped": True, "applied": 1, "too_late": 4, "duplicate": 1, "from_future": 0, "resync": 0, "max_lateness_steps": 2,
                    "max_lag_steps": core.max_lag}
 
 

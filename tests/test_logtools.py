@@ -704,8 +704,9 @@ def test_live_view_shows_the_latest_value_of_each_selected_message(wire):
         view.show()
     lines = out.getvalue().splitlines()
     assert len(lines) == 2
-    # the secured contract's trailer signals too: FV and MAC are zero as the codec encodes them (unsigned)
-    trailer = [] if wire.plain else ["SENS_REAR_FV=0", "SENS_REAR_MAC=0"]
+    # the secured contract's sample stamp (SNA: the frame was made without one) and trailer signals too:
+    # FV and MAC are zero as the codec encodes them (unsigned)
+    trailer = [] if wire.plain else ["SENS_REAR_STAMP=SNA", "SENS_REAR_FV=0", "SENS_REAR_MAC=0"]
     assert lines[0].split() == ["0.250", "SENS_REAR", "SENS_REAR_CRC=" + str(rear.data[0]), "SENS_REAR_CNT=0",
                                 "BODY_ACC_R=1.25", "WHEEL_ACC_R=-2.5", *trailer]
     assert lines[1].split() == ["0.500", "ACT_CMD", "FORCE_F=-250.5"]

@@ -40,7 +40,7 @@ def test_example_user_tests_pass(tmp_path):
     art = tmp_path / "artifacts"
     proc = pytest_in(ROOT, "examples/user_tests", "--hil-artifacts", str(art))
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert "4 passed" in proc.stdout
+    assert "5 passed" in proc.stdout
     assert not art.exists()  # nothing failed, nothing left
 
 

@@ -447,9 +447,9 @@ def test_python_can_errors_become_bus_unavailable(monkeypatch):
         raise can.CanInitializationError("driver said no\nsecond line")
 
     monkeypatch.setattr(can, "Bus", broken_bus)
-    with pytest.raises(BusUnavailableError) as info:
-        open_bus(BusConfig("virtual", "x"))
-    assert str(info.value) == "cannot open CAN bus virtual:x: driver said no second line"
+    with pytest.raises(BusUnavailableError) as info:  # any interface python-can opens (virtual is ours)
+        open_bus(BusConfig("slcan", "x"))
+    assert str(info.value) == "cannot open CAN bus slcan:x: driver said no second line"
     assert isinstance(info.value.__cause__, can.CanInitializationError)
 
 
@@ -462,18 +462,22 @@ def test_open_bus_ignores_python_can_config(monkeypatch, virtual_channel):
     calls = []
     real_bus = can.Bus
 
-    def spy(**kwargs):
+    def spy(**kwargs):  # stands in for an adapter's interface: a virtual bus on the channel asked for
         calls.append(kwargs)
-        return real_bus(**kwargs)
+        return real_bus(interface="virtual", channel=kwargs["channel"], ignore_config=True)
 
     monkeypatch.setenv("CAN_INTERFACE", "bogus")
     monkeypatch.setenv("CAN_CHANNEL", "bogus")
     monkeypatch.setattr(can, "Bus", spy)
-    with open_bus(BusConfig("virtual", virtual_channel, 500_000)) as bus:
+    with open_bus(BusConfig("slcan", virtual_channel, 500_000)) as bus:
         assert isinstance(bus, can.BusABC)
     assert calls[0]["ignore_config"] is True
-    assert calls[0]["interface"] == "virtual" and calls[0]["channel"] == virtual_channel
+    assert calls[0]["interface"] == "slcan" and calls[0]["channel"] == virtual_channel
     assert calls[0]["bitrate"] == 500_000
+    # virtual is runtime.virtual's class itself, which reads no configuration at all
+    with open_bus(BusConfig("virtual", virtual_channel, 500_000)) as bus:
+        assert type(bus).__name__ == "LocalVirtualBus" and bus.channel_id == virtual_channel
+    assert len(calls) == 1
 
 
 def test_two_virtual_buses_exchange_a_frame(virtual_channel):

@@ -53,6 +53,7 @@ def given(argv: list[str]) -> dict:
 SAMPLES = {"gain": ["c_sky=3000"], "param": ["ms=1300"], "fault": ["silent@1"], "law": "groundhook",
            "road": "iso:C", "interface": "virtual", "channel": "x", "cpu": "0", "dbc": "my.dbc", "out": "runs/x",
            "key": "my.key",  # a path: a run needs the file (mode 0600), a Scenario only stores the path
+           "dtc_memory": "ecu-1.dtc.json",  # a path: the ECU's fault memory file
            "ecu_road_adapt_every": 1024}  # updates per adaptation window (0 or at least 64)
 
 

@@ -420,7 +420,7 @@ def test_the_guard_signs_what_its_node_sends_and_verifies_what_it_receives(tmp_p
 
     codec, plant, ecu, _ = _pair(tmp_path)
     msg = plant.sign(codec.encode(SensorFrame(Axle.FRONT, 1, 0.5, -1.0)))
-    assert msg.is_fd and len(msg.data) == 12 and any(msg.data[6:10]) and not any(msg.data[10:])
+    assert msg.is_fd and len(msg.data) == 12 and any(msg.data[8:12])  # FV and MAC after the 8-byte authentic PDU
     assert ecu.verify(msg) is None  # authentic: on to E2E
     assert codec.decode(msg).crc_ok  # the CRC covers the authentic PDU only
     assert ecu.verify(msg) == "secoc_replayed"  # the same frame again
@@ -430,7 +430,7 @@ def test_the_guard_signs_what_its_node_sends_and_verifies_what_it_receives(tmp_p
 
 @pytest.mark.parametrize("mutate, reason", [
     (lambda m: bytearray(m.data[:5]) + bytes(7), "secoc_bad_mac"),          # a payload byte changed
-    (lambda m: bytearray(m.data[:11]) + b"\x01", "secoc_bad_mac"),          # padding outside the MAC
+    (lambda m: bytearray(m.data[:11]) + b"\x01", "secoc_bad_mac"),          # the MAC's last byte
     (lambda m: bytearray(m.data[:9]) + bytes([m.data[9] ^ 1]) + bytes(2), "secoc_bad_mac"),  # one MAC bit
 ])
 def test_a_changed_frame_is_refused_and_changes_nothing(tmp_path, mutate, reason):

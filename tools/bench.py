@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 from typing import Any, Callable
 
-from hil_suspension.benchmarks import attack, busload, compute, latency, loop, secoc, uds
+from hil_suspension.benchmarks import attack, busload, compute, latency, lockstep, loop, secoc, uds
 from hil_suspension.benchmarks.attack import KINDS as ATTACKS
 from hil_suspension.benchmarks.busload import bench_busload
 from hil_suspension.benchmarks.common import Limit, check_limits
@@ -173,6 +173,8 @@ BENCHES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
     "offline": ("offline closed loop vs solve_ivp and lsim, plus a vectorised batch", _offline_args, _offline),
     "ecu": ("per-cycle ECU compute (decode + estimate + law + encode)", _ecu_args, _ecu),
     "loop": ("periodic loop wake-up lateness vs cyclictest (same CPU, priority, run)", _loop_args, _loop),
+    "lockstep": ("lock-step closed loop in one process: real-time factor, cooperative vs threads, same run",
+                 lambda p: lockstep.add_arguments(p, _number), lockstep.run),
     "latency": ("ECU sensor-to-actuator latency vs a bare python-can echo on vcan (--vm here)",
                 _latency_args, _latency),
     "busload": ("our bus load vs canbusload -e on the same vcan traffic (--vm here)", _busload_args, _busload),

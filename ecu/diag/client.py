@@ -183,6 +183,17 @@ class DiagClient:
         resp = self.client.get_supported_dtc()
         return {dtc_name(d.id): d.status.get_byte_as_int() for d in resp.service_data.dtcs}
 
+    def dtc_status(self, code: str) -> udsoncan.Dtc.Status:
+        """The status of the DTC ``code`` as udsoncan decodes it (``.pending``, ``.confirmed``,
+        ``.test_failed_this_operation_cycle``, ...; ``.get_byte_as_int()`` for the byte), read
+        with reportSupportedDTC (a DTC whose status is 0 is not in any status-mask report)."""
+        number = self.spec.dtc_of(code).number
+        resp = self.client.get_supported_dtc()
+        for d in resp.service_data.dtcs:
+            if d.id == number:
+                return d.status
+        raise DiagError(f"the ECU did not report DTC {code} among its supported DTCs")
+
     def count_dtcs(self, mask: int = 0xFF) -> int:
         return int(self.client.get_number_of_dtc_by_status_mask(mask).service_data.dtc_count)
 
@@ -243,15 +254,20 @@ class DiagClient:
                 "cycles": int.from_bytes(record[3:5], "big")}
 
 
-def open_memory(path: str | Path, contract: Contract | None = None, spec: DiagSpec | None = None) -> DiagClient:
+def open_memory(path: str | Path, contract: Contract | None = None, spec: DiagSpec | None = None,
+                power_up: bool = True) -> DiagClient:
     """A client to an ECU powered up on the fault memory file ``path`` (a run's ``ecu.dtc.json``),
     in this process: the workshop view of a finished run. Powering up starts an operation cycle
     (testFailedThisOperationCycle cleared, as on a car); the ECU gets no sensor data, so it runs
-    no cycle (its tests stay not completed in this cycle) unless the caller steps it."""
+    no cycle (its tests stay not completed in this cycle) unless the caller steps it.
+
+    ``power_up=False``: the memory exactly as the run's ECU left it at its shutdown (the status
+    bytes of the run's own operation cycle, testFailedThisOperationCycle included), and the file
+    is not written unless the tester clears or resets; what a test of the run asserts on."""
     if not Path(path).is_file():
         raise DiagError(f"no fault memory file {path}")
     contract = contract or Contract.load()
     law = make_law("passive")
     core = EcuCore(Codec(contract), law, Estimator(dt=contract.cycle_time_s("SENS_FRONT")))
-    diag = EcuDiagnostics(contract, core, law, path, spec, run_tests=False)
+    diag = EcuDiagnostics(contract, core, law, path, spec, run_tests=False, power_up=power_up)
     return DiagClient(LockstepConnection.on_virtual_bus(diag), diag.spec)

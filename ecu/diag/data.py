@@ -63,8 +63,10 @@ class EcuView:
         self.law = law
         self._operation_cycle = operation_cycle
         self._staged: dict[str, float] | None = None
-        #: gain writes that took effect: (control cycle, gains)
-        self.applied: list[tuple[int, dict[str, float]]] = []
+        #: gain writes carried out at a cycle boundary: ``cycle`` (the control cycles run before the
+        #: first one with the new gains), ``gains`` (all, as written), ``changed`` (name -> [before,
+        #: after]) and ``in_force`` (the law reads back every written value)
+        self.applied: list[dict[str, Any]] = []
 
     @property
     def tunable(self) -> bool:
@@ -129,7 +131,11 @@ class EcuView:
         staged, self._staged = self._staged, None
         if staged is None:
             return None
+        before = self.gains()
         for name, value in staged.items():
             setattr(self.law, name, value)
-        self.applied.append((self.core.cycles, staged))
+        after = self.gains()
+        self.applied.append({"cycle": self.core.cycles, "gains": staged,
+                             "changed": {k: [before[k], after[k]] for k in staged if before.get(k) != after.get(k)},
+                             "in_force": all(after.get(k) == v for k, v in staged.items())})
         return staged

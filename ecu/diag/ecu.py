@@ -59,11 +59,15 @@ class EcuDiagnostics:
     run_tests
         Whether each cycle reports the supervision's results to the fault memory (False: an ECU
         without sensor data whose memory is only read, :func:`~hil_suspension.ecu.diag.client.open_memory`).
+    power_up
+        Whether making it starts an operation cycle (False: the memory as the last one left it, its
+        testFailedThisOperationCycle bits kept, until an ECUReset starts one; nothing is written).
     """
 
     def __init__(self, contract: Contract, core: EcuCore, law: Any, memory_path: str | Path | None = None,
                  spec: DiagSpec | None = None, now_ns: int = 0,
-                 random_bytes: Callable[[int], bytes] = os.urandom, run_tests: bool = True) -> None:
+                 random_bytes: Callable[[int], bytes] = os.urandom, run_tests: bool = True,
+                 power_up: bool = True) -> None:
         self.spec = spec = spec or DiagSpec.load()
         self.phys_id, self.func_id, self.resp_id = spec.ids(contract)
         self._now = now_ns
@@ -77,13 +81,14 @@ class EcuDiagnostics:
         self._run_tests = run_tests
         #: the ECU's time (ns) when :meth:`cycle` is not given one
         self.clock: Callable[[], int] = lambda: self._now
-        self.memory.start_cycle()
+        if power_up:
+            self.memory.start_cycle()
         self.dropped_functional = 0
 
     @classmethod
     def for_node(cls, node: Any) -> EcuDiagnostics:
         """The diagnostics of an :class:`~hil_suspension.ecu.node.EcuNode`: its contract, core and law, the
-        fault memory beside its result file, and its clock: in lock-step the simulated time (control
+        fault memory (its ``dtc_memory``, else beside its result file), and its clock: in lock-step the simulated time (control
         cycles times the DBC cycle), in real time the monotonic clock."""
         core = node.core
         if node.config.mode == "lockstep":
@@ -91,7 +96,8 @@ class EcuDiagnostics:
             clock: Callable[[], int] = lambda: core.cycles * period_ns
         else:
             clock = time.monotonic_ns
-        diag = cls(node.contract, core, node.law, memory_path_for(node.config.result), now_ns=clock())
+        memory = node.config.dtc_memory or memory_path_for(node.config.result)
+        diag = cls(node.contract, core, node.law, memory, now_ns=clock())
         diag.clock = clock
         return diag
 

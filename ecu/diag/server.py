@@ -344,4 +344,4 @@ class UdsServer:
         """For the run report: session, requests by outcome, gain writes applied."""
         return {"session": "extended" if self.session == EXTENDED else "default", "unlocked": self.unlocked,
                 "requests": dict(self.requests),
-                "gain_writes": [{"cycle": c, "gains": g} for c, g in self.view.applied]}
+                "gain_writes": [dict(w) for w in self.view.applied]}

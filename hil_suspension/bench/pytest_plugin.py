@@ -6,7 +6,17 @@ The fixture ``hil_bench`` runs a scenario and returns its :class:`~hil_suspensio
         report = hil_bench("scenarios/mine.toml", duration=2.0)
         assert report.tire_deflection_rms_front < 0.008
 
-A relative scenario path is looked up beside the test file first.  Options:
+A relative scenario path is looked up beside the test file first.  The fixture ``hil_diag``
+reads a finished run's fault memory through UDS (udsoncan's client, as ``hil diag`` does), as
+the run's ECU left it at its shutdown::
+
+    def test_dropout_is_a_pending_dtc(hil_bench, hil_diag):
+        report = hil_bench("paper-iwm-groundhook", duration=0.6, faults=["silent@0.3+0.1"])
+        with hil_diag(report) as ecu:
+            status = ecu.dtc_status("C1001-00")
+        assert status.test_failed_this_operation_cycle and status.pending and not status.test_failed
+
+Options:
 
 * ``--hil-bus inprocess|vcan|vm``: both nodes in the test's process over python-can's
   ``virtual`` bus (default), separate processes on socketcan ``vcan0``, or ``hil run``
@@ -63,6 +73,27 @@ def hil_bench(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Callab
         return Bench(_scenario_arg(scenario, test_dir), bus=bus, out=out, **keys).run()
 
     yield run
+
+
+def memory_file(report: Any) -> Path:
+    """The fault memory file of a run (:class:`~hil_suspension.bench.report.RunReport`): the one its
+    report names, else ``ecu.dtc.json`` in its folder (a run made in ``hil vm`` names the guest's path)."""
+    named = (report.to_dict().get("diag") or {}).get("memory_file")
+    if named and Path(named).is_file():
+        return Path(named)
+    return Path(report.out_dir) / "ecu.dtc.json"
+
+
+@pytest.fixture
+def hil_diag() -> Callable[..., Any]:
+    """``hil_diag(report) -> DiagClient``: UDS to the fault memory of a finished run, as its ECU left it
+    at the end of the run's operation cycle (no new power-up); use it as a context manager."""
+    from hil_suspension.ecu.diag.client import open_memory
+
+    def connect(report: Any) -> Any:
+        return open_memory(memory_file(report), power_up=False)
+
+    return connect
 
 
 def _folder_name(nodeid: str) -> str:

@@ -17,6 +17,7 @@ from hil_suspension.dbc import Contract
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import one_line
 from hil_suspension.ecu.config import EcuConfig
+from hil_suspension.ecu.diag.summary import diag_line
 from hil_suspension.ecu.core import describe_late_sets
 from hil_suspension.ecu.estimator import CHI2_1_MEDIAN, QUANTITIES, verdict
 from hil_suspension.ecu.laws import make_law
@@ -321,6 +322,8 @@ def format_report(rep: dict[str, Any]) -> str:
                  f"rejected {e['rejected'] or 0}")
     if e.get("late_sets"):
         lines.append("  " + describe_late_sets(e["late_sets"]))
+    if rep.get("diag"):
+        lines.append("  " + diag_line(rep["diag"]))
     kept = e.get("records") or {}
     if kept.get("dropped"):
         lines.append(f"  ECU records: the last {kept['kept']} cycles kept ({kept['first_cycle']}..{kept['last_cycle']}), "

@@ -31,6 +31,7 @@ from hil_suspension.dbc.secoc import generate_key_file
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import one_line
 from hil_suspension.ecu.config import EcuConfig
+from hil_suspension.ecu.diag.summary import run_section
 from hil_suspension.ecu.node import EcuNode
 from hil_suspension.plant.config import PlantConfig
 from hil_suspension.plant.node import PlantNode
@@ -406,6 +407,7 @@ def execute(scenario: Scenario, *, stop: StopFlag | None = None, watch: Callable
     rep["recorder"] = recorded
     rep["bus_load"] = bus_load
     rep["secoc"] = secoc_section(contract, pcfg.secoc_key, rep)
+    rep["diag"] = run_section(out / "ecu.npz")  # the fault memory at the ECU's shutdown, the gain writes
     if stop:
         rep["stopped"] = {"reason": stop.reason, "after_s": rep["scenario"]["duration_s"], "of_s": pcfg.duration}
     rep["node_output"] = [str(f) for f in (out / "plant.stderr", out / "ecu.stderr")

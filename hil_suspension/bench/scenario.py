@@ -133,6 +133,7 @@ KEYS: tuple[Key, ...] = (
     _k("ecu", "nis_limit", "ecu.nis_limit", "ecu_nis_limit", "--ecu-nis-limit"),
     _k("ecu", "nis_cycles", "ecu.nis_cycles", "ecu_nis_cycles", "--ecu-nis-cycles"),
     _k("ecu", "capacity", "ecu.capacity", "ecu_capacity", "--ecu-capacity"),
+    _k("ecu", "dtc_memory", "ecu.dtc_memory", "dtc_memory"),
     _k("actuator", "force_limit", "plant.force_limit", "force_limit"),
     _k("actuator", "tau", "plant.actuator_tau", "actuator_tau"),
     _k("actuator", "command_timeout", "plant.command_timeout", "command_timeout"),

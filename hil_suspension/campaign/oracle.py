@@ -12,6 +12,12 @@ is the largest over the run's faults; a run with a fault that was never detected
 ``undetected_faults`` above 0 and fails every ``cycles_to_detection`` oracle; a run without faults
 has no ``cycles_to_detection``, so an oracle on it is *not applicable* there (neither pass nor fail).
 
+The ECU's fault memory at the end of the run (the report's ``diag`` section) gives, for each DTC of
+``diagnostics.toml`` (code without its failure type when that is ``00``: ``C1001``), its status
+byte ``dtc_C1001`` and one 0/1 metric per status bit (:data:`DTC_BITS`: ``dtc_pending_C1001 == 1``,
+``dtc_failed_C1001 == 0``), and the counts ``dtc_pending_count``, ``dtc_confirmed_count`` and
+``dtc_failed_count``; a report without diagnostics makes them not applicable.
+
 >>> o = parse_oracle("tire_deflection_rms_front < 0.007", ["tire_deflection_rms_front"])
 >>> o.check({"tire_deflection_rms_front": 0.0065}), o.check({"tire_deflection_rms_front": 0.0071})
 (True, False)
@@ -27,6 +33,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from hil_suspension.dbc.errors import HilError
+from hil_suspension.ecu.diag.memory import CDTC, PDTC, TF, TFSLC, TFTOC
+from hil_suspension.ecu.diag.spec import DiagSpec
 
 
 class CampaignError(HilError, ValueError):
@@ -50,6 +58,34 @@ RUN_COUNTS = {
     "nis_mean": "mean normalised innovation squared of the estimator (its dof when consistent)",
 }
 
+#: the DTC status bits an oracle may name (``dtc_<bit>_<code>``: 1 when set at the run's end)
+DTC_BITS = {"failed": TF, "failed_this_cycle": TFTOC, "pending": PDTC, "confirmed": CDTC, "failed_since_clear": TFSLC}
+#: the DTC counts: DTCs with this bit set at the run's end
+DTC_COUNTS = {"dtc_pending_count": PDTC, "dtc_confirmed_count": CDTC, "dtc_failed_count": TF}
+
+
+def dtc_metric_code(code: str) -> str:
+    """A DTC's name in a metric: ``'C1001-00'`` -> ``'C1001'``, ``'C1001-1F'`` -> ``'C1001_1F'``."""
+    return code.removesuffix("-00").replace("-", "_")
+
+
+def dtc_metric_names(spec: DiagSpec | None = None) -> list[str]:
+    """The DTC metrics an oracle may name: each DTC's status byte and bits, and the counts."""
+    codes = [dtc_metric_code(d.code) for d in (spec or DiagSpec.load()).dtcs]
+    return [*(f"dtc_{c}" for c in codes), *(f"dtc_{b}_{c}" for c in codes for b in DTC_BITS), *DTC_COUNTS]
+
+
+def metric_value(metrics: Mapping[str, Any], name: str) -> Any:
+    """``metrics[name]``; a DTC bit metric (``dtc_pending_C1001``) from its DTC's status byte."""
+    if name in metrics or not name.startswith("dtc_"):
+        return metrics.get(name)
+    for bit_name, bit in DTC_BITS.items():
+        prefix = f"dtc_{bit_name}_"
+        if name.startswith(prefix) and f"dtc_{name[len(prefix):]}" in metrics:
+            status = metrics[f"dtc_{name[len(prefix):]}"]
+            return None if status is None else int(bool(int(status) & bit))
+    return None
+
 
 @dataclass(frozen=True)
 class Oracle:
@@ -65,7 +101,7 @@ class Oracle:
         without faults). ``cycles_to_detection`` of a run with an undetected fault always fails."""
         if self.metric == "cycles_to_detection" and (metrics.get("undetected_faults") or 0) > 0:
             return False
-        got = metrics.get(self.metric)
+        got = metric_value(metrics, self.metric)
         if got is None:
             return None
         got = float(got)
@@ -111,7 +147,7 @@ def vehicle_metric_names() -> list[str]:
 def known_metrics() -> list[str]:
     """Every metric name an oracle may use (see the module's text)."""
     vehicle = vehicle_metric_names()
-    return sorted([*vehicle, *(f"{n}_offline" for n in vehicle), *RUN_COUNTS])
+    return sorted([*vehicle, *(f"{n}_offline" for n in vehicle), *RUN_COUNTS, *dtc_metric_names()])
 
 
 def run_metrics(report: Mapping[str, Any]) -> dict[str, float | int | None]:
@@ -128,4 +164,23 @@ def run_metrics(report: Mapping[str, Any]) -> dict[str, float | int | None]:
     out["rejected_frames"] = int(sum((report["ecu"].get("rejected") or {}).values()))
     out["command_timeouts"] = int(report["plant"]["command_timeouts"])
     out["nis_mean"] = (report.get("estimator", {}).get("consistency") or {}).get("nis_mean")
+    out.update(dtc_metrics(report.get("diag")))
+    return out
+
+
+def dtc_metrics(diag: Mapping[str, Any] | None, spec: DiagSpec | None = None) -> dict[str, int | None]:
+    """The status byte of every DTC of ``spec`` (0 when the run's report does not list it: cleared
+    state is bits 4 and 6 only, neither of which an oracle names) and the DTC counts, from a run
+    report's ``diag`` section; all ``None`` without one. The bit metrics are derived from the
+    bytes (:func:`metric_value`)."""
+    spec = spec or DiagSpec.load()
+    listed = (diag or {}).get("dtcs") or {}
+    out: dict[str, int | None] = {}
+    for d in spec.dtcs:
+        entry = listed.get(d.code)
+        status = entry["status"] if isinstance(entry, Mapping) else entry
+        out[f"dtc_{dtc_metric_code(d.code)}"] = None if diag is None else int(status or 0)
+    for name, bit in DTC_COUNTS.items():
+        out[name] = None if diag is None else sum(1 for d in spec.dtcs
+                                                  if int(out[f"dtc_{dtc_metric_code(d.code)}"] or 0) & bit)
     return out
