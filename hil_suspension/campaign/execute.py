@@ -72,7 +72,7 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[tuple[Any, str]
             raise CampaignError(f"no Dask scheduler at {scheduler}: {exc}") from None
         with client:
             n = len(client.scheduler_info(n_workers=-1).get("workers", {}))
-            yield client, f"{scheduler} ({n} workers)"
+            yield client, f"{scheduler} ({n} worker{'' if n == 1 else 's'})"
         return
     if workers < 1:
         raise CampaignError(f"--workers must be at least 1, got {workers}")
