@@ -35,6 +35,7 @@ from hil_suspension.dbc import (
 from hil_suspension.ecu.core import CycleResult, EcuCore
 from hil_suspension.ecu.estimator import Estimator
 from hil_suspension.ecu.laws import make_law
+from test_dbc import crc8h2f  # the independent bitwise CRC8H2F
 
 pytestmark = pytest.mark.timeout(30)
 
@@ -45,15 +46,6 @@ RECOVER_CYCLES = 3
 
 # -- helpers ---------------------------------------------------------------------------------
 
-
-def crc8h2f(data: bytes) -> int:
-    """AUTOSAR CRC8H2F, bit by bit: poly 0x2F, init 0xFF, not reflected, final XOR 0xFF."""
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
 @pytest.fixture(scope="module", params=["plain", "secured"])

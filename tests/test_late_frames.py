@@ -20,21 +20,13 @@ from hil_suspension.dbc.guard import SecOcGuard
 from hil_suspension.ecu.core import EcuCore
 from hil_suspension.ecu.estimator import Estimator
 from hil_suspension.ecu.laws import make_law
+from test_dbc import crc8h2f  # the independent bitwise CRC8H2F
 
 pytestmark = pytest.mark.timeout(120)
 
 SECURED, PLAIN = Codec(Contract.load()), Codec(Contract.load_plain())
 TRUTH = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear")
 
-
-def crc8h2f(data: bytes) -> int:
-    """AUTOSAR CRC8H2F bit by bit (poly 0x2F, init 0xFF, final XOR 0xFF), independent of the codec."""
-    crc = 0xFF
-    for byte in data:
-        crc ^= byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x2F) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-    return crc ^ 0xFF
 
 
 @pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "cantools"])

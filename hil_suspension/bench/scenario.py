@@ -208,6 +208,17 @@ def _typed(key: Key, value: Any, where: str) -> Any:
     return typed
 
 
+def read_toml(path: Path, error: type[HilError]) -> dict[str, Any]:
+    """A TOML file's table, or one ``error`` naming the file (not valid TOML, or cannot be read)."""
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+    except OSError as exc:
+        raise error(f"{path}: {exc.strerror or exc}") from None
+
+
 def shipped_dir() -> Path:
     """The folder of the scenarios shipped with the package."""
     return Path(str(resources.files("hil_suspension.bench.scenarios")))
@@ -322,14 +333,7 @@ class Scenario:
     @classmethod
     def from_file(cls, path: str | Path) -> Scenario:
         path = Path(path)
-        try:
-            with path.open("rb") as f:
-                data = tomllib.load(f)
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-        except OSError as exc:
-            raise ScenarioError(f"{path}: {exc.strerror or exc}") from None
-        return cls.from_dict(data, source=str(path))
+        return cls.from_dict(read_toml(path, ScenarioError), source=str(path))
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any], source: str = "<dict>") -> Scenario:

@@ -31,13 +31,12 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil_suspension.bench.scenario import Scenario, ScenarioError, SECTIONS
+from hil_suspension.bench.scenario import SECTIONS, Scenario, ScenarioError, read_toml
 
 from .oracle import CampaignError, Oracle, known_metrics, parse_oracle
 
@@ -208,11 +207,4 @@ def from_dict(data: Mapping[str, Any], source: str = "<campaign>", folder: Path 
 def load(path: str | Path) -> Campaign:
     """A campaign file (TOML); the base scenario named in it is found beside it first."""
     path = Path(path)
-    try:
-        with path.open("rb") as f:
-            data = tomllib.load(f)
-    except tomllib.TOMLDecodeError as exc:
-        raise CampaignError(f"{path}: not valid TOML: {exc}") from None
-    except OSError as exc:
-        raise CampaignError(f"{path}: {exc.strerror or exc}") from None
-    return from_dict(data, str(path), path.parent)
+    return from_dict(read_toml(path, CampaignError), str(path), path.parent)
