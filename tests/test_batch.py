@@ -153,6 +153,9 @@ def test_compiled_nonlinear_equals_simulate():
         for name in outs:
             assert res[name][i] == pytest.approx(np.sqrt(np.mean(ref[name] ** 2)), rel=1e-9), (i, name)
         assert res["body_accel_wk_rms"][i] == pytest.approx(wk_rms(ref["body_accel"], 1 / DT, settle=0.0), rel=1e-9)
+    many = simulate_batch(loops * 12, zr, outs)  # two tiles, the second padded: no loop sees another's lanes
+    for name in outs + ["body_accel_wk_rms"]:
+        assert many[name] == pytest.approx(np.tile(res[name], 12), rel=1e-12), name
 
 
 def test_fallbacks_are_reported(monkeypatch):

@@ -4,11 +4,12 @@ A built-in :class:`hil_suspension.ecu.laws.ControlLaw` is ``F = g_b zs' + g_w zu
 set to zero where semi-active and ``F (zs' - zu') > 0``, clipped at its ``f_max`` and then at the
 actuator's range: a branch per step. The plant ``x_{k+1} = Phi x_k + Gamma_u u_k + Gamma_r w_k`` is
 stepped in its real modal form ``x = T z`` (``T^-1 Phi T`` block-diagonal, 1x1 and 2x2 blocks,
-so a step costs a few multiplications per state; a dense ``Phi`` where the eigenbasis is
-ill-conditioned). Per step, the Gram matrix of ``v_k = [z_k; u_k; w_k]`` is accumulated (every
-output's sum of squares is ``c G c^T`` at the end) and ``body_accel`` is filtered by the Wk
-sections exactly as :func:`scipy.signal.sosfilt` does (transposed direct form II). One thread,
-no state history. Needs ``numba`` (the ``fast`` extra); :data:`AVAILABLE` says whether it is
+so a step costs a few multiplications per state; where the eigenbasis is ill-conditioned the
+batch steps the loop in Python instead). Per step, the Gram matrix of ``v_k = [z_k; u_k; w_k]`` is accumulated (every
+output's sum of squares is ``c G c^T`` at the end; :data:`GRAM_STEPS` steps at a time, in the
+same order of ``k``) and ``body_accel`` is filtered by the Wk sections exactly as
+:func:`scipy.signal.sosfilt` does (transposed direct form II). One thread, no state history
+beyond those few steps. Needs ``numba`` (the ``fast`` extra); :data:`AVAILABLE` says whether it is
 installed, and :func:`why_not` why a loop cannot be compiled.
 """
 
@@ -31,8 +32,13 @@ except ImportError:  # the ``fast`` extra is not installed: the batch steps thes
 #: True when numba is installed
 AVAILABLE = numba is not None
 
-#: scenarios stepped together (the innermost, vectorised loop)
-TILE = 64
+#: scenarios stepped together: the innermost, vectorised loop, of this fixed length (the last tile is
+#: padded); 32 stepped as fast as 64 or 128 on the 2-core host and wastes less on padding
+TILE = 32
+
+#: steps whose Gram terms are summed at once in registers (one load and store of each Gram entry
+#: per block of steps instead of per step)
+GRAM_STEPS = 8
 
 #: largest condition number of the real modal basis used; above it the dense Phi is stepped
 CONDITION_LIMIT = 1e8
@@ -84,75 +90,107 @@ def real_modal(Phi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
 
 
 if AVAILABLE:
-    @numba.njit(cache=True, fastmath={"contract"})
-    def _kernel(Jd, Bu, Br, Fb, Fw, Dt, gains, semi, fmax, low, high, c0, sos, W):  # pragma: no cover - compiled
-        """All scenarios (last axis) stepped together, so the innermost loops vectorise."""
-        n, nc, S = Bu.shape
-        nw, N = W.shape
+    @numba.njit(cache=True, fastmath={"contract"}, boundscheck=False)
+    def _kernel(Jd, Bu, Br, Fb, Fw, Dt, gains, semi, fmax, low, high, c0, sos, W,  # pragma: no cover - compiled
+                tn, tc, tw, tq):
+        """:data:`TILE` scenarios (the last axis of every array but ``sos`` and ``W``) stepped together.
+
+        The sizes are the lengths of the tuples ``tn``, ``tc``, ``tw``, ``tq`` (states, corners,
+        wheels, Wk sections), compile-time constants, so every loop over them unrolls and the
+        innermost loop always runs over the scenarios, contiguous and of a fixed length: it
+        vectorises. ``H`` holds ``v_k = [z_k; u_k; w_k]`` for :data:`GRAM_STEPS` steps; the Gram
+        matrix is then accumulated from them in 2x2 blocks kept in registers, in the same order
+        of ``k`` as one step at a time (same rounding), each entry loaded and stored once per
+        block of steps."""
+        n, nc, nw, nq, N = len(tn), len(tc), len(tw), len(tq), W.shape[1]
         m = n + nc + nw
-        v = np.zeros((m, S))
-        zn = np.zeros((n, S))
-        G = np.zeros((m, m, S))
-        zi = np.zeros((sos.shape[0], 2, S))
-        wk = np.zeros(S)
-        body = np.zeros(S)
-        wheel = np.zeros(S)
-        y = np.zeros(S)
-        for k in range(N):
-            for j in range(nw):
-                wj = W[j, k]
-                for s in range(S):
-                    v[n + nc + j, s] = wj
-            for c in range(nc):
-                body[:] = 0.0
-                wheel[:] = 0.0
-                for i in range(n):
-                    for s in range(S):
-                        body[s] += Fb[c, i, s] * v[i, s]
-                        wheel[s] += Fw[c, i, s] * v[i, s]
-                for s in range(S):
-                    tdr = wheel[s]
+        nb = (m + 1) // 2  # 2x2 blocks of the Gram matrix (an odd m padded by a zero row)
+        H = np.zeros((GRAM_STEPS + 1, 2 * nb, TILE))
+        G = np.zeros((nb * (nb + 1) // 2, 4, TILE))
+        zi = np.zeros((nq, 2, TILE))
+        wk = np.zeros(TILE)
+        ok = True
+        for k0 in range(0, N, GRAM_STEPS):
+            steps = min(GRAM_STEPS, N - k0)
+            for h in range(steps):
+                k = k0 + h
+                for s in range(TILE):  # the law's force per corner
                     for j in range(nw):
-                        tdr += Dt[c, j, s] * v[n + nc + j, s]
-                    f = gains[0, s] * body[s] + gains[1, s] * wheel[s] + gains[2, s] * tdr
-                    if semi[s] and f * (body[s] - wheel[s]) > 0.0:
-                        f = 0.0
-                    f = min(max(f, -fmax[s]), fmax[s])
-                    v[n + c, s] = min(max(f, low[c, s]), high[c, s])
-            for a in range(m):
-                for b in range(a, m):
-                    for s in range(S):
-                        G[a, b, s] += v[a, s] * v[b, s]
-            y[:] = 0.0
-            for a in range(m):
-                for s in range(S):
-                    y[s] += c0[a, s] * v[a, s]
-            for q in range(sos.shape[0]):  # sosfilt: transposed direct form II per section
-                b0, b1, b2, a1, a2 = sos[q, 0], sos[q, 1], sos[q, 2], sos[q, 4], sos[q, 5]
-                for s in range(S):
-                    out = b0 * y[s] + zi[q, 0, s]
-                    zi[q, 0, s] = b1 * y[s] - a1 * out + zi[q, 1, s]
-                    zi[q, 1, s] = b2 * y[s] - a2 * out
-                    y[s] = out
-            for s in range(S):
-                wk[s] += y[s] * y[s]
-            for i in range(n):
-                p = i - i % 2
-                for s in range(S):
-                    acc = Jd[i, 0, s] * v[p, s] + Jd[i, 1, s] * v[p + 1, s]
+                        H[h, n + nc + j, s] = W[j, k]
                     for c in range(nc):
-                        acc += Bu[i, c, s] * v[n + c, s]
-                    for j in range(nw):
-                        acc += Br[i, j, s] * v[n + nc + j, s]
-                    zn[i, s] = acc
+                        body = 0.0
+                        wheel = 0.0
+                        for i in range(n):
+                            body += Fb[c, i, s] * H[h, i, s]
+                            wheel += Fw[c, i, s] * H[h, i, s]
+                        tdr = wheel  # the tyre deflection rate
+                        for j in range(nw):
+                            tdr += Dt[c, j, s] * H[h, n + nc + j, s]
+                        f = gains[0, s] * body + gains[1, s] * wheel + gains[2, s] * tdr
+                        off = semi[s] & (f * (body - wheel) > 0.0)
+                        f = 0.0 if off else f
+                        f = min(max(f, -fmax[s]), fmax[s])
+                        H[h, n + c, s] = min(max(f, low[c, s]), high[c, s])
+                for s in range(TILE):  # body_accel through the Wk sections (sosfilt, transposed DF II)
+                    y = 0.0
+                    for a in range(m):
+                        y += c0[a, s] * H[h, a, s]
+                    for q in range(nq):
+                        out = sos[q, 0] * y + zi[q, 0, s]
+                        zi[q, 0, s] = sos[q, 1] * y - sos[q, 4] * out + zi[q, 1, s]
+                        zi[q, 1, s] = sos[q, 2] * y - sos[q, 5] * out
+                        y = out
+                    wk[s] += y * y
+                for s in range(TILE):  # z_{k+1}, one 2x2 modal block at a time
+                    for i in range(0, n, 2):
+                        z0, z1 = H[h, i, s], H[h, i + 1, s]
+                        acc0 = Jd[i, 0, s] * z0 + Jd[i, 1, s] * z1
+                        acc1 = Jd[i + 1, 0, s] * z0 + Jd[i + 1, 1, s] * z1
+                        for c in range(nc):
+                            acc0 += Bu[i, c, s] * H[h, n + c, s]
+                            acc1 += Bu[i + 1, c, s] * H[h, n + c, s]
+                        for j in range(nw):
+                            acc0 += Br[i, j, s] * H[h, n + nc + j, s]
+                            acc1 += Br[i + 1, j, s] * H[h, n + nc + j, s]
+                        H[h + 1, i, s] = acc0
+                        H[h + 1, i + 1, s] = acc1
+            if steps < GRAM_STEPS:  # the last, short block: its unused rows add exact zeros
+                for i in range(n):
+                    for s in range(TILE):
+                        ok = ok and np.isfinite(H[steps, i, s])
+                H[steps:GRAM_STEPS] = 0.0
+            r = 0
+            for A in range(0, 2 * nb, 2):
+                for B in range(A, 2 * nb, 2):
+                    for s in range(TILE):
+                        g0, g1, g2, g3 = G[r, 0, s], G[r, 1, s], G[r, 2, s], G[r, 3, s]
+                        for h in range(GRAM_STEPS):
+                            a0, a1, b0, b1 = H[h, A, s], H[h, A + 1, s], H[h, B, s], H[h, B + 1, s]
+                            g0 += a0 * b0
+                            g1 += a0 * b1
+                            g2 += a1 * b0
+                            g3 += a1 * b1
+                        G[r, 0, s], G[r, 1, s], G[r, 2, s], G[r, 3, s] = g0, g1, g2, g3
+                    r += 1
+            if steps == GRAM_STEPS:
+                for i in range(n):  # z carried into the next block
+                    for s in range(TILE):
+                        H[0, i, s] = H[GRAM_STEPS, i, s]
+        if N % GRAM_STEPS == 0:
             for i in range(n):
-                for s in range(S):
-                    v[i, s] = zn[i, s]
-        for a in range(m):
-            for b in range(a):
-                for s in range(S):
-                    G[a, b, s] = G[b, a, s]
-        return G, wk, np.isfinite(v[:n]).all()
+                for s in range(TILE):
+                    ok = ok and np.isfinite(H[0, i, s])
+        Gf = np.zeros((2 * nb, 2 * nb, TILE))
+        r = 0
+        for A in range(0, 2 * nb, 2):
+            for B in range(A, 2 * nb, 2):
+                for p in range(4):
+                    a, b = A + p // 2, B + p % 2
+                    for s in range(TILE):
+                        Gf[a, b, s] = G[r, p, s]
+                        Gf[b, a, s] = G[r, p, s]
+                r += 1
+        return Gf[:m, :m], wk, ok
 
 
 def sums_of_squares(loops: Sequence[ClosedLoop], W: np.ndarray,
@@ -198,9 +236,11 @@ def sums_of_squares(loops: Sequence[ClosedLoop], W: np.ndarray,
         Czs.append(Cz)
         stack["c0"].append(Cz[0])
     sos, Wc = wk_sos(1.0 / first.dt), np.ascontiguousarray(W)
-    for t0 in range(0, len(idx), TILE):  # a tile's matrices, states and Gram sums stay in L1
-        args = [np.ascontiguousarray(np.moveaxis(np.array(val[t0:t0 + TILE]), 0, -1)) for val in stack.values()]
-        G, w2, ok = _kernel(*args, sos, Wc)
+    for t0 in range(0, len(idx), TILE):  # a tile's matrices, states and Gram sums stay in cache
+        part = {key: val[t0:t0 + TILE] for key, val in stack.items()}
+        args = [np.ascontiguousarray(np.moveaxis(np.array(val + val[-1:] * (TILE - len(val))), 0, -1))
+                for val in part.values()]  # the last tile padded with copies of its last loop
+        G, w2, ok = _kernel(*args, sos, Wc, (0,) * n2, (0,) * nc, (0,) * nw, (0,) * sos.shape[0])
         if not ok:
             raise UnstableError("a compiled loop's state became non-finite")
         for j, s in enumerate(idx[t0:t0 + TILE]):
