@@ -51,15 +51,74 @@ def test_fixed_delay_delivers_the_reading_of_k_minus_n():
     assert d.source[3:].tolist() == list(range(47)) and d.use[3:].all()
 
 
-def test_random_delay_is_within_its_range_newest_first_and_never_twice():
-    (e,) = parse_effects("delay1-5")
-    assert e.delay == (1, 5)
+def test_random_delay_as_current_is_within_its_range_newest_first_and_never_twice():
+    (e,) = parse_effects("delay1-5-as-current")
+    assert e.delay == (1, 5) and e.as_current and not e.stamped
     d = delivery(N, e, seed=2)
+    assert d.applied is None
     k = np.flatnonzero(d.source >= 0)
     lag = k - d.source[k]
     assert lag.min() >= 1 and lag.max() <= 5 and set(lag.tolist()) == {1, 2, 3, 4, 5}
     assert np.all(np.diff(d.source[k]) > 0)  # an older reading after a newer one is discarded
     assert 0.5 < len(k) / N < 1.0  # some steps get nothing (or only a stale reading)
+
+
+def test_stamped_delay_applies_every_sent_reading_once_at_its_arrival():
+    stamped, current = parse_effects("delay1-5,delay1-5-as-current")
+    assert stamped.stamped and not stamped.as_current and stamped.name == "delay1-5"
+    d, c = delivery(N, stamped, seed=2), delivery(N, current, seed=2)
+    pairs = [(k, j) for k, js in enumerate(d.applied) for j in js]
+    samples = [j for _, j in pairs]
+    assert len(set(samples)) == len(samples) > 0.99 * (N - 5)  # each once; only the last steps' are still in flight
+    lag = np.array([k - j for k, j in pairs])
+    assert lag.min() == 1 and lag.max() == 5
+    assert all(list(js) == sorted(js) for js in d.applied)  # oldest first
+    assert np.array_equal(d.use, np.array([bool(js) for js in d.applied]))
+    assert not any(d.current(k) for k in range(N))  # at least one step late: every cycle predicts only
+    got = c.source >= 0
+    assert np.array_equal(c.source[got], d.source[got])  # the same arrivals; as-current keeps the newest only
+    assert all(c.source[k] in d.applied[k] for k in np.flatnonzero(got))
+    assert c.use.sum() < d.use.sum()  # as-current discards the ones older than a reading already used
+
+
+@pytest.mark.parametrize("spec", ["delay3", "delay1-5"])
+def test_late_readings_give_the_on_time_estimate_once_all_are_in(spec):
+    """The harness's stamped delay through Estimator.update_late: once every reading has arrived, the
+    filter is the on-time one (the same state; with a constant delay, in sequence, also the same
+    per-channel NIS sums; out of sequence a reading's NIS is against a prior that lacks the earlier
+    readings still in flight); used as current readings instead, the same arrivals give another estimate."""
+    dt, n, tail = 1e-3, 600, 5
+    params = HALF_CARS["iwm"]
+    road = make_road("paper", speed=20.0, seed=0)
+    plant = PlantCore(params, road.profiles(dt, n + tail, wheel_delays(params.wheelbase, 20.0)), dt,
+                      sensors=SensorConfig(seed=1))
+    lsb, lo, hi = est_mod._wire_limits()
+    forces = np.zeros((n + tail, 2))  # open loop: no force, so every filter sees the same plant
+    readings = np.zeros((n + tail, 4))
+    for k in range(n + tail):
+        readings[k] = est_mod.wire(plant.sense(), lsb, lo, hi)
+        plant.advance(forces[k])
+    on_time, late, as_current = Estimator(dt=dt), Estimator(dt=dt), Estimator(dt=dt)
+    stamped, current = parse_effects(f"{spec},{spec}-as-current")
+    d, c = delivery(n + tail, stamped, seed=3), delivery(n + tail, current, seed=3)
+    sent = [tuple(j for j in js if j < n) for js in d.applied]  # the readings after step n are never sent
+    d = est_mod.Delivery(d.source, d.repeated, d.use, tuple(sent))
+    assert sorted(j for js in sent for j in js) == list(range(n))  # all in by the last step
+    for k in range(n + tail):
+        if k < n:
+            on_time.update(readings[k], forces[k - 1] if k else np.zeros(2))
+        est_mod.deliver(late, d, k, readings, forces)
+        est_mod.deliver(as_current, c, k, readings, forces)
+        for e in (on_time, late, as_current):
+            e.predict(forces[k])
+    assert late.late_applied == n and late.late_rejected == 0
+    scale = np.abs(on_time.x).max()
+    np.testing.assert_allclose(late.x, on_time.x, rtol=0, atol=1e-9 * scale)
+    late_sums, on_time_sums = late.channels.sums(), on_time.channels.sums()
+    np.testing.assert_array_equal(late_sums[0], on_time_sums[0])  # every reading's NIS kept once
+    if spec == "delay3":
+        np.testing.assert_allclose(late_sums[1], on_time_sums[1], rtol=1e-9)
+    assert np.abs(as_current.x - on_time.x).max() > 1e3 * np.abs(late.x - on_time.x).max()
 
 
 @pytest.mark.parametrize("applied", [False, True])
@@ -249,7 +308,8 @@ def test_cli_table_json_and_files(capsys, tmp_path):
     assert lines[1].split()[:5] == ["paper", "20", "passive", "none", "today"]
     assert lines[2].split()[:5] == ["paper", "20", "passive", "repeat10-applied", "today"]
     assert any(line.startswith("variant today (no effects): ") and "of 1 cases pass" in line for line in lines)
-    assert any(line.startswith("variant today (with effects): ") and "of 1 cases pass" in line for line in lines)
+    assert any(line.startswith("variant today (effect repeat10-applied): ") and "of 1 cases pass" in line
+               and "worst error" in line and "(paper@20 passive)" in line for line in lines)
     rep = json.loads((tmp_path / "estimate.json").read_text())
     assert [r["effects"] for r in rep["rows"]] == ["none", "repeat10-applied"]
     assert (tmp_path / "estimate.txt").read_text().splitlines() == lines[:-1]

@@ -25,9 +25,11 @@ wheel has passed it. A case passes when every corner's error is at most 10 % (15
 effects) or at most 1 mm/s, and every channel's NIS passes.
 
 Bus effects: none; drop30 (30 % of the readings lost: predict only); delay3 or delay1-5 (each
-reading arrives that many steps late and is used as the current one); repeat (30 % of the frames
-are the previous one again, once rejected by the E2E counter, once used: two rows; repeat10-applied
-for one of them at 10 %).
+reading arrives that many steps late and, time-stamped as on the secured contract, is applied at
+its own step: Estimator.update_late); delay3-as-current, delay1-5-as-current (the same arrivals
+without a time stamp, as on the plain contract: used as the current reading); repeat (30 % of the
+frames are the previous one again, once rejected by the E2E counter, once used: two rows;
+repeat10-applied for one of them at 10 %).
 
 Variants: NAME=JSON with the estimator's settings, e.g.
   --variant today={} --variant adaptive='{"adapt": {}}' --variant iso='{"road_tau": 0.5, "road_std": 0.02}'
@@ -68,7 +70,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--laws", default=",".join(estimation.DEFAULT_LAWS),
                    help="comma list of laws, e.g. skyhook or skyhook:c_sky=3000 (default %(default)s; "
                         "sky-hook and ground-hook at 2500 N s/m)")
-    p.add_argument("--effects", default="none", help="comma list of bus effects (default none), e.g. none,drop30,delay3,repeat")
+    p.add_argument("--effects", default="none", help="comma list of bus effects (default none), e.g. none,drop30,delay1-5,delay1-5-as-current,repeat")
     p.add_argument("--variant", action="append", dest="variants", metavar="NAME=JSON",
                    help="estimator variant (repeatable); default today={} (the estimator's defaults)")
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per case (default 30)")

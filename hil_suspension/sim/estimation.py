@@ -6,24 +6,15 @@ in-wheel-motor half car by default) closed by the ECU's estimator
 (:func:`~hil_suspension.ecu.laws.make_law`), stepped at the DBC's sensor cycle time::
 
     z_k = wire(plant.sense())          # saturated to the DBC range, rounded to its resolution
-    (the CAN effects choose which reading, if any, reaches the estimator at step k)
-    est.update(z, u_{k-1})             # or skipped: predict only
+    (the CAN effects choose which readings, if any, reach the estimator at step k)
+    est.update(z, u_{k-1})             # or skipped: predict only; a late z_j: see delay below
     corner = est.corner_estimate()     # compared with plant.truth() at t_k
     u_k = law(corner); est.predict(u_k); plant.advance(u_k)
 
 The accelerometers sampled at ``t_k`` see the force of step ``k-1``, as on the bus.
 
-CAN effects on the stream of readings between plant and estimator (:class:`Effect`,
-:func:`delivery`, seeded):
-
-* drop: a reading is lost with probability ``drop``; the estimator predicts only;
-* delay: the reading of step ``j`` arrives at ``j + d_j``, ``d_j`` uniform in ``delay`` (steps);
-  the estimator has no timestamps and uses it as the current one (with ``u_{k-1}``), which is
-  what the ECU does today. When several arrive in one step the newest is used; one older than a
-  reading already used is discarded (its E2E counter would be out of sequence);
-* repeat: with probability ``repeat`` the frame of a step is the previous delivery again instead
-  of the fresh reading. ``repeat_applied=False``: the E2E counter rejects the repeat (predict
-  only); ``True``: the estimator uses the stale reading (no E2E).
+CAN effects on the stream of readings between plant and estimator: drops, delays (applied at
+their own step, or as the current reading) and repeats (:mod:`hil_suspension.sim.bus_effects`).
 
 Per case (:func:`run_case`): the relative and absolute RMS error of the body and wheel
 velocity per corner over a window (after ``settle`` s on a random road; around the event for a
@@ -46,15 +37,14 @@ import dataclasses
 import inspect
 import json
 import os
-import re
 import zlib
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from hil_suspension.dbc import Contract
-from hil_suspension.dbc.values import ConfigError, check_int, check_number, parse_pairs
+from hil_suspension.dbc.values import check_int, check_number, parse_pairs
 from hil_suspension.ecu.estimator import CHANNELS, QUANTITIES, Estimator, SensorNoise
 from hil_suspension.ecu.laws import make_law
 from hil_suspension.ecu.nominal import Calibration
@@ -62,7 +52,14 @@ from hil_suspension.plant.core import TRUTH, PlantCore, PlantDivergedError
 from hil_suspension.plant.params import HALF_CARS
 from hil_suspension.plant.road import make_road, wheel_delays
 from hil_suspension.plant.sensors import SensorConfig
+from hil_suspension.sim.bus_effects import (EFFECT_USAGE, Delivery, Effect, EstimationError, apply_effects,
+                                           deliver, delivery, parse_effects)
 from hil_suspension.sim.offline import contract_dt
+
+__all__ = ["DEFAULT_LAWS", "DEFAULT_ROADS", "DEFAULT_SPEEDS", "DEFAULT_VARIANTS", "EFFECT_USAGE", "Case", "Delivery",
+           "Effect", "EstimationError", "Settings", "apply_effects", "case_seed", "cases", "check_variants", "deliver",
+           "delivery", "dumps", "make_estimator", "parse_effects", "parse_law", "report", "run_case", "run_cases",
+           "summary_lines", "table_lines", "wire"]  # the bus effects (bus_effects) are part of this API
 
 DEFAULT_ROADS = ("paper", "iso:A", "iso:B", "iso:C", "iso:D", "bump", "pothole")
 DEFAULT_SPEEDS = (10.0, 20.0, 30.0)
@@ -82,123 +79,6 @@ ABS_TOLERANCE = 1e-3
 NEES_STRIDE = 10
 #: the velocities compared, in the order of the arrays and of ``TRUTH``
 VELOCITIES = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear")
-
-
-class EstimationError(ConfigError):
-    """A bad specification of an estimation table (road, law, effect, variant, run length)."""
-
-
-# ------------------------------------------------------------------------------------------------
-# CAN effects on the reading stream
-
-
-@dataclass(frozen=True)
-class Effect:
-    """What the bus does to the readings: loss, delay and repeats (see the module docstring)."""
-
-    name: str = "none"
-    drop: float = 0.0  # probability a reading is lost
-    delay: tuple[int, int] = (0, 0)  # steps, lowest and highest (uniform per reading)
-    repeat: float = 0.0  # probability a step's frame is the previous delivery again
-    repeat_applied: bool = False  # the estimator uses a repeat (True) or E2E rejects it (False)
-
-    @property
-    def clean(self) -> bool:
-        return self.drop == 0 and self.delay == (0, 0) and self.repeat == 0
-
-    @property
-    def error_limit(self) -> float:
-        """Relative RMS error that passes: 10 %, 15 % with any effect."""
-        return 0.10 if self.clean else 0.15
-
-    @property
-    def nis_tolerance(self) -> float:
-        """Relative distance of the mean NIS from its dof that passes: 10 %, 20 % with any effect."""
-        return 0.10 if self.clean else 0.20
-
-
-_EFFECT = re.compile(r"^(none|drop(\d+(?:\.\d+)?)|delay(\d+)(?:-(\d+))?|repeat(\d+(?:\.\d+)?)?(?:-(applied|rejected))?)$")
-EFFECT_USAGE = ("none, drop<percent> (drop30), delay<steps> or delay<low>-<high> (delay3, delay1-5), "
-                "repeat[<percent>][-applied|-rejected] (repeat: 30 %, both)")
-
-
-def parse_effects(specs: str | Iterable[str]) -> list[Effect]:
-    """Effects from ``none,drop30,delay3,delay1-5,repeat`` (a comma text or a list); a bare
-    ``repeat`` is 30 % and gives two effects, the E2E-rejected and the applied one."""
-    items = [s for s in (specs.split(",") if isinstance(specs, str) else specs)]
-    items = [s.strip().lower() for s in items if s.strip()]
-    if not items:
-        raise EstimationError(f"effects: expected at least one of {EFFECT_USAGE}")
-    out: list[Effect] = []
-    for s in items:
-        m = _EFFECT.match(s)
-        if not m:
-            raise EstimationError(f"unknown effect {s!r}; expected {EFFECT_USAGE}")
-        if s == "none":
-            out.append(Effect())
-        elif m.group(2) is not None:
-            out.append(Effect(s, drop=_percent(m.group(2), s)))
-        elif m.group(3) is not None:
-            lo = int(m.group(3))
-            hi = int(m.group(4)) if m.group(4) is not None else lo
-            if hi < lo:
-                raise EstimationError(f"effect {s!r}: the delay range {lo}-{hi} runs from high to low; give {hi}-{lo}")
-            out.append(Effect(s, delay=(lo, hi)))
-        else:
-            rate = _percent(m.group(5), s) if m.group(5) is not None else 0.30
-            base = f"repeat{round(rate * 100):d}"
-            modes = [m.group(6) == "applied"] if m.group(6) else [False, True]
-            out.extend(Effect(f"{base}-{'applied' if a else 'rejected'}", repeat=rate, repeat_applied=a) for a in modes)
-    return list(dict.fromkeys(out))
-
-
-def _percent(text: str, spec: str) -> float:
-    p = float(text)
-    if not 0 < p < 100:
-        raise EstimationError(f"effect {spec!r}: the percentage must be above 0 and below 100, got {text}")
-    return p / 100.0
-
-
-@dataclass(frozen=True)
-class Delivery:
-    """Per step ``k``: ``source[k]``, the reading the estimator gets (-1: none), ``repeated[k]``
-    (it is a repeat of the previous delivery) and ``use[k]`` (the estimator updates with it)."""
-
-    source: np.ndarray
-    repeated: np.ndarray
-    use: np.ndarray
-
-
-def delivery(n: int, effect: Effect, seed: int = 0) -> Delivery:
-    """Which of ``n`` readings reaches the estimator at each step under ``effect`` (pure, seeded)."""
-    rng = np.random.default_rng(seed)
-    lo, hi = effect.delay
-    arrive = np.arange(n) + (rng.integers(lo, hi + 1, n) if hi > 0 else 0)
-    lost = rng.random(n) < effect.drop
-    again = rng.random(n) < effect.repeat
-    newest = np.full(n, -1)
-    for j in np.flatnonzero(~lost & (arrive < n)):
-        newest[arrive[j]] = max(newest[arrive[j]], j)
-    source, repeated = np.full(n, -1), np.zeros(n, dtype=bool)
-    last = -1
-    for k in range(n):
-        if again[k] and last >= 0:  # the previous frame once more, in place of the fresh one
-            source[k], repeated[k] = last, True
-        elif newest[k] > last:
-            source[k] = last = newest[k]
-    use = (source >= 0) & (~repeated if not effect.repeat_applied else True)
-    return Delivery(source, repeated, use)
-
-
-def apply_effects(readings: np.ndarray, effect: Effect, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """``(delivered, use)``: the readings (rows) as the estimator gets them, NaN where none comes,
-    and whether it updates with each (:func:`delivery`)."""
-    readings = np.asarray(readings, dtype=float)
-    d = delivery(len(readings), effect, seed)
-    out = np.full_like(readings, np.nan)
-    got = d.source >= 0
-    out[got] = readings[d.source[got]]
-    return out, d.use
 
 
 # ------------------------------------------------------------------------------------------------
@@ -368,10 +248,9 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
     nq: list[np.ndarray] = []
     nees_updated: list[bool] = []  # whether the sample's step had an update (else predict only)
     inv_cov = None
-    readings = np.zeros((n, 4))
+    readings, forces = np.zeros((n, 4)), np.zeros((n, 2))
     saturated = 0
     sums0 = None
-    u = np.zeros(2)
     diverged = None
     for k in range(n):
         raw = plant.sense()
@@ -379,24 +258,24 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
         readings[k] = wire(raw, lsb, lo, hi)
         if k == k0:
             sums0 = est.channels.sums()
-        if d.use[k]:
-            est.update(readings[d.source[k]], u)
+        deliver(est, d, k, readings, forces)
+        current = d.current(k)
         corner = est.corner_estimate()
         if k >= k0:
             t = plant.truth()
             estimate[k - k0, :2], estimate[k - k0, 2:] = corner.body_vel, corner.wheel_vel
             truth[k - k0] = t[vel]
             if (k - k0) % NEES_STRIDE == 0:
-                if d.use[k] and est.steady and inv_cov is not None:
+                if current and est.steady and inv_cov is not None:
                     now = inv_cov  # the steady posterior's, the same every updated step
                 else:  # a predict-only step's covariance is the posterior propagated since the update
                     now = np.linalg.inv(np.asarray(est.quantity_covariance()["covariance"]))
-                    inv_cov = now if d.use[k] and est.steady else inv_cov
+                    inv_cov = now if current and est.steady else inv_cov
                 e = est.last_quantities - t[qrows]
                 nees.append(float(e @ now @ e))
                 nq.append(e * e * np.diag(now))
-                nees_updated.append(bool(d.use[k]))
-        u = np.asarray(law(corner), dtype=float)
+                nees_updated.append(current)
+        u = forces[k] = np.asarray(law(corner), dtype=float)
         est.predict(u)
         try:
             plant.advance(u)
@@ -412,7 +291,8 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
     row.update(road=case.road, label=road.label, speed=case.speed, law=case.law, effects=case.effect.name,
                variant=case.variant, estimator=case.settings, window_s=[t0, t1], steps=n,
                window_steps=n - k0, updates=int(d.use.sum()), updates_in_window=int(d.use[k0:].sum()),
-               saturated_readings=saturated, diverged_at_s=None if diverged is None else diverged * dt)
+               saturated_readings=saturated, diverged_at_s=None if diverged is None else diverged * dt,
+               late_applied=est.late_applied, late_rejected=est.late_rejected)
     row["nis"] = _nis(est, sums0, case.effect)
     row["nees"] = _nees(nees, nq, nees_updated)
     row["passed"] = bool(diverged is None and row["error_pass"] and all(c["pass"] for c in row["nis"].values()))
@@ -514,7 +394,7 @@ def _num(x: float | None, digits: int = 1) -> str:
 def table_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     """One line per row: errors in % (front/rear, * above the limit), NIS mean per channel with its
     mark, NEES over its dof, the case's result; then a legend."""
-    head = (f"{'road':8s} {'m/s':>4s} {'law':10s} {'effects':17s} {'variant':10s} {'body err %':>13s} "
+    head = (f"{'road':8s} {'m/s':>4s} {'law':10s} {'effects':19s} {'variant':10s} {'body err %':>13s} "
             f"{'wheel err %':>13s} " + " ".join(f"{'NIS ' + c:>12s}" for c in CHANNELS) + f" {'NEES/8':>8s} result")
     lines = [head]
     for r in rows:
@@ -524,7 +404,7 @@ def table_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
             cells.append(f"{f + '/' + b + ('*' if not all(r['corner_pass'][q] for q in qs) else ' '):>13s}")
         nis = " ".join(f"{_num(r['nis'][c]['mean'], 2):>7s} {_mark(r['nis'][c]['pass'])}" for c in CHANNELS)
         result = _mark(r["passed"]) + (f" (diverged at {r['diverged_at_s']:g} s)" if r.get("diverged_at_s") is not None else "")
-        lines.append(f"{r['road']:8s} {r['speed']:4g} {r['law']:10s} {r['effects']:17s} {r['variant']:10s} "
+        lines.append(f"{r['road']:8s} {r['speed']:4g} {r['law']:10s} {r['effects']:19s} {r['variant']:10s} "
                      f"{cells[0]} {cells[1]} {nis} {_num(r['nees']['ratio'], 2):>8s} {result}")
     lines.append("errors: relative RMS of the corner velocity, % front/rear; * marks a corner above the limit "
                  "(10 %, 15 % with effects) and above 1 mm/s; NIS: window mean, 1 dof, PASS within +-10 % "
@@ -532,18 +412,28 @@ def table_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _where(row: dict[str, Any]) -> str:
+    return f"{row['road']}@{row['speed']:g} {row['law']}"
+
+
 def summary_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
-    """Per variant (and effect): ``N of M cases pass``, with how many miss on error and on NIS."""
+    """Per variant and effect: ``N of M cases pass``, how many miss on error and on NIS, and the
+    worst velocity error and the worst channel NIS (farthest from its 1 dof) with their cases."""
     groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
     for r in rows:
-        groups.setdefault((r["variant"], "none" if r["effects"] == "none" else "with effects"), []).append(r)
+        groups.setdefault((r["variant"], r["effects"]), []).append(r)
     out = []
-    for (variant, kind), rs in groups.items():
+    for (variant, effect), rs in groups.items():
         passed = sum(r["passed"] for r in rs)
         err = sum(not r["error_pass"] for r in rs)
         nis = sum(not all(c["pass"] for c in r["nis"].values()) for r in rs)
-        out.append(f"variant {variant} ({'no effects' if kind == 'none' else kind}): {passed} of {len(rs)} cases pass "
-                   f"({err} miss on velocity error, {nis} on NIS)")
+        e_val, e_row = max(((max(r["body_err_pct"] + r["wheel_err_pct"]), r) for r in rs), key=lambda t: t[0])
+        n_val, n_ch, n_row = max(((c["mean"], ch, r) for r in rs for ch, c in r["nis"].items()
+                                  if np.isfinite(c["mean"])), key=lambda t: abs(t[0] - 1.0), default=(np.nan, "-", None))
+        worst_nis = "-" if n_row is None else f"{_num(n_val, 2)} {n_ch} ({_where(n_row)})"
+        out.append(f"variant {variant} ({'no effects' if effect == 'none' else 'effect ' + effect}): {passed} of "
+                   f"{len(rs)} cases pass ({err} miss on velocity error, {nis} on NIS); worst error "
+                   f"{_num(e_val)} % ({_where(e_row)}), worst NIS {worst_nis}")
     return out
 
 
