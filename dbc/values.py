@@ -17,12 +17,12 @@ hil_suspension.dbc.values.ConfigError: road_tau must be > 0 s, got -1.0
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 from .errors import HilError
 
-__all__ = ["ConfigError", "one_line", "parse_pairs", "check_number", "check_int"]
+__all__ = ["ConfigError", "one_line", "parse_pairs", "check_number", "check_int", "json_safe"]
 
 
 class ConfigError(HilError, ValueError):
@@ -102,3 +102,15 @@ def check_int(value: Any, name: str, *, low: int | None = None, high: int | None
     if high is not None and n > high:
         raise error(f"{name} must be <= {high}, got {value!r}")
     return n
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with NaN and infinities as ``None`` (JSON has no such numbers), in nested mappings,
+    lists and tuples; what the reports and result files write."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    return value

@@ -265,10 +265,11 @@ def recent_p99_us(recorder: Any, window: int = STATUS_WINDOW) -> float | None:
     return float(np.partition(x, k)[k]) / 1e3
 
 
-def write_json_atomically(path: Path, data: Any) -> None:
-    """``data`` as JSON at ``path``, never half-written: a temporary file beside it, then ``os.replace``."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data))
+def write_json_atomically(path: Path, data: Any, indent: int | None = None) -> None:
+    """``data`` as JSON at ``path``, never half-written: a temporary file beside it (named by this
+    process, so writers in several processes never share one), then ``os.replace``."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(data, indent=indent) + ("" if indent is None else "\n"), encoding="utf-8")
     os.replace(tmp, path)
 
 

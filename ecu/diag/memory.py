@@ -35,11 +35,12 @@ rising) record ``latest_record`` is overwritten.
 from __future__ import annotations
 
 import json
-import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from hil_suspension.runtime.node import write_json_atomically
 
 from .spec import DiagError, DiagSpec, DtcSpec
 
@@ -127,9 +128,7 @@ class FaultMemory:
             return
         data = {"operation_cycle": self.operation_cycle, "in_cycle": self.in_cycle,
                 "dtcs": {f"{n:06X}": r.to_json() for n, r in self.records.items()}}
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps(data, indent=1), encoding="utf-8")
-        os.replace(tmp, self.path)
+        write_json_atomically(self.path, data, indent=1)
 
     # ------------------------------------------------------------------ operation cycles
     def start_cycle(self) -> None:

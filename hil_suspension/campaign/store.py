@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import csv
 import json
-import math
-import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
+
+from hil_suspension.dbc.values import json_safe
+from hil_suspension.runtime.node import write_json_atomically
 
 from .oracle import Oracle
 from .spec import Campaign
@@ -52,21 +53,9 @@ class ResultStore:
     def write(self, row: Mapping[str, Any]) -> Path:
         """One row, atomically (a temporary file renamed over the final name)."""
         path = self.results / f"{row['key']}.json"
-        tmp = self.results / f".{row['key']}.{os.getpid()}.tmp"
-        tmp.write_text(json.dumps(_finite(row), indent=1) + "\n")
-        os.replace(tmp, path)
+        write_json_atomically(path, json_safe(row), indent=1)
         return path
 
-
-def _finite(value: Any) -> Any:
-    """``value`` with NaN and infinities as ``None`` (JSON has no such numbers)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Mapping):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
 
 
 def table_rows(campaign: Campaign, rows: Mapping[str, Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -167,7 +156,7 @@ def write_json(campaign: Campaign, rows: Sequence[Mapping[str, Any]], s: Mapping
             "axes": {a: [v if isinstance(v, (str, int, float)) else json.dumps(v, sort_keys=True) for v in vals]
                      for a, vals in campaign.axes.items()},
             "oracles": [o.text for o in campaign.oracles], "summary": s, "rows": list(rows)}
-    path.write_text(json.dumps(_finite(data), indent=1) + "\n")
+    path.write_text(json.dumps(json_safe(data), indent=1) + "\n")
     return path
 
 

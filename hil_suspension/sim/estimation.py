@@ -44,7 +44,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from hil_suspension.dbc import Contract
-from hil_suspension.dbc.values import check_int, check_number, parse_pairs
+from hil_suspension.dbc.values import check_int, check_number, json_safe, parse_pairs
 from hil_suspension.ecu.estimator import CHANNELS, QUANTITIES, Estimator, SensorNoise
 from hil_suspension.ecu.laws import make_law
 from hil_suspension.ecu.nominal import Calibration
@@ -449,12 +449,4 @@ def report(rows: Sequence[dict[str, Any]], settings: Settings) -> dict[str, Any]
 
 def dumps(rep: dict[str, Any]) -> str:
     """The report as JSON text (non-finite numbers as null)."""
-    def clean(x: Any) -> Any:
-        if isinstance(x, float) and not np.isfinite(x):
-            return None
-        if isinstance(x, dict):
-            return {k: clean(v) for k, v in x.items()}
-        if isinstance(x, (list, tuple)):
-            return [clean(v) for v in x]
-        return x
-    return json.dumps(clean(rep), indent=1)
+    return json.dumps(json_safe(rep), indent=1)
