@@ -14,7 +14,8 @@ if __name__ != "hil_suspension.dbc":  # this folder imported by its own name, fr
     raise ImportError(f"import hil_suspension.dbc, not {__name__}: the folder dbc/ is installed as hil_suspension.dbc (pip install -e .)")
 
 
-from .codec import PACKAGED_DBC, Codec, Contract, Decoded
+from .codec import Codec, Decoded
+from .contract import PACKAGED_DBC, Contract
 from .e2e import E2EReceiver, E2ESender, E2EStatus, crc_ok, profile2_crc, protect
 from .errors import DbcError, FrameError, FrameValueError, HilError, LengthError, UnknownFrameError
 from .frames import (

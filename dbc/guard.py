@@ -18,7 +18,9 @@ from pathlib import Path
 
 import can
 
-from .codec import Contract, SecOcLayout, data_frame
+from .codec import data_frame
+from .contract import Contract
+from .trailer import SecOcLayout
 from .freshness import FreshnessStore
 from .secoc import KeyFileError, SecOcKey, SecOcReceiver, SecOcSender, SecOcStatus, load_key
 

@@ -13,7 +13,7 @@ import pytest
 from hil_suspension.benchmarks.ecu_reference import NumpyEcuCore
 from hil_suspension.dbc import Axle, Codec, Contract, SensorFrame
 from hil_suspension.dbc.bindings import REQUIRED_SIGNALS
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.dbc.compiled import compile_checked, compile_message, unsupported_reason
 from hil_suspension.ecu.core import EcuCore, stuck_counts
 from hil_suspension.ecu.estimator import Estimator, SensorNoise

@@ -49,7 +49,7 @@ from hil_suspension.dbc import (
     profile2_crc,
     protect,
 )
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.dbc.frames import StepEndFrame
 
 DBC_PATH = Path(__file__).resolve().parent.parent / "dbc" / "suspension.dbc"

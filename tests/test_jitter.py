@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from hil_suspension.dbc import Axle, Codec, Contract, SensorFrame
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.runtime.canbits import exact_bits, fd_exact_bits, fd_worst_case_bits
 from hil_suspension import cli
 from hil_suspension.canlog.jitter import DbcInfo, LogFrames, analyze, bus_load, counter_gaps, interval_stats, read_frames

@@ -12,7 +12,7 @@ import can
 import pytest
 
 from hil_suspension.dbc import Codec, Contract
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.dbc.guard import SecOcGuard
 from hil_suspension.ecu.node import EcuConfig, EcuNode
 from hil_suspension.runtime import BusConfig, StopFlag

@@ -25,7 +25,7 @@ import pytest
 
 import hil_suspension.canlog.record as log_mod
 from hil_suspension.dbc import Axle, Codec, CommandFrame, Contract, EcuMode, FaultFlag, SensorFrame, StatusFrame, TruthFrame
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.runtime import FakeClock, StopFlag
 from hil_suspension.cli import main as hil
 from hil_suspension.canlog.record import Drops, Recorder, interface_drops, socket_drops

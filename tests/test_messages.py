@@ -114,7 +114,7 @@ def test_a_dbc_lacking_three_things_names_all_three(tmp_path):
 
 
 def test_very_many_problems_are_shortened():
-    from hil_suspension.dbc.codec import _listed
+    from hil_suspension.dbc.contract import _listed
 
     assert _listed([f"p{i}" for i in range(10)]) == "10 problems: p0; p1; p2; p3; p4; p5; and 4 more"
     assert _listed(["only"]) == "only"

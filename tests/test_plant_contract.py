@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from hil_suspension.dbc import Codec, CommandFrame, Contract, EcuMode, FaultFlag, StatusFrame, protect
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.dbc.guard import SecOcGuard
 from hil_suspension.dbc.secoc import generate_key_file
 from hil_suspension.plant.actuator import FORCE_SIGNALS, Actuator, wire_bounds

@@ -19,7 +19,7 @@ from hil_suspension.bench.live import LiveLine, Progress, StatusWatcher
 from hil_suspension.bench.scenario import RunSettings
 from hil_suspension.cli import main
 from hil_suspension.dbc import FaultFlag
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.ecu.config import EcuConfig
 from hil_suspension.ecu.node import EcuNode
 from hil_suspension.plant.config import PlantConfig

@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from hil_suspension.dbc import Axle, Codec, CommandFrame, Contract, SensorFrame
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.dbc.frames import EcuMode
 from hil_suspension.dbc.guard import SecOcGuard
 from hil_suspension.dbc.secoc import generate_key_file

@@ -17,7 +17,7 @@ import can
 import pytest
 
 from hil_suspension.dbc import Contract, EcuMode
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.ecu.diag.client import DiagClient, bus_connection
 from hil_suspension.ecu.diag.spec import DiagSpec
 

@@ -26,7 +26,7 @@ from pathlib import Path
 from hil_suspension.canlog.plot import plot_run
 from hil_suspension.canlog.record import BackgroundRecorder, SimulatedStamps
 from hil_suspension.dbc import Contract
-from hil_suspension.dbc.codec import PLAIN_DBC, packaged_dbc
+from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.dbc.secoc import generate_key_file
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import one_line

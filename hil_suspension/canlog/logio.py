@@ -25,7 +25,7 @@ import can.io.player
 import cantools
 
 from hil_suspension.dbc import Codec, Contract, E2EReceiver, E2EStatus
-from hil_suspension.dbc.codec import PACKAGED_DBC, read_dbc
+from hil_suspension.dbc.contract import PACKAGED_DBC, read_dbc
 from hil_suspension.dbc.errors import DbcError, FrameError, HilError
 from hil_suspension.dbc.guard import check_frame, receiver_for
 from hil_suspension.dbc.values import one_line as _one_line

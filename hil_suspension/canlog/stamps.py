@@ -9,7 +9,7 @@ from collections.abc import Collection
 
 import can
 
-from hil_suspension.dbc.codec import Contract
+from hil_suspension.dbc.contract import Contract
 from hil_suspension.dbc.values import ConfigError, check_int, check_number
 
 __all__ = ["SimulatedStamps"]

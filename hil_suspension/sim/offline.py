@@ -34,7 +34,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.signal import lfilter
 
-from hil_suspension.dbc.codec import Contract
+from hil_suspension.dbc.contract import Contract
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import ConfigError, check_int, check_number
 from hil_suspension.ecu.laws import CornerEstimate, Law, describe_law, linear_gains
