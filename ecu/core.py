@@ -50,6 +50,9 @@ node's clock) is refused without moving the reference; after ``RESYNC_SETS`` ref
 (a restarted plant) the next set sets the reference again (counted ``resync``). On the plain
 contract (no stamp) a late set is used as a fresh one: a constant delay is invisible there. Counts in :meth:`EcuCore.report` ``late_sets``.
 
+A periodic loop that overruns its deadline or skips periods (real time; the node tells the core
+through :meth:`EcuCore.note_overrun`) raises ``OVERRUN`` in the next cycle, without a fallback.
+
 Each rising flag is counted in :attr:`EcuCore.detected`.  Tests drive all of it
 through :meth:`on_frame` and :meth:`cycle` without a bus.
 """
@@ -222,6 +225,13 @@ class EcuCore:
         # a frame of the contract that is not for the ECU (its own, truth frames)
         self.rejected["not_for_ecu"] += 1
         return False
+
+    def note_overrun(self, periods: int = 1) -> None:
+        """The node's periodic loop overran its deadline or skipped ``periods`` periods since the last
+        cycle: ``OVERRUN`` in the next cycle's flags (counted in :attr:`detected` when it rises), no
+        fallback; the control goes on with the data it has (as for a frame rejection)."""
+        if periods > 0:
+            self._frame_faults |= FaultFlag.OVERRUN
 
     def _accept(self, status: E2EStatus, in_range: bool, kind: str) -> bool:
         if not status.usable:

@@ -253,7 +253,9 @@ class EcuNode(BusNode):
                 t_rx, stamp = time.monotonic_ns(), msg.timestamp
             self._run_cycle(bus, t_rx, stamp)
             loop.mark_done()
-            self.core.overruns = loop.overruns + loop.missed
+            late = loop.overruns + loop.missed
+            self.core.note_overrun(late - self.core.overruns)
+            self.core.overruns = late
 
     def status(self) -> dict[str, Any]:
         """The latest cycle: mode, fault flags, forces (N), estimated states (m/s), the lateness p99

@@ -490,3 +490,17 @@ def test_a_nan_nis_adds_to_the_high_nis_run(codec: Codec):
     assert not core.faults & FaultFlag.IMPLAUSIBLE
     good_cycle(core, codec, nxt + 1)  # third in a row
     assert core.faults & FaultFlag.IMPLAUSIBLE
+
+
+def test_an_overrun_raises_overrun_in_the_next_cycle_only_without_a_fallback(core: EcuCore, codec: Codec):
+    k = activate(core, codec)
+    assert core.mode is EcuMode.ACTIVE and not core.faults & FaultFlag.OVERRUN
+    core.note_overrun(0)  # nothing late: nothing raised
+    good_cycle(core, codec, k % 16)
+    assert not core.faults & FaultFlag.OVERRUN
+    core.note_overrun(2)
+    res = good_cycle(core, codec, (k + 1) % 16)
+    assert core.faults & FaultFlag.OVERRUN and res.mode is EcuMode.ACTIVE
+    assert core.detected["overrun"] == 1
+    good_cycle(core, codec, (k + 2) % 16)
+    assert not core.faults & FaultFlag.OVERRUN and core.mode is EcuMode.ACTIVE
