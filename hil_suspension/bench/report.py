@@ -62,15 +62,17 @@ def matched_cycles(plant: Any, ecu: Any, dt: float, settle: float) -> tuple[np.n
     return used[ok], j[ok]
 
 
-def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_SETTLE_S) -> dict[str, Any]:
+def estimator_error(plant: Any, ecu: Any, dt: float, settle: float = ESTIMATOR_SETTLE_S,
+                    matched: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
     """RMS estimate error relative to the true RMS, matched step by step (:func:`matched_cycles`).
 
     Over the cycles the ECU's records kept (all of them unless the run
     was longer than its ``capacity``: then the last ones, see the report's ``ecu.records``);
-    ``matched`` counts the cycles used.
+    ``matched`` counts the cycles used (the argument: :func:`matched_cycles`' result, when the caller
+    has it already).
     """
     truth = plant["truth"]  # (4, steps)
-    idx, j = matched_cycles(plant, ecu, dt, settle)
+    idx, j = matched if matched is not None else matched_cycles(plant, ecu, dt, settle)
     names = ["body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear"]
     if not idx.size:
         return {"matched": 0, "settle_s": settle}
@@ -89,7 +91,8 @@ _TRUTH_SIGNAL = {"body_vel": "TRUTH_BODY_VEL", "wheel_vel": "TRUTH_WHEEL_VEL", "
 
 
 def estimator_nees(plant: Any, ecu: Any, covariance: Mapping[str, Any] | None, dt: float, contract: Contract,
-                   settle: float = ESTIMATOR_SETTLE_S, alpha: float = 0.05) -> dict[str, Any]:
+                   settle: float = ESTIMATOR_SETTLE_S, alpha: float = 0.05,
+                   matched: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, Any]:
     """NEES of the ECU's estimates against the plant's truth frames, after ``settle`` s.
 
     At each plant step that sent ``PLANT_TRUTH_F/R`` (every ``cycle time / dt`` steps) and whose sensor set
@@ -112,7 +115,7 @@ def estimator_nees(plant: Any, ecu: Any, covariance: Mapping[str, Any] | None, d
     names = list(covariance["quantities"])
     if names != list(QUANTITIES):
         return {**base, "reason": f"unknown estimate quantities {names}"}
-    idx, j = matched_cycles(plant, ecu, dt, settle)
+    idx, j = matched if matched is not None else matched_cycles(plant, ecu, dt, settle)
     frame = j % max(1, round(contract.cycle_time_s("PLANT_TRUTH_F") / dt)) == 0
     idx, j = idx[frame], j[frame]
     if not idx.size:  # a run not longer than the settle time: the estimator error says so already
@@ -218,6 +221,7 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
         compare[key] = {"can": value, "offline": ref,
                         "relative_difference": (value / ref - 1) if ref else None}
     timing = {**prep["timing"], **erep["timing"]}
+    matched = matched_cycles(plant, ecu, dt, pc.settle_s())  # once, for the error and the NEES
     return {
         "scenario": {"mode": pc.mode, "law": erep["law"], "vehicle": pc.variant, "road": prep["road"],
                      "road_spec": pc.road, "seed": pc.seed, "duration_s": prep["steps"] * dt, "dt": dt,
@@ -227,9 +231,10 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
         "offline_stable": off.stable if off is not None else None,
         "metrics": compare,
         "metrics_settle_s": settle, "settle_s": pc.settle_s(),
-        "estimator": {"error": estimator_error(plant, ecu, dt, pc.settle_s()), "consistency": erep["estimator_consistency"],
+        "estimator": {"error": estimator_error(plant, ecu, dt, pc.settle_s(), matched),
+                      "consistency": erep["estimator_consistency"],
                       "nees": estimator_nees(plant, ecu, erep.get("estimator_covariance"), dt, Contract.load(pc.dbc),
-                                             pc.settle_s()),
+                                             pc.settle_s(), matched=matched),
                       "bias_estimate_mps2": dict(zip(("body_front", "body_rear", "wheel_front", "wheel_rear"),
                                                      erep["estimated_bias_mps2"]))},
         "timing": timing,
