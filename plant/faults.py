@@ -22,10 +22,23 @@ silent     no sensor frame at all (accelerometers and ride height)              
 stuck      one accelerometer keeps the last value it sent before START            sensor (body_front), value
 bias       a bias added to one accelerometer, stepped or ramped over ``ramp`` s   value (0.5 m/s^2), sensor, ramp (0)
 noise      white noise of std ``value`` added (a noise burst)                     value (1.0 m/s^2), sensor (all)
+range      one accelerometer's raw value outside its DBC ``[min|max]``, E2E valid  sensor (body_front), value
 =========  =====================================================================  ==================
 
 ``axle`` is ``front``, ``rear`` or ``both`` (default); ``sensor`` one of
-``body_front``, ``body_rear``, ``wheel_front``, ``wheel_rear`` or ``all``.
+``body_front``, ``body_rear``, ``wheel_front``, ``wheel_rear`` or ``all`` (not ``all`` for ``range``).
+
+Out of range: the codec saturates every value at its signal's DBC range (as a sensor's ADC
+would), so a ``range`` fault writes the raw field itself: the frame's payload is decoded raw and
+re-encoded with cantools (``scaling=False``) with that one signal's raw value changed, and its E2E
+CRC recomputed (:func:`~hil_suspension.dbc.e2e.protect` over the authentic PDU), all from the
+DBC; the plant's SecOC guard signs it afterwards, as every frame. The ECU's E2E check passes
+and its range check refuses the frame (``OUT_OF_RANGE``; the axle's set is then missing, so a
+fault longer than the ECU's timeout also raises ``SENSOR_TIMEOUT``). ``value`` (m/s^2) must lie
+outside the signal's range and inside what its field carries (checked when the schedule is made,
+against the contract); by default the field's extreme on the side beyond the maximum (the one
+beyond the minimum when the maximum is the field's extreme): for ``BODY_ACC_F``, a 16-bit signed
+field at 0.00125 m/s^2 with a range of +-39.24, raw 32767 = 40.95875 m/s^2.
 
 Sample stamp: each sensor frame carries the step it was sampled at (``SENS_*_STAMP``, on the
 secured contract only), so a ``delay`` keeps its frames' stamps and the ECU can tell how late
@@ -52,18 +65,22 @@ from typing import Any
 import can
 import numpy as np
 
-from hil_suspension.dbc import Axle, EcuMode, FaultFlag, SensorFrame
+from hil_suspension.dbc import Axle, Contract, EcuMode, FaultFlag, SensorFrame
+from hil_suspension.dbc.bindings import REQUIRED_SIGNALS, limits
+from hil_suspension.dbc.e2e import protect
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import check_number, parse_pairs
 
 from .sensors import ACCEL_NAMES
 
-__all__ = ["FaultSpecError", "Fault", "FaultSchedule", "parse_fault", "fault_from_mapping",
+__all__ = ["FaultSpecError", "Fault", "FaultSchedule", "OutOfRange", "parse_fault", "fault_from_mapping",
            "lockstep_marker", "fault_outcomes", "format_fault", "KINDS"]
 
 FRAME_KINDS = ("drop", "delay", "repeat", "crc", "counter", "dlc")
 VALUE_KINDS = ("stuck", "bias", "noise")
-KINDS = (*FRAME_KINDS, "silent", *VALUE_KINDS)
+KINDS = (*FRAME_KINDS, "silent", *VALUE_KINDS, "range")
+#: the kinds :meth:`FaultSchedule._frame_fault` applies to a frame of their ``axle``
+_ON_FRAMES = ("drop", "delay", "repeat", "crc", "dlc")
 AXLES = ("front", "rear", "both")
 SENSORS = (*ACCEL_NAMES, "all")
 
@@ -79,6 +96,7 @@ _PARAMS: dict[str, dict[str, tuple[type, Any]]] = {
     "stuck": {"sensor": (str, "body_front"), "value": (float, None)},
     "bias": {"value": (float, 0.5), "sensor": (str, "body_front"), "ramp": (float, 0.0)},
     "noise": {"value": (float, 1.0), "sensor": (str, "all")},
+    "range": {"sensor": (str, "body_front"), "value": (float, None)},
 }
 
 
@@ -184,6 +202,8 @@ def _check(kind: str, p: dict[str, Any]) -> None:
     for name, (lo, hi) in bounds.items():
         if name in p and not lo <= p[name] <= hi:
             raise FaultSpecError(f"fault {kind}: {name} must be in {lo:g}..{hi:g}, got {p[name]:g}")
+    if kind == "range" and p["sensor"] not in ACCEL_NAMES:
+        raise FaultSpecError(f"fault range: sensor must be one of {list(ACCEL_NAMES)}, got {p['sensor']!r}")
     if kind == "noise" and p["value"] < 0:
         raise FaultSpecError(f"fault noise: value (std, m/s^2) must be >= 0, got {p['value']:g}")
 
@@ -232,6 +252,70 @@ def lockstep_marker(frames: list[can.Message], rear_id: int, marker: can.Message
     return [*frames, can.Message(arbitration_id=rear_id, is_extended_id=False, is_remote_frame=True, dlc=0)]
 
 
+class OutOfRange:
+    """A ``range`` fault resolved against the contract: the frame, signal and raw value it writes.
+
+    Parameters
+    ----------
+    fault : the ``range`` fault
+    contract : the contract its frames are encoded against
+    encode : typed frame -> :class:`can.Message` (which message carries the sensor's axle)
+
+    Raises
+    ------
+    FaultSpecError
+        ``value`` inside the signal's DBC range or beyond what its field carries, or a signal
+        whose range is its whole field (no raw value is out of range).
+    """
+
+    def __init__(self, fault: Fault, contract: Contract, encode: Callable[[SensorFrame], can.Message]) -> None:
+        sensor = fault.params["sensor"]
+        self.axle = Axle.FRONT if sensor.endswith("front") else Axle.REAR
+        self.message = contract.database.get_message_by_frame_id(
+            encode(SensorFrame(self.axle, 0, 0.0, 0.0, 0)).arbitration_id)
+        name = self.message.name
+        # REQUIRED_SIGNALS: (crc, counter, body, wheel) per sensor message
+        self.signal = REQUIRED_SIGNALS[name][2 if sensor.startswith("body") else 3]
+        sig = self.message.get_signal_by_name(self.signal)
+        lo, hi = limits(sig)
+        bits = sig.length - 1 if sig.is_signed else sig.length
+        field = (-(1 << bits), (1 << bits) - 1) if sig.is_signed else (0, (1 << bits) - 1)
+
+        def physical(raw: int) -> float:
+            return raw * sig.scale + sig.offset
+
+        carried = f"its {sig.length}-bit field carries {min(map(physical, field)):g}..{max(map(physical, field)):g} m/s^2"
+        value = fault.params["value"]
+        if value is None:  # the field's extreme beyond max, else the one beyond min
+            top, bottom = max(field, key=physical), min(field, key=physical)
+            raw = top if physical(top) > hi else bottom
+        else:
+            raw = int(round((value - sig.offset) / sig.scale))
+            if not field[0] <= raw <= field[1]:
+                raise FaultSpecError(f"fault range: value {value:g} m/s^2 does not fit {self.signal}: {carried}")
+        if lo <= physical(raw) <= hi:
+            what = f"value {value:g} m/s^2 is" if value is not None else f"{carried}, all"
+            raise FaultSpecError(f"fault range: {what} inside {self.signal}'s DBC range [{lo:g}|{hi:g}]: "
+                                 f"nothing the ECU would refuse")
+        self.raw = raw
+        #: the value the raw field carries, m/s^2
+        self.value = physical(raw)
+        self.data_ids = contract.data_id_list(name)
+        layout = contract.secoc(name)
+        #: the bytes the E2E CRC covers: the authentic PDU (the whole frame when not secured)
+        self.authentic = layout.authentic if layout is not None else contract.dlc(name)
+
+    def apply(self, msg: can.Message) -> can.Message:
+        """``msg`` (this fault's message, as encoded) with the signal's raw value replaced, E2E valid."""
+        raw = self.message.decode(bytes(msg.data), decode_choices=False, scaling=False)
+        raw[self.signal] = self.raw
+        data = self.message.encode(raw, scaling=False, padding=False, strict=False)
+        if self.data_ids is not None:
+            data = protect(data[:self.authentic], self.data_ids) + data[self.authentic:]
+        return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, dlc=len(data), data=data,
+                           check=False, is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch)
+
+
 class FaultSchedule:
     """The faults of one run, applied step by step.  Pure: no bus, no clock; seeded.
 
@@ -241,11 +325,23 @@ class FaultSchedule:
     dt : the step (s)
     encode : typed frame -> :class:`can.Message` (``Codec.encode``)
     seed : seeds the drop and noise draws (one generator per fault)
+    contract : the contract ``encode`` encodes against, for the ``range`` faults (default: that of
+        the codec whose bound method ``encode`` is)
+
+    Raises
+    ------
+    FaultSpecError
+        A ``range`` fault this contract cannot carry (:class:`OutOfRange`), or one without a contract.
     """
 
     def __init__(self, faults: Sequence[Fault], dt: float, encode: Callable[[SensorFrame], can.Message],
-                 seed: int = 0) -> None:
+                 seed: int = 0, contract: Contract | None = None) -> None:
         self.faults = list(faults)
+        if contract is None:
+            contract = getattr(getattr(encode, "__self__", None), "contract", None)
+        if contract is None and any(f.kind == "range" for f in self.faults):
+            raise FaultSpecError("fault range: the schedule needs the contract its frames are encoded against")
+        self._range = {i: OutOfRange(f, contract, encode) for i, f in enumerate(self.faults) if f.kind == "range"}
         self.dt = dt
         self.encode = encode
         self.windows = [f.steps(dt) for f in self.faults]
@@ -307,10 +403,13 @@ class FaultSchedule:
                     counter = self._frozen.setdefault((i, axle), (self.windows[i][0] - 1) & 0xF)
             # stamped with the step it was sampled at: a delayed frame keeps it (on the secured contract)
             msg: can.Message | None = self.encode(SensorFrame(axle, counter, float(body), float(wheel), k))
+            for i in active:
+                if i in self._range and self._range[i].axle is axle:
+                    msg = self._range[i].apply(msg)  # the reading itself, before any fault on the frame
             fresh = msg
             for i in active:
                 f = self.faults[i]
-                if f.kind in ("stuck", "bias", "noise", "counter", "silent") or axle not in _targets(f.params["axle"]):
+                if f.kind not in _ON_FRAMES or axle not in _targets(f.params["axle"]):
                     continue
                 msg = self._frame_fault(i, f, k, axle, msg)
             self._prev[axle] = msg if msg is not None and "repeat" in kinds else fresh
@@ -352,11 +451,16 @@ class FaultSchedule:
         return self.frames(k, self.values(k, accel))
 
     def describe(self) -> list[dict[str, Any]]:
-        """The faults with their step windows, for the plant's report."""
+        """The faults with their step windows, for the plant's report (a ``range`` fault's
+        ``value`` is the one its raw field carries, with the signal and that raw value)."""
         out = []
-        for f, (k0, k1) in zip(self.faults, self.windows):
+        for i, (f, (k0, k1)) in enumerate(zip(self.faults, self.windows)):
+            params = dict(f.params)
+            if i in self._range:
+                r = self._range[i]
+                params.update(value=r.value, signal=r.signal, raw=r.raw)
             out.append({"kind": f.kind, "spec": f.to_text(), "start_s": f.start, "duration_s": f.duration,
-                        "start_step": k0, "end_step": k1, "params": dict(f.params)})
+                        "start_step": k0, "end_step": k1, "params": params})
         return out
 
 

@@ -12,7 +12,9 @@ and ``hil run`` runs it by default (a fresh key in the run folder). On the
 secured contract a frame the fault made the wrong length cannot be signed: SecOC
 refuses it (``secoc_bad_length``, no fault flag) and the ECU sees a missing frame,
 so a ``dlc`` fault is detected as SENSOR_TIMEOUT (not BAD_LENGTH) and the plant
-ends the lock-step step with ``STEP_END``.
+ends the lock-step step with ``STEP_END``. A ``range`` fault writes a raw value outside the
+signal's DBC range with a valid E2E CRC (and, on the secured contract, is signed after): the
+ECU's range check refuses it on both contracts (OUT_OF_RANGE).
 """
 
 from __future__ import annotations
@@ -68,6 +70,9 @@ REAR_ID = CODEC.contract.frame_id("SENS_REAR")
 STEP_END_ID = SECURED.contract.frame_id("STEP_END")
 assert (SECURED.contract.frame_id("SENS_FRONT"), SECURED.contract.frame_id("SENS_REAR")) == (FRONT_ID, REAR_ID)
 STUCK = stuck_counts(SensorNoise(), DT)
+#: the DBC signal each accelerometer is sent in
+SIGNAL_OF = {"body_front": "BODY_ACC_F", "body_rear": "BODY_ACC_R", "wheel_front": "WHEEL_ACC_F",
+             "wheel_rear": "WHEEL_ACC_R"}
 
 
 # -- parsing ---------------------------------------------------------------------------------
@@ -83,6 +88,9 @@ def test_parse_fault_examples():
     # the scenario-table form goes through the same checks
     assert fault_from_mapping({"kind": "noise", "start": 1, "duration": 0.1, "value": 2}) == \
         Fault("noise", 1.0, 0.1, {"value": 2.0, "sensor": "all"})
+    assert parse_fault("range@1+0.1") == Fault("range", 1.0, 0.1, {"sensor": "body_front", "value": None})
+    assert fault_from_mapping({"kind": "range", "start": 1, "sensor": "wheel_rear", "value": -320}) == \
+        parse_fault("range@1:wheel_rear,value=-320")
 
 
 @pytest.mark.parametrize(("text", "message"), [
@@ -101,6 +109,8 @@ def test_parse_fault_examples():
     ("drop@1:axle=rear,axle=front", "parameter 'axle' given twice"),
     ("drop@inf", "start must be a finite number of s"),
     ("noise@1:nan", "value must be a finite number"),
+    ("range@1:all", "fault range: sensor must be one of ['body_front'"),  # one accelerometer
+    ("range@1:value=inf", "value must be a finite number"),
 ])
 def test_bad_fault_specs_raise_one_clear_line(text, message):
     with pytest.raises(FaultSpecError) as info:
@@ -138,6 +148,12 @@ def faults(draw):
         table["sensor"] = draw(st.sampled_from(["body_front", "body_rear", "wheel_front", "wheel_rear", "all"]))
     if kind in ("bias", "noise") or (kind == "stuck" and draw(st.booleans())):
         table["value"] = draw(_NUMBERS)
+    if kind == "range":
+        sensor = table["sensor"] = draw(st.sampled_from(list(SIGNAL_OF)))
+        if draw(st.booleans()):  # 1 to 10 LSBs beyond the DBC range, either side: a value the field carries
+            _lo, hi = CODEC.contract.signal_range(SIGNAL_OF[sensor])
+            lsb = CODEC.contract.signal_resolution(SIGNAL_OF[sensor])
+            table["value"] = draw(st.sampled_from([-1, 1])) * (hi + lsb * draw(st.integers(1, 10)))
     return fault_from_mapping(table)
 
 
@@ -290,6 +306,60 @@ def test_a_crc_fault_on_the_secured_contract_keeps_the_fd_frame_and_is_signed(se
         assert ecu.verify(signed) is None and not SECURED.decode(signed).crc_ok  # authentic, E2E sees the CRC
 
 
+def raw_signals(codec: Codec, msg: can.Message) -> dict[str, int]:
+    """The raw value of every signal of ``msg`` (cantools, no scaling)."""
+    return codec.contract.message(codec.contract.database.get_message_by_frame_id(msg.arbitration_id).name).decode(
+        bytes(msg.data), decode_choices=False, scaling=False)
+
+
+@pytest.mark.parametrize("codec", [CODEC, SECURED], ids=["plain", "secured"])
+def test_range_writes_the_raw_field_beyond_the_dbc_range_with_a_valid_crc(codec, secoc_key):
+    """Default: the largest raw value the field carries (BODY_ACC_F: 16-bit signed, 0x7FFF), every other
+    signal as the plain encoding sends it; E2E valid, so the ECU's decode sees it out of range only; on
+    the secured contract the plant's guard signs it afterwards and the ECU's guard accepts it."""
+    acc = readings(8)
+    sent = run_schedule(["range@0.003+0.002", "range@0.004+0.001:wheel_rear,value=-320"], 8, codec=codec)
+    sig = codec.contract.message("SENS_FRONT").get_signal_by_name("BODY_ACC_F")
+    top = (1 << (sig.length - 1)) - 1  # a signed field's largest raw value
+    assert codec.contract.signal_range("BODY_ACC_F")[1] < top * sig.scale + sig.offset  # beyond max
+    for k in range(8):
+        ref = plain(k, acc[k], codec)
+        if k not in (3, 4):
+            assert key(sent[k]) == key(ref), k
+            continue
+        front, rear = sent[k]
+        assert [(m.dlc, m.is_fd) for m in sent[k]] == [(m.dlc, m.is_fd) for m in ref]
+        expect = {**raw_signals(codec, ref[0]), "BODY_ACC_F": top, "SENS_FRONT_CRC": front.data[0]}
+        assert raw_signals(codec, front) == expect
+        d = codec.decode(front)
+        assert d.crc_ok and not d.in_range and d.frame.body_accel == pytest.approx(top * sig.scale)
+        if k == 4:  # the second fault: the rear wheel sensor at -320 m/s^2 (raw -32000)
+            assert raw_signals(codec, rear)["WHEEL_ACC_R"] == -32000
+            assert codec.decode(rear).crc_ok and not codec.decode(rear).in_range
+        else:
+            assert key([rear]) == key(ref[1:])
+    if codec is SECURED:
+        plant, ecu = SecOcGuard(codec.contract, "PLANT", secoc_key), SecOcGuard(codec.contract, "ECU", secoc_key)
+        signed = plant.sign(sent[3][0])
+        assert ecu.verify(signed) is None and not codec.decode(signed).in_range and codec.decode(signed).crc_ok
+    described = FaultSchedule([parse_fault("range@0")], DT, codec.encode).describe()[0]["params"]
+    assert described == {"sensor": "body_front", "value": top * sig.scale, "signal": "BODY_ACC_F", "raw": top}
+
+
+@pytest.mark.parametrize(("spec", "message"), [
+    ("range@0:value=39", "value 39 m/s^2 is inside BODY_ACC_F's DBC range [-39.24|39.24]"),
+    ("range@0:wheel_front,value=-400", "value -400 m/s^2 does not fit WHEEL_ACC_F: its 16-bit field carries "
+                                       "-327.68..327.67 m/s^2"),
+])
+def test_a_range_fault_the_contract_cannot_carry_is_one_error_line(spec, message):
+    with pytest.raises(FaultSpecError) as info:
+        FaultSchedule([parse_fault(spec)], DT, CODEC.encode)
+    assert message in str(info.value) and "\n" not in str(info.value)
+    with pytest.raises(FaultSpecError, match="needs the contract"):
+        FaultSchedule([parse_fault("range@0")], DT, lambda frame: CODEC.encode(frame))  # no codec to ask
+    FaultSchedule([parse_fault("range@0")], DT, lambda frame: CODEC.encode(frame), contract=CODEC.contract)
+
+
 @settings(max_examples=40, deadline=None)
 @given(st.lists(faults(), max_size=4), st.integers(0, 3))
 # found by hypothesis: a frame cut to no bytes by a dlc fault, then a crc fault on it (an IndexError)
@@ -393,6 +463,8 @@ CASES = [
     # a sensor frozen at its own last value is only seen by the repeats: 7 in a row for a body sensor
     ("stuck@0.3+0.1:body_front", FaultFlag.STUCK_SENSOR, STUCK[0] - 1, ("detected", "stuck_sensor")),
     ("stuck@0.3+0.1:wheel_front", FaultFlag.STUCK_SENSOR, STUCK[2] - 1, ("detected", "stuck_sensor")),
+    # refused by the range check (E2E valid): the front set is missing too, SENSOR_TIMEOUT at the 3rd cycle
+    ("range@0.3+0.1", FaultFlag.OUT_OF_RANGE, 1, ("rejected", "out_of_range")),
 ]
 
 #: the same table on the secured contract: a wrong-DLC frame cannot be signed, SecOC refuses it
