@@ -308,6 +308,14 @@ def test_faults_map_onto_the_fault_option(tmp_path):
         Scenario.from_dict({"faults": {"kind": "silent"}})
 
 
+def test_a_range_fault_is_judged_against_the_dbc_when_the_scenario_is_built(tmp_path):
+    """Before any node starts (an ECU would count an operation cycle in its fault memory)."""
+    path = write(tmp_path, '[[faults]]\nkind = "range"\nstart = 0.1\nvalue = 5\n')
+    with pytest.raises(ScenarioError, match=r"faults: fault range: value 5 m/s\^2 is inside BODY_ACC_F's DBC range"):
+        Scenario.from_file(path)
+    assert Scenario.from_dict({"faults": [{"kind": "range", "start": 0.1}]}).plant.faults[0].kind == "range"
+
+
 def test_hil_run_runs_a_scenario_file(tmp_path, capsys):
     path = write(tmp_path, '[law]\nname = "groundhook"\ngains = { c_grd = 4000 }\n'
                            '[road]\nspeed = 15.0\n[vehicle]\nvariant = "normal"\nms = 1250\n')

@@ -279,6 +279,7 @@ class Scenario:
             where = "" if self.source == "the command line" else f"{self.source}: "
             raise ScenarioError(f"{where}{exc}") from None
         self._check_duration()
+        self._check_faults()
 
     def origin(self, dest: str) -> str:
         """Where the value of ``dest`` was set, as an error names it (``--duration``, ``s.toml: run.duration``)."""
@@ -317,6 +318,26 @@ class Scenario:
         if round(self.plant.duration / step) < 1:
             raise ScenarioError(f"{self.origin('duration')}: duration must be at least one control cycle, "
                                 f"{step:g} s (the DBC's SENS_FRONT cycle time), got {self.plant.duration:g} s")
+
+    def _check_faults(self) -> None:
+        """A fault that needs the contract to be judged (``range``: its value against the DBC signal's
+        range and field) is checked here, before any node starts (an ECU that powered up on its fault
+        memory would count an operation cycle for a run that never ran)."""
+        if not any(f.kind == "range" for f in self.plant.faults):
+            return
+        from hil_suspension.dbc import Codec, Contract
+        from hil_suspension.dbc.errors import DbcError
+        from hil_suspension.plant.faults import FaultSchedule
+
+        try:
+            contract = Contract.load(self.plant.dbc)
+        except DbcError:
+            return  # the run says what is wrong with the DBC, naming it
+        try:
+            FaultSchedule(self.plant.faults, contract.cycle_time_s("SENS_FRONT"), Codec(contract).encode,
+                          contract=contract)
+        except HilError as exc:
+            raise ScenarioError(f"{self.origin('fault')}: {exc}") from None
 
     # ------------------------------------------------------------------ reading
     @classmethod
