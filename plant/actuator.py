@@ -89,6 +89,22 @@ class Actuator:
             return u
         return np.clip(u, self._low, self._high)
 
+    def corner_bounds(self, corners: int) -> tuple[tuple[float, float], ...] | None:
+        """``(low, high)`` of each of ``corners`` corners as floats (what :meth:`clip` broadcasts),
+        for :func:`clip_float`; None when the actuator does not saturate."""
+        if self._low is None or self._high is None:
+            return None
+        low, high = np.broadcast_to(self._low, (corners,)), np.broadcast_to(self._high, (corners,))
+        return tuple((float(lo), float(hi)) for lo, hi in zip(low, high))
+
+
+def clip_float(v: float, low: float, high: float) -> float:
+    """``np.clip(v, low, high)`` of one float (bounds not NaN), bit for bit: NaN stays NaN and a
+    value equal to a bound stays itself (a signed zero keeps its sign), as numpy's clip keeps it;
+    without numpy's cost on a two-element command (several microseconds a step)."""
+    v = low if v < low else v
+    return high if v > high else v
+
 
 @dataclass(frozen=True)
 class ActuatedModel:

@@ -18,7 +18,7 @@ import numpy as np
 
 from hil_suspension.dbc.errors import HilError
 
-from .actuator import Actuator, augment
+from .actuator import Actuator, augment, clip_float
 from .discrete import zoh
 from .metrics import vehicle_metrics
 from .model import LinearModel, build_model
@@ -89,6 +89,8 @@ class PlantCore:
         self._u_prev = np.zeros(2)
         self.records = np.zeros((len(RECORDED), self.n_steps))
         self.forces = np.zeros((2, self.n_steps))
+        # the two corners' command saturated with floats (clip_float: np.clip's result, bit for bit)
+        self._bounds = self.actuator.corner_bounds(2) if self._u_at[1] - self._u_at[0] == 2 else None
 
     @property
     def done(self) -> bool:
@@ -109,11 +111,18 @@ class PlantCore:
     def advance(self, u_cmd: np.ndarray) -> None:
         """Apply the command for step ``k`` (through the actuator) and step to ``k + 1``."""
         k = self.k
-        u = self.actuator.clip(np.asarray(u_cmd, dtype=float))
         # y = C x + Du u + Dr w;  f = force_C x + force_D u;  x' = Phi x + Gu u + Gr w, as one product
         z, (a, b), (r, f) = self._z, self._u_at, self._rows
         z[:a] = self.x
-        z[a:b] = u
+        bounds = self._bounds
+        if bounds is not None and len(u_cmd) == 2:
+            (lo_f, hi_f), (lo_r, hi_r) = bounds
+            z[a] = clip_float(float(u_cmd[0]), lo_f, hi_f)
+            z[a + 1] = clip_float(float(u_cmd[1]), lo_r, hi_r)
+            u = z[a:b].copy()
+        else:
+            u = self.actuator.clip(np.asarray(u_cmd, dtype=float))
+            z[a:b] = u
         z[b:] = self._W[:, k]
         out = self._M @ z
         self.records[:, k] = out[:r]

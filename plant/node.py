@@ -230,7 +230,7 @@ class PlantNode(BusNode):
         if cmd is not None:
             self.command_fresh[k] = True
             self._since_command = 0
-            self._u = np.array([cmd.force_front, cmd.force_rear])
+            self._u = (cmd.force_front, cmd.force_rear)  # a pair: PlantCore.advance needs no array of it
             # latency: the step whose counter the command echoes (the latest such step)
             # (in lock-step only an answer to this very step: after a fault the echo can be stale)
             j = self._answered_step(k, cmd.sensor_counter, t_rx)

@@ -39,26 +39,46 @@ def run_lockstep(driver: Any, driver_bus: Any, followers: Sequence[tuple[Any, Ca
         (in threads the driver would wait for it until its time-out).
     """
     pumps = tuple(after_step)
+    # the followers' frames taken a queue at a time where the bus can (LocalVirtualBus.take_all: the
+    # same frames in the same order as recv(0.0) until None, without a call per frame)
+    follow = [(_taker(bus), bus, take) for bus, take in followers]
+    recv, begin, take_frame, end = driver_bus.recv, driver.begin_step, driver.take_frame, driver.end_step
     steps = 0
     while not driver.done and not stop:
-        k = driver.begin_step(driver_bus)
+        k = begin(driver_bus)
         answered = False
         while not answered:
             moved = False
-            for bus, take in followers:
-                while (msg := bus.recv(0.0)) is not None:
-                    take(bus, msg)
+            for take_all, bus, take in follow:
+                while batch := take_all():
                     moved = True
-            while (msg := driver_bus.recv(0.0)) is not None:
+                    for msg in batch:
+                        take(bus, msg)
+            while (msg := recv(0.0)) is not None:
                 moved = True
-                if driver.take_frame(msg):
+                if take_frame(msg):
                     answered = True
                     break
             if not answered and not moved:
                 raise LockstepStall(f"lockstep: no answer to step {k}: every node has taken all its frames "
                                     f"and none answered")
-        driver.end_step()
+        end()
         steps += 1
         for pump in pumps:
             pump()
     return steps
+
+
+def _taker(bus: Any) -> Callable[[], list[Any]]:
+    """What takes every frame queued for ``bus`` at once: its ``take_all``, else ``recv(0.0)`` until
+    None (one call per frame) gathered into a list."""
+    take_all = getattr(bus, "take_all", None)
+    if take_all is not None:
+        return take_all
+
+    def gather() -> list[Any]:
+        out = []
+        while (msg := bus.recv(0.0)) is not None:
+            out.append(msg)
+        return out
+    return gather

@@ -10,7 +10,8 @@ same independent copy per receiver (own ``data`` bytearray, the send time as sta
 and ``is_rx`` set as python-can sets them) field by field, a receive that does not wait pops the
 queue's items without a lock, skipping the ones its filters refuse (python-can's ``recv(0.0)``
 returns None at the first refused frame even when matching ones are queued behind it: here None
-means empty), and a put takes the lock but wakes a waiting thread only when there is one. It
+means empty), :meth:`LocalVirtualBus.take_all` takes the whole queue in one call (a scheduler's or a
+recorder's), and a put takes the lock but wakes a waiting thread only when there is one. It
 joins python-can's own channel table, so a plain ``VirtualBus`` on the same
 channel (a test's listener, a tool) sends to it and receives from it as before.
 
@@ -133,6 +134,26 @@ class LocalVirtualBus(VirtualBus):
             pass
         return msg
 
+    def take_all(self) -> list[can.Message]:
+        """Every frame queued for this bus now that passes its filters, oldest first (an empty list
+        when none), without waiting: what :meth:`recv` with ``timeout=0.0`` would give call after call
+        until None, taken at once (one reader per bus: a recorder or a scheduler draining a queue)."""
+        if not self._open:
+            self._check_if_open()
+        q = self.queue
+        if not q.queue:
+            return []
+        with q.mutex:  # every put appends under it: nothing is put while the queue is copied
+            got = list(q.queue)
+            q.queue.clear()
+        if self._filters is None:
+            return got
+        ids = self._std_ids
+        if ids is not None:
+            return [m for m in got if not m.is_extended_id and (m.arbitration_id & _STD_MASK) in ids]
+        matches = self._matches_filters
+        return [m for m in got if matches(m)]
+
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if not self._open:
             self._check_if_open()
@@ -142,8 +163,16 @@ class LocalVirtualBus(VirtualBus):
         for bus_queue in self.channel:
             if bus_queue is own and not self.receive_own_messages:
                 continue
+            copy = copy_frame(msg, timestamp, channel, bus_queue is not own)
+            if type(bus_queue) is _LocalQueue:  # _LocalQueue.put, inlined (a frame's hot path)
+                with bus_queue.mutex:
+                    bus_queue.queue.append(copy)
+                    bus_queue.unfinished_tasks += 1
+                    if bus_queue.not_empty._waiters:  # type: ignore[attr-defined]
+                        bus_queue.not_empty.notify()
+                continue
             try:
-                bus_queue.put(copy_frame(msg, timestamp, channel, bus_queue is not own), True, timeout)
+                bus_queue.put(copy, True, timeout)
             except queue.Full:
                 all_sent = False
         if not all_sent:

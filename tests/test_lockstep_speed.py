@@ -16,9 +16,10 @@ from hil_suspension.benchmarks.lockstep import _loop_cpu_us, _loop_factor, _same
 from hil_suspension.dbc.codec import data_frame
 from hil_suspension.dbc.e2e import crc8h2f_with_id
 from hil_suspension.dbc.secoc import SecOcProfile, SecOcReceiver, SecOcSender, SecOcStatus
-from hil_suspension.plant.actuator import Actuator
+from hil_suspension.plant.actuator import Actuator, clip_float
 from hil_suspension.plant.core import PlantCore
 from hil_suspension.plant.params import HalfCarParams
+from hil_suspension.runtime.coop import _taker
 from hil_suspension.runtime.virtual import LocalVirtualBus
 
 
@@ -165,3 +166,85 @@ def test_bench_arguments_are_checked_before_anything_runs():
         bench_lockstep(duration_s=0.1, names={"duration_s": "--duration"})
     with pytest.raises(BenchArgumentError, match="rounds"):
         bench_lockstep(rounds=0)
+
+
+def test_take_all_gives_what_recv_gives_until_none_filters_included():
+    filters = [{"can_id": 0x100, "can_mask": 0x7FF, "extended": False}]
+    tx = LocalVirtualBus(channel="t-local-all")
+    one, many = (LocalVirtualBus(channel="t-local-all", can_filters=filters) for _ in range(2))
+    everything = LocalVirtualBus(channel="t-local-all")
+    try:
+        assert many.take_all() == []
+        for i, fid in enumerate([0x100, 0x200, 0x100, 0x100, 0x300]):
+            tx.send(_msg(fid, bytes([i])))
+        by_recv = []
+        while (m := one.recv(0.0)) is not None:
+            by_recv.append(m)
+        got = many.take_all()
+        assert [(m.arbitration_id, bytes(m.data)) for m in got] == [(m.arbitration_id, bytes(m.data)) for m in by_recv]
+        assert [bytes(m.data) for m in got] == [b"\x00", b"\x02", b"\x03"]
+        assert many.take_all() == [] and many.recv(0.0) is None  # taken, refused ones too
+        assert [m.arbitration_id for m in everything.take_all()] == [0x100, 0x200, 0x100, 0x100, 0x300]
+    finally:
+        for bus in (tx, one, many, everything):
+            bus.shutdown()
+
+
+def test_cooperative_scheduler_takes_followers_queues_in_order():
+    """run_lockstep with a take_all bus gives a follower the frames in the order recv would."""
+    bus = LocalVirtualBus(channel="t-coop-take")
+    tx = LocalVirtualBus(channel="t-coop-take")
+    try:
+        for i in range(5):
+            tx.send(_msg(0x100 + i, b""))
+        fast, slow = _taker(bus), _taker(type("Plain", (), {"recv": lambda self, t: bus.recv(t)})())
+        first = fast()
+        tx.send(_msg(0x1FF, b""))
+        assert [m.arbitration_id for m in first] == [0x100 + i for i in range(5)]
+        assert [m.arbitration_id for m in slow()] == [0x1FF] and slow() == [] and fast() == []
+    finally:
+        bus.shutdown()
+        tx.shutdown()
+
+
+def test_clip_float_is_np_clip_bit_for_bit():
+    values = [-np.inf, -3000.0, -2999.9, -1.0, -0.0, 0.0, 1e-300, 2999.9, 3000.0, 5e3, np.inf, np.nan]
+    for low, high in [(-3000.0, 3000.0), (0.0, 3000.0), (-0.0, 0.0), (0.0, 0.0), (-0.0, -0.0), (-np.inf, np.inf),
+                      (-1.0, -1.0)]:
+        for v in values:
+            want = np.clip(np.array([v]), low, high)[0]
+            got = clip_float(v, low, high)
+            assert np.array_equal(np.array([got]), np.array([want]), equal_nan=True), (v, low, high)
+            assert np.signbit(got) == np.signbit(want), (v, low, high)
+
+
+def test_plant_advance_saturates_as_np_clip():
+    params = HalfCarParams()
+    zr = np.zeros((2, 6))
+    fast = PlantCore(params, zr, 1e-3, Actuator(limit=1000.0))
+    slow = PlantCore(params, zr, 1e-3, Actuator(limit=1000.0))
+    slow._bounds = None  # the array path: Actuator.clip (np.clip)
+    for u in ([5000.0, -0.0], (-2500.0, 10.0), np.array([999.0, -1000.0])):
+        fast.advance(u)
+        slow.advance(u)
+    assert np.array_equal(fast.records, slow.records) and np.array_equal(fast.forces, slow.forces)
+    assert np.array_equal(fast.x, slow.x) and np.array_equal(fast._u_prev, slow._u_prev)
+
+
+def test_stage_timers_charge_each_stage_its_own_time_under_its_node():
+    from hil_suspension.benchmarks.lockstep_stages import STAGES, _patched, _Timers
+    from hil_suspension.plant.node import PlantNode
+
+    ticks = iter(range(100))
+    timers = _Timers(lambda: next(ticks))
+    inner = timers.wrap(lambda: None, "inner", None)
+    outer = timers.wrap(lambda: (inner(), inner()), "outer", "plant")
+    outer()
+    inner()
+    # outer: clock 0..5, its two inner calls 1..2 and 3..4; then inner alone under the scheduler
+    assert dict(timers.ns) == {"plant:outer": 3, "plant:inner": 2, "scheduler:inner": 1}
+    assert dict(timers.calls) == {"plant:outer": 1, "plant:inner": 2, "scheduler:inner": 1}
+    before = vars(PlantNode)["begin_step"]
+    with _patched(_Timers(lambda: 0)):
+        assert vars(PlantNode)["begin_step"] is not before
+    assert vars(PlantNode)["begin_step"] is before and len(STAGES) > 20

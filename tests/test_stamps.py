@@ -179,3 +179,53 @@ def test_hil_log_sim_time_needs_a_lockstep_contract(tmp_path, capsys):
     assert len(err) == 1 and err[0].startswith(f"error: --sim-time needs the lock-step contract (SENS_FRONT, ACT_CMD) "
                                                f"in its DBC {dbc}: ")
     assert not out.exists()  # nothing opened, nothing written
+
+
+def test_a_pumped_recorder_writes_the_file_a_frame_by_frame_recorder_writes(tmp_path):
+    """BackgroundRecorder without a thread (a queue at a time, every pump_every-th pump) against
+    the frame-by-frame Recorder of a plain VirtualBus on the same traffic: the same file, character
+    for character (remote, extended, FD and error frames included)."""
+    from can.io.canutils import CanutilsLogWriter
+
+    from hil_suspension.canlog.record import Recorder
+    from hil_suspension.runtime.virtual import LocalVirtualBus
+
+    channel = f"stamps-pump-{uuid.uuid4().hex[:8]}"
+    contract = Contract.load()
+    pumped = BackgroundRecorder(BusConfig("virtual", channel), tmp_path / "pumped.log",
+                                stamps=SimulatedStamps.for_contract(contract), threaded=False, pump_every=3)
+    plain = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    tx = LocalVirtualBus(channel=channel)
+    try:
+        writer = CanutilsLogWriter(str(tmp_path / "plain.log"))
+        one_by_one = Recorder(plain, writer, stamps=SimulatedStamps.for_contract(contract))
+        frames = [msg(FRONT, 0.0), msg(REAR, 0.0, remote=True), msg(CMD, 0.0), msg(STATUS, 0.0),
+                  can.Message(arbitration_id=0x1ABCDEF, data=b"\x01\x02\x03", is_extended_id=True),
+                  can.Message(arbitration_id=FRONT, data=bytes(range(12)), is_fd=True, bitrate_switch=True,
+                              error_state_indicator=True, is_extended_id=False),
+                  can.Message(arbitration_id=0x4, is_error_frame=True, data=b"\x00" * 8),
+                  msg(TRUTH_F, 0.0), msg(FRONT, 0.0), msg(CMD, 0.0)]
+        counts = []
+        for i in range(40):
+            tx.send(frames[i % len(frames)])
+            counts.append(pumped.pump())
+            one_by_one.drain()
+        assert counts[:3] == [0, 0, 3] and sum(counts) == 39  # the 40th waits for close()
+        one_by_one.flush()
+        writer.stop()
+        assert pumped.close()["frames"] == 40
+    finally:
+        plain.shutdown()
+        tx.shutdown()
+    text = (tmp_path / "pumped.log").read_text()
+    assert text == (tmp_path / "plain.log").read_text() and len(text.splitlines()) == 40
+
+
+def test_restamp_of_a_queue_is_the_frames_stamped_one_by_one():
+    seq = [FRONT, REAR, TRUTH_F, CMD, STATUS, FRONT, CMD, TRUTH_R, FRONT, STEP_END, STATUS, CMD, REAR]
+    one, batch = stamper(), stamper()
+    walls = T0 + 0.0003 * np.arange(len(seq))
+    want = [one(msg(fid, w)).timestamp for fid, w in zip(seq, walls)]
+    got = batch.restamp([msg(fid, w) for fid, w in zip(seq[:5], walls[:5])])
+    got += batch.restamp([]) + batch.restamp([msg(fid, w) for fid, w in zip(seq[5:], walls[5:])])
+    assert [m.timestamp for m in got] == want and batch.step == one.step == 3

@@ -153,8 +153,17 @@ def add_arguments(p: Any, number: Any) -> None:
     number(p, "--duration", LIMITS["duration_s"], 5.0, "simulated seconds per run", "duration_s")
     number(p, "--rounds", LIMITS["rounds"], 2, "interleaved pairs of runs")
     p.add_argument("--out", default=None, help="keep the run folders here (default: a temporary folder)")
+    p.add_argument("--stages", choices=("wall", "thread"), default=None,
+                   help="instead: one cooperative run timed stage by stage (plant, ECU, bus, recorder, scheduler) "
+                        "on the wall or the thread's CPU clock")
 
 
 def run(args: Any, names: dict[str, str]) -> tuple[dict[str, Any], list[str]]:
     """``hil bench lockstep`` from its parsed flags."""
+    if getattr(args, "stages", None):
+        from .lockstep_stages import stage_profile
+
+        duration_s = check_limits(LIMITS, {"duration_s": args.duration, "rounds": 1}, names)["duration_s"]
+        with tempfile.TemporaryDirectory(prefix="hil-bench-stages-") as tmp:
+            return stage_profile(duration_s, args.out or tmp, args.stages)
     return bench_lockstep(duration_s=args.duration, rounds=args.rounds, out=args.out, names=names)

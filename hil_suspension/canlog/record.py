@@ -32,18 +32,23 @@ from pathlib import Path
 from typing import Any, TextIO
 
 import can
+from can.io.canutils import CanutilsLogWriter
 
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import check_int, check_number, one_line
 from hil_suspension.runtime import BusConfig, Clock, MonotonicClock, Node, StopFlag, open_bus
 from hil_suspension.runtime.process import Stall
 
+from hil_suspension.canlog.candump import write_candump
 from hil_suspension.canlog.stamps import SimulatedStamps  # noqa: F401  (exported here, as before)
 from hil_suspension.canlog.logio import (Database, Decoder, check_writable, format_value, id_filters, open_writer,
                                          select)
 
 #: most frames written between two flushes
 MAX_BATCH = 256
+
+#: steps between two writes of a recorder pumped by a cooperative lock-step run (:meth:`BackgroundRecorder.pump`)
+PUMP_EVERY = 32
 
 #: seconds a blocking ``recv`` waits before the stop flag and the deadline are looked at again
 POLL_S = 0.1
@@ -347,12 +352,29 @@ class Recorder:
 
     def drain(self) -> int:
         """Write every frame queued on the bus now; return how many (no wait: for a caller that
-        records from its own loop, e.g. a cooperative lock-step run once per step). Flushed once
-        ``max_batch`` frames are unflushed, as :meth:`run` flushes each batch of at most that many."""
-        recv, write, n = self.bus.recv, self._write, 0
-        while (msg := recv(0.0)) is not None:
-            write(msg)
-            n += 1
+        records from its own loop, e.g. a cooperative lock-step run every few steps). Flushed once
+        ``max_batch`` frames are unflushed, as :meth:`run` flushes each batch of at most that many.
+
+        On a bus that gives its queue at once (``take_all``: :class:`runtime.virtual.LocalVirtualBus`)
+        into a candump ``.log`` without a live view, the frames are stamped and written a queue at a
+        time (:func:`~hil_suspension.canlog.candump.write_candump`): the same lines, in the same order."""
+        take_all = getattr(self.bus, "take_all", None)
+        if take_all is None or self.view is not None or type(self.writer) is not CanutilsLogWriter:
+            recv, write, n = self.bus.recv, self._write, 0
+            while (msg := recv(0.0)) is not None:
+                write(msg)
+                n += 1
+        else:
+            stamps, n = self.stamps, 0
+            restamp = getattr(stamps, "restamp", None)  # SimulatedStamps: a whole queue in one call
+            while batch := take_all():
+                if restamp is not None:
+                    batch = restamp(batch)
+                elif stamps is not None:
+                    batch = [stamps(msg) for msg in batch]
+                write_candump(self.writer, batch)
+                n += len(batch)
+            self.frames += n
         self._unflushed += n
         if self._unflushed >= self.max_batch:
             self.flush()
@@ -468,12 +490,17 @@ class BackgroundRecorder:
     ``stamps`` restamps every frame before it is written: :class:`SimulatedStamps` for a lock-step
     run (None: the wall-clock stamps of the bus).
 
-    ``threaded=False`` starts no thread: the caller writes what is queued with :meth:`pump` from its
-    own loop (a cooperative lock-step run, once per step, so the log is flushed every step as well)
-    and :meth:`close` writes the rest."""
+    ``threaded=False`` starts no thread: the caller calls :meth:`pump` from its own loop (a
+    cooperative lock-step run, once per step), which writes what is queued every ``pump_every``-th
+    call (the frames, their stamps and their order do not depend on it: a lock-step run's
+    ~3.3 frames a step then go to the file some hundred at a time, and the file is flushed every
+    :data:`MAX_BATCH` frames, as in a thread), and :meth:`close` writes the rest."""
 
     def __init__(self, bus_config: BusConfig, path: Path, stall_s: float = 120.0,
-                 stamps: Callable[[can.Message], can.Message] | None = None, *, threaded: bool = True) -> None:
+                 stamps: Callable[[can.Message], can.Message] | None = None, *, threaded: bool = True,
+                 pump_every: int = PUMP_EVERY) -> None:
+        self.pump_every = check_int(pump_every, "pump_every", low=1)
+        self._pumps = 0
         self._config = BusConfig(bus_config.interface, bus_config.channel, bus_config.bitrate)  # no emulation
         self.bus, self.receive_buffer, self._drops_before = _open_recording_bus(self._config, RECEIVE_BUFFER_BYTES)
         try:
@@ -502,7 +529,15 @@ class BackgroundRecorder:
             self._error = exc
 
     def pump(self) -> int:
-        """Without a thread: write what is queued now (:meth:`Recorder.drain`); return how many."""
+        """Without a thread: every ``pump_every``-th call, write what is queued now
+        (:meth:`Recorder.drain`); return how many were written (0 on the other calls)."""
+        self._pumps += 1
+        if self._pumps < self.pump_every:
+            return 0
+        self._pumps = 0
+        return self._drain()
+
+    def _drain(self) -> int:
         try:
             return self._recorder.drain()
         except Exception as exc:  # re-raised by close(), as the thread's would be
@@ -519,7 +554,7 @@ class BackgroundRecorder:
         # it writes what was queued before the stop (seconds of traffic on a slow machine): waited
         # for as long as it writes, given up after stall_s without a frame written
         if self._thread is None and self._error is None:
-            self.pump()
+            self._drain()
             self._recorder.flush()
         written, stall = self._recorder.frames, Stall(self.stall_s)
         while self._thread is not None and self._thread.is_alive():

@@ -82,22 +82,34 @@ class SimulatedStamps:
         return cls(step_s, answer, [contract.frame_id(n) for n in opening],
                    trailer_ids=[contract.frame_id(n) for n in plant if n not in opening])
 
+    def restamp(self, msgs: list[can.Message]) -> list[can.Message]:
+        """``msgs`` themselves, in order, each ``timestamp`` replaced by the simulated time of its
+        step (see the class; one call for a recorder's whole queue)."""
+        if not msgs:
+            return msgs
+        if self.t0 is None:
+            self.t0 = msgs[0].timestamp
+        t0, step_s, end_id = self.t0, self.step_s, self.step_end_id
+        plant_ids, trailer_ids = self.plant_ids, self.trailer_ids
+        step, ended, answered = self.step, self._ended, self._answered
+        for msg in msgs:
+            at = step if answered is None else answered
+            if not msg.is_extended_id and not msg.is_error_frame:
+                fid = msg.arbitration_id
+                if fid == end_id:
+                    ended, answered = True, step
+                    at = step
+                elif fid in plant_ids:
+                    if ended:
+                        step += 1
+                        ended = False
+                    at = step
+                elif fid in trailer_ids:
+                    at = step
+            msg.timestamp = t0 + at * step_s
+        self.step, self._ended, self._answered = step, ended, answered
+        return msgs
+
     def __call__(self, msg: can.Message) -> can.Message:
         """``msg`` itself, its ``timestamp`` replaced by the simulated time of its step."""
-        if self.t0 is None:
-            self.t0 = msg.timestamp
-        step = self.step if self._answered is None else self._answered
-        if not msg.is_extended_id and not msg.is_error_frame:
-            fid = msg.arbitration_id
-            if fid == self.step_end_id:
-                self._ended, self._answered = True, self.step
-                step = self.step
-            elif fid in self.plant_ids:
-                if self._ended:
-                    self.step += 1
-                    self._ended = False
-                step = self.step
-            elif fid in self.trailer_ids:
-                step = self.step
-        msg.timestamp = self.t0 + step * self.step_s
-        return msg
+        return self.restamp([msg])[0]
