@@ -245,8 +245,9 @@ def lockstep_marker(frames: list[can.Message], rear_id: int, marker: can.Message
     lock-step step): ``marker`` (a ``STEP_END`` frame, authenticated on a secured contract), or a
     remote ``SENS_REAR`` frame on the plain contract. On a secured contract a ``SENS_REAR`` that
     cannot be signed (a wrong-DLC fault: ``carries`` false) does not end the step either."""
-    if any(m.arbitration_id == rear_id and not m.is_extended_id and (carries is None or carries(m)) for m in frames):
-        return frames
+    for m in frames:  # a plain loop: once per step
+        if m.arbitration_id == rear_id and not m.is_extended_id and (carries is None or carries(m)):
+            return frames
     if marker is not None:
         return [*frames, marker]
     return [*frames, can.Message(arbitration_id=rear_id, is_extended_id=False, is_remote_frame=True, dlc=0)]
@@ -447,8 +448,20 @@ class FaultSchedule:
                            check=False, is_fd=msg.is_fd, bitrate_switch=msg.bitrate_switch)
 
     def step(self, k: int, accel: np.ndarray) -> list[can.Message]:
-        """:meth:`values` then :meth:`frames`: what the plant sends at step ``k``."""
-        return self.frames(k, self.values(k, accel))
+        """:meth:`values` then :meth:`frames`: what the plant sends at step ``k``.
+
+        A step with no fault active and nothing left over from one (a stuck value, a frozen counter,
+        a delay's queue: the first step after a fault clears those the long way) only encodes the
+        two frames: the same readings and frames as the long way, at a fraction of its cost."""
+        if self._stuck or self._frozen or self._queues or self.active(k):
+            return self.frames(k, self.values(k, accel))
+        out = np.array(accel, dtype=float)
+        self._last_sent = out
+        body_f, body_r, wheel_f, wheel_r = out.tolist()
+        encode, counter, prev = self.encode, k & 0xF, self._prev
+        front = prev[Axle.FRONT] = encode(SensorFrame(Axle.FRONT, counter, body_f, wheel_f, k))
+        rear = prev[Axle.REAR] = encode(SensorFrame(Axle.REAR, counter, body_r, wheel_r, k))
+        return [front, rear]
 
     def describe(self) -> list[dict[str, Any]]:
         """The faults with their step windows, for the plant's report (a ``range`` fault's

@@ -187,6 +187,20 @@ def key(msgs: list[can.Message]) -> list[tuple[int, int, bytes, bool, bool]]:
     return [(m.arbitration_id, m.dlc, bytes(m.data), m.is_remote_frame, bool(m.is_fd)) for m in msgs]
 
 
+@pytest.mark.parametrize("specs", [["stuck@0.01+0.005", "delay@0.02+0.01:3", "counter@0.035+0.004:axle=rear",
+                                    "repeat@0.045+0.003", "noise@0.05+0.002:2"],
+                                   ["drop@0.005+0.01:50", "range@0.03+0.002:sensor=wheel_rear"]])
+def test_steps_without_an_active_fault_take_the_short_way_with_the_same_frames(specs):
+    """FaultSchedule.step's short way (no fault active, nothing left over) against frames(values())
+    on a twin schedule, over steps before, inside and after each fault's window."""
+    faults = [parse_fault(s) for s in specs]
+    short, long_ = FaultSchedule(faults, DT, CODEC.encode, 3), FaultSchedule(faults, DT, CODEC.encode, 3)
+    acc = readings(70)
+    for k in range(70):
+        assert key(short.step(k, acc[k])) == key(long_.frames(k, long_.values(k, acc[k]))), k
+        assert np.array_equal(short._last_sent, long_._last_sent)
+
+
 @pytest.mark.parametrize("codec", [CODEC, SECURED], ids=["plain", "secured"])
 def test_no_fault_sends_exactly_the_plain_frames(codec):
     acc = readings(40)
