@@ -27,6 +27,13 @@ that rate (vcan and ``virtual`` have no bit rate of their own); a CAN FD frame w
 switch has its data phase at ``--emulate-data-bitrate`` (``BusConfig.emulate_data_bitrate``,
 default 2 Mbit/s, :data:`runtime.canbits.DEFAULT_DATA_BITRATE`). Given the DBC contract,
 :func:`open_bus` first refuses a schedule that needs more than 100 % of that rate.
+
+Interfaces
+----------
+Any python-can interface, and ``hil-local`` (:data:`LOCAL_INTERFACE`,
+:class:`runtime.localbus.LocalBus`): separate processes of this host over AF_UNIX datagram
+sockets in one directory per channel, for hosts without SocketCAN. ``open_bus`` opens it
+directly; ``can.Bus(interface="hil-local", ...)`` finds it by its entry point.
 """
 
 from __future__ import annotations
@@ -45,6 +52,8 @@ from hil_suspension.dbc.values import one_line as _one_line
 
 from .canbits import DEFAULT_DATA_BITRATE
 from .errors import BusUnavailableError, RuntimeConfigError
+from .localbus import INTERFACE as LOCAL_INTERFACE  # separate processes of one host (AF_UNIX sockets)
+from .localbus import LocalBus
 
 __all__ = [
     "BusConfig",
@@ -53,6 +62,7 @@ __all__ = [
     "socketcan_available",
     "DEFAULT_INTERFACE",
     "DEFAULT_CHANNEL",
+    "LOCAL_INTERFACE",
 ]
 
 DEFAULT_INTERFACE = "socketcan"
@@ -287,9 +297,10 @@ def open_bus(
 
         check_schedule_fits(contract, config.emulate_bitrate, config.emulate_data_bitrate)
     interface = config.interface
-    if interface not in can.interfaces.VALID_INTERFACES:
+    if interface not in can.interfaces.VALID_INTERFACES and interface != LOCAL_INTERFACE:
         raise BusUnavailableError(
-            f"unknown CAN interface {interface!r}; choose from {sorted(can.interfaces.VALID_INTERFACES)}"
+            f"unknown CAN interface {interface!r}; choose from "
+            f"{sorted(can.interfaces.VALID_INTERFACES | {LOCAL_INTERFACE})}"
         )
     if interface == "socketcan":
         ok, message = socketcan_available(config.channel)
@@ -306,6 +317,9 @@ def open_bus(
 
             bus = LocalVirtualBus(channel=config.channel, can_filters=filters,
                                   receive_own_messages=receive_own_messages, **kwargs)
+        elif interface == LOCAL_INTERFACE:  # with or without its entry point installed
+            bus = LocalBus(channel=config.channel, can_filters=filters,
+                           receive_own_messages=receive_own_messages, **kwargs)
         else:
             bus = can.Bus(
                 interface=interface,

@@ -268,8 +268,9 @@ class NodeProcess:
         self._ticks = ticks
         return moved
 
-    def wait_ready(self, progress: Callable[[], bool] | None = None, stall_s: float = 120.0) -> None:
-        """Wait until the ready file exists.
+    def wait_ready(self, progress: Callable[[], bool] | None = None, stall_s: float = 120.0,
+                   poll_s: float = POLL_S) -> None:
+        """Wait until the ready file exists (looking every ``poll_s`` seconds).
 
         Raises :class:`NodeProcessError` when the process exits first, or when ``stall_s``
         seconds pass without the process becoming ready while ``progress()`` reports nothing
@@ -286,7 +287,7 @@ class NodeProcess:
                 raise NodeProcessError(f"{self.name} process exited with status {self.returncode} before it was ready")
             if stall.check(progress()):
                 raise NodeProcessError(f"{self.name} process not ready after {stall_s:g} s without progress")
-            time.sleep(POLL_S)
+            time.sleep(poll_s)
 
     def wait(self, timeout: float | None = None) -> int | None:
         """Wait for the exit (at most ``timeout`` s); return the exit status, ``None`` if still running."""
@@ -302,6 +303,13 @@ class NodeProcess:
     def terminate(self) -> None:
         self.signal(signal.SIGTERM)
 
+    def pause(self) -> None:
+        """Stop the process where it is (SIGSTOP) until :meth:`resume`; :meth:`stop` resumes it first."""
+        self.signal(signal.SIGSTOP)
+
+    def resume(self) -> None:
+        self.signal(signal.SIGCONT)
+
     def stop(self, grace_s: float = 30.0) -> int | None:
         """SIGTERM (a node writes its results and exits), then SIGKILL once it has used no CPU
         time for ``grace_s`` seconds (a slow machine's node still writing is waited for); the status."""
@@ -309,6 +317,7 @@ class NodeProcess:
             return None
         if self.alive():
             self.terminate()
+            self.resume()  # a paused process takes its SIGTERM only once it runs again
             self.used_cpu()
             stall = Stall(grace_s)
             while self.wait(min(0.5, grace_s)) is None:

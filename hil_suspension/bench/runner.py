@@ -2,10 +2,11 @@
 
 By default both nodes run as separate processes on socketcan ``vcan0``, each given its
 configuration as one file (``plant.json``, ``ecu.json`` in the run's folder). With no bus
-named and no usable ``vcan0`` on this host, it says so in one line and runs both nodes in
-this process over python-can's ``virtual`` interface instead, with the configuration objects
-themselves (results real, timings not representative). A bus named explicitly that is not
-there is an error, never a silent fallback.
+named and no usable ``vcan0`` on this host, it says so in one line and falls back: a
+real-time run to the same separate processes over ``hil-local`` (:mod:`runtime.localbus`,
+AF_UNIX datagram sockets), a lock-step run to both nodes in this process over python-can's
+``virtual`` interface, with the configuration objects themselves (results real, timings not
+representative). A bus named explicitly that is not there is an error, never a silent fallback.
 
 The report (:class:`~hil_suspension.bench.report.RunReport`): vehicle metrics over CAN beside
 the same scenario simulated offline with ideal state feedback; the estimator's error against
@@ -36,10 +37,11 @@ from hil_suspension.ecu.node import EcuNode
 from hil_suspension.plant.config import PlantConfig
 from hil_suspension.plant.node import PlantNode
 from hil_suspension.runtime import BusConfig, StopFlag, socketcan_available
+from hil_suspension.runtime.bus import LOCAL_INTERFACE
 from hil_suspension.runtime.canbits import bus_load_report
 from hil_suspension.runtime.coop import run_lockstep
 from hil_suspension.runtime.cli import write_node_file
-from hil_suspension.runtime.process import NodeProcess, NodeProcessError, Stall, preload
+from hil_suspension.runtime.process import POLL_S, NodeProcess, NodeProcessError, Stall, preload
 
 from .live import Progress, StatusWatcher
 from .report import RunReport, build_report
@@ -48,8 +50,15 @@ from .scenario import RunSettings, Scenario
 #: seconds without progress (no CPU time used by a starting node, no frame on the bus) before a run is stopped
 STALL_S = 120.0
 
-# the nodes are forked from a server that has imported them once (runtime.process)
-preload("hil_suspension.plant.__main__", "hil_suspension.ecu.__main__")
+#: seconds between two looks for a real-time node's ready file (the ECU is held from its own until the plant's)
+POLL_RT_S = 0.0005
+
+# the nodes are forked from a server that has imported them once (runtime.process), with what they
+# import only when built (filterpy, for the ECU's estimator) and the hil-local bus: in real time the ECU
+# sends from its start, and each frame it sends before the plant listens moves its SecOC freshness on
+# (8 bits on the wire: the plant follows at most 255 lost frames), so the plant must start quickly
+preload("hil_suspension.plant.__main__", "hil_suspension.ecu.__main__", "filterpy.kalman",
+        "hil_suspension.runtime.localbus")
 
 
 class RunError(HilError, RuntimeError):
@@ -70,16 +79,20 @@ class RunStopped(RunError):
         self.reason = reason
 
 
-def _virtual(cfg: BusConfig) -> BusConfig:
-    return BusConfig("virtual", f"hil-{uuid.uuid4().hex[:8]}", emulate_bitrate=cfg.emulate_bitrate)
+def _virtual(cfg: BusConfig, interface: str = "virtual") -> BusConfig:
+    return BusConfig(interface, f"hil-{uuid.uuid4().hex[:8]}", emulate_bitrate=cfg.emulate_bitrate)
 
 
-def choose_bus(run: RunSettings, notes: list[str] | None = None) -> tuple[BusConfig, bool]:
-    """The bus to run on, and whether it is the in-process fallback.
+def choose_bus(run: RunSettings, notes: list[str] | None = None, *,
+               realtime: bool = False) -> tuple[BusConfig, bool]:
+    """The bus to run on, and whether both nodes run in this process.
 
-    Falling back (no bus named, no usable vcan0) adds a one-line note to ``notes``, for the
-    caller to show once the whole run has been checked; with ``notes`` None it is printed
-    to stderr at once."""
+    With no bus named and no usable vcan0 it falls back: a ``realtime`` run to separate node
+    processes over ``hil-local`` (:mod:`runtime.localbus`, a fresh channel; one process would
+    put both nodes on one GIL), a lock-step run to this process over ``virtual`` (the cooperative
+    scheduler, faster than processes). Falling back adds a one-line note to ``notes``, for the
+    caller to show once the whole run has been checked; with ``notes`` None it is printed to
+    stderr at once."""
     cfg = BusConfig.from_args(run)
     if run.in_process:
         if cfg.explicit and cfg.interface != "virtual":
@@ -90,12 +103,13 @@ def choose_bus(run: RunSettings, notes: list[str] | None = None) -> tuple[BusCon
         if not ok:
             if cfg.explicit:
                 raise RunError(why)
-            note = f"note: {why}; running in-process"
+            note = f"note: {why}; " + ("running the nodes as processes over hil-local" if realtime
+                                       else "running in-process")
             if notes is None:
                 print(note, file=sys.stderr)
             else:
                 notes.append(note)
-            return _virtual(cfg), True
+            return (_virtual(cfg, LOCAL_INTERFACE), False) if realtime else (_virtual(cfg), True)
     if cfg.interface == "virtual":
         return cfg, True  # a virtual bus only exists inside one process
     return cfg, False
@@ -249,25 +263,42 @@ def run_processes(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig, out: Path,
     line with the cause it printed (:func:`node_failure`).
     """
     stop = stop if stop is not None else StopFlag()
-    ready = out / "run.ready"
+    ready, plant_ready = out / "run.ready", out / "plant.ready"
     ecu_file = write_node_file(out / "ecu.json", ecfg, bus)
     plant_file = write_node_file(out / "plant.json", pcfg, bus)
     ecu_err, plant_err = out / "ecu.stderr", out / "plant.stderr"
     ecu = NodeProcess("hil_suspension.ecu.__main__", ["--config", str(ecu_file), "--ready-file", str(ready)],
                       ready_file=ready, stderr=ecu_err)
-    plant = NodeProcess("hil_suspension.plant.__main__", ["--config", str(plant_file)], stderr=plant_err)
+    # in real time each node runs on its own clock from its start, and what the ECU sends before the plant
+    # listens is lost while its SecOC freshness moves on (8 bits on the wire: the plant follows at most 255
+    # lost frames; a plant slow to start would refuse every command): the ECU is held (SIGSTOP) from the
+    # moment it listens until the plant listens too (both ready files looked for every POLL_RT_S)
+    gate = pcfg.mode == "realtime"
+    plant = NodeProcess("hil_suspension.plant.__main__",
+                        ["--config", str(plant_file)] + (["--ready-file", str(plant_ready)] if gate else []),
+                        ready_file=plant_ready if gate else None, stderr=plant_err)
+    poll = POLL_RT_S if gate else POLL_S
     status: int | None = None
     try:
         ecu.start()
         try:
-            ecu.wait_ready(stall_s=STALL_S)
+            ecu.wait_ready(stall_s=STALL_S, poll_s=poll)
         except NodeProcessError as exc:
             if ecu.returncode not in (None, 0):
                 raise node_failure("ECU", ecu.returncode, ecu_err) from None
             raise RunError(str(exc).replace("ecu process", "ECU process")) from None
+        if gate:
+            ecu.pause()
         if stop:
             return
         plant.start()
+        if gate:
+            try:
+                plant.wait_ready(stall_s=STALL_S, poll_s=poll)
+            except NodeProcessError:
+                pass  # the plant's exit is reported below
+            finally:
+                ecu.resume()
         frames, stall = recorder.frames, Stall(STALL_S)
         while plant.wait(0.1) is None:
             if stop:
@@ -360,7 +391,7 @@ def execute(scenario: Scenario, *, stop: StopFlag | None = None, watch: Callable
     run = scenario.run
     stop = stop if stop is not None else StopFlag()
     notes: list[str] = []
-    bus, in_process = choose_bus(run, notes)
+    bus, in_process = choose_bus(run, notes, realtime="realtime" in (scenario.plant.mode, scenario.ecu.mode))
     contract = contract_of(scenario)
     data_rate = contract.bitrates()[1]
     if data_rate:  # the CAN FD data phase's rate is the DBC's (BaudRateCANFD)
