@@ -25,7 +25,7 @@ from typing import Any
 
 import can
 
-from .compiled import CompiledMessage, compile_checked
+from .compiled import CompiledMessage, compile_checked, frozen_constructor
 from .e2e import COUNTER_MODULO, crc8h2f_with_id
 from .errors import FrameError, FrameValueError, LengthError, UnknownFrameError
 from .frames import (
@@ -45,6 +45,7 @@ from .bindings import (
     height_binding as _height_binding,
     limits as _limits,
     sensor_binding as _sensor_binding,
+    stamp_modulo as _stamp_modulo,
     status_binding as _status_binding,
     step_end_binding as _step_end_binding,
     truth_binding as _truth_binding,
@@ -55,6 +56,7 @@ from .values import one_line as _one_line
 __all__ = ["Codec", "Decoded"]
 
 _new_message = can.Message.__new__
+_BUFFERS = frozenset({bytes, bytearray})  # payload types a compiled decoder reads as they are
 
 
 def data_frame(frame_id: int, data: bytearray, is_fd: bool) -> can.Message:
@@ -141,15 +143,83 @@ class Codec:
             self._route[StepEndFrame] = lambda f: step_end
             bindings.append(step_end)
         self._by_id: dict[int, _Binding] = {b.frame_id: b for b in bindings}
+        self._sensor = sens
         self._known_ids = ", ".join(f"0x{i:03X}" for i in sorted(self._by_id))
         #: per bound message name, its compiled codec (absent: cantools codes it)
         self._compiled: dict[str, CompiledMessage] = {}
         if compiled:
             for b in bindings:
+                names = {s.name for s in b.msg.signals}  # the CRC and the SecOC trailer: 0 when encoded
+                zeros = [n for n in (f"{b.name}_CRC", *b.trailer) if n in names] if b is command else []
                 c = compile_checked(b.msg, self.contract.source, [*b.counters, *(sig for sig, _, _ in b.limits)],
-                                    {sig: (lo, hi) for sig, lo, hi in b.limits})
+                                    {sig: (lo, hi) for sig, lo, hi in b.limits}, zeros)
                 if c is not None:
                     self._compiled[b.name] = c
+        #: frame type -> its encoder for the usual case (the generic path for everything else)
+        self._fast_enc: dict[type, Callable[[Any], can.Message | None]] = {}
+        if command.name in self._compiled:
+            self._fast_enc[CommandFrame] = self._command_encoder(command, self._compiled[command.name])
+
+    @staticmethod
+    def _command_encoder(b: _Binding, c: CompiledMessage) -> Callable[[CommandFrame], can.Message | None]:
+        """:meth:`encode` of a command whose counters are ints in 0..15 and forces floats inside their
+        range (nothing to saturate, count or refuse); ``None`` for any other, which :meth:`encode` judges."""
+        crc, cnt, sens, front, rear = _REQUIRED_SIGNALS[b.name]
+        (_, lo_f, hi_f), (_, lo_r, hi_r) = (next(t for t in b.limits if t[0] == n) for n in (front, rear))
+        encode, ids, authentic, frame_id, is_fd, trailer = c.encode, b.ids, b.authentic, b.frame_id, b.is_fd, b.trailer
+        encode_args = c.encode_args if c.args == (cnt, sens, front, rear) else None  # the others 0
+
+        def enc(f: CommandFrame) -> can.Message | None:
+            n, e, u0, u1 = f.counter, f.sensor_counter, f.force_front, f.force_rear
+            if (type(n) is not int or type(e) is not int or not 0 <= n < COUNTER_MODULO or not 0 <= e < COUNTER_MODULO
+                    or type(u0) is not float or type(u1) is not float
+                    or not lo_f <= u0 <= hi_f or not lo_r <= u1 <= hi_r):
+                return None
+            if encode_args is not None:
+                payload = encode_args(n, e, u0, u1)
+            else:
+                payload = encode({crc: 0, cnt: n, sens: e, front: u0, rear: u1, **trailer})
+            if payload is None:
+                return None
+            data = bytearray(payload)
+            if ids is not None:
+                data[0] = crc8h2f_with_id(data, ids[data[1] & 0x0F], authentic)
+            return data_frame(frame_id, data, is_fd)
+
+        return enc
+
+    def sensor_decoder(self, axle: Axle) -> Callable[[can.Message], tuple[SensorFrame, bool, bool] | None] | None:
+        """A decoder of the sensor frame of ``axle`` alone, for the ECU's hot path: ``dec(msg)`` gives
+        ``(frame, crc_ok, in_range)`` as :meth:`decode` would, or ``None`` for a frame :meth:`decode`
+        must judge (another kind, format or length: it raises what it raises); ``None`` when the
+        message is not compiled."""
+        b = self._sensor[axle]
+        c = self._compiled.get(b.name)
+        _, cnt, body, wheel = _REQUIRED_SIGNALS[b.name]
+        stamp = f"{b.name}_STAMP"
+        order = [*b.counters, *(sig for sig, _, _ in b.limits)]
+        stamped = order == [cnt, body, wheel, stamp]
+        if c is None or c.unpack is None or not (stamped or order == [cnt, body, wheel]):
+            return None
+        unpack, ids, authentic, dlc, is_fd = c.unpack, b.ids, b.authentic, b.dlc, b.is_fd
+        sna = _stamp_modulo(self.contract)  # the stamp's SNA (no stamp) is its wrap
+        crc, sensor_frame = crc8h2f_with_id, frozen_constructor(SensorFrame)
+
+        def dec(msg: can.Message) -> tuple[SensorFrame, bool, bool] | None:
+            data = msg.data
+            if (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or bool(msg.is_fd) != is_fd
+                    or type(data) not in _BUFFERS or len(data) != dlc or msg.dlc != dlc):
+                return None
+            if stamped:
+                n, a_body, a_wheel, s, in_range = unpack(data)
+                s = int(s)
+                frame = sensor_frame(axle, n, a_body, a_wheel, None if s == sna else s)
+            else:
+                n, a_body, a_wheel, in_range = unpack(data)
+                frame = sensor_frame(axle, n, a_body, a_wheel, None)
+            return frame, ids is None or data[0] == crc(data, ids[data[1] & 0x0F], authentic), in_range
+
+        return dec
 
     @property
     def compiled_messages(self) -> tuple[str, ...]:
@@ -181,6 +251,9 @@ class Codec:
         FrameValueError
             A value is NaN, or a counter is not an integer in 0..15.
         """
+        fast = self._fast_enc.get(type(frame))
+        if fast is not None and (msg := fast(frame)) is not None:
+            return msg
         b = self._binding(frame)
         values = b.to_values(frame)
         values.update(b.trailer)

@@ -25,6 +25,7 @@ The generated source is kept in :attr:`CompiledMessage.source` for inspection.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import random
 import struct
@@ -34,7 +35,8 @@ from typing import Any
 
 from cantools.database.conversion import BaseConversion, IdentityConversion, LinearConversion, LinearIntegerConversion
 
-__all__ = ["CompiledMessage", "compile_checked", "compile_message", "self_test", "unsupported_reason"]
+__all__ = ["CompiledMessage", "compile_checked", "compile_message", "frozen_constructor", "self_test",
+           "unsupported_reason"]
 
 _log = logging.getLogger(__name__)
 #: (DBC source, message) pairs whose fallback to cantools has been logged (once per process)
@@ -81,6 +83,12 @@ class CompiledMessage:
         ``decode(data) -> (values, in_range)``: the ``wanted`` signals by name, physical (as
         cantools' ``decode_simple(data, decode_choices=False, scaling=True)`` gives them), and
         whether every ``checked`` signal lies in its ``[lo, hi]``; ``data`` must have ``length`` bytes.
+    encode_args, args
+        ``encode_args(*values) -> bytes | None``: ``encode`` of the signals ``args`` given in that order
+        (the message's, without ``compile_message``'s ``zeros``), the others 0.
+    unpack
+        ``unpack(data) -> (value, ..., in_range)``: what ``decode`` gives, the ``wanted`` signals'
+        values in their order as a tuple, ``in_range`` last (a receiver's hot path: no dict).
     encode
         ``encode(values) -> bytes | None``: all signals of the message, physical, to the payload
         (as cantools' ``encode(values, scaling=True, padding=False, strict=False)``), or ``None`` where
@@ -94,6 +102,9 @@ class CompiledMessage:
     decode: Callable[[bytes], tuple[dict[str, Any], bool]]
     encode: Callable[[dict[str, Any]], bytes | None]
     source: str
+    unpack: Callable[[bytes], tuple[Any, ...]] | None = None
+    encode_args: Callable[..., bytes | None] | None = None
+    args: tuple[str, ...] = ()
 
 
 def _raw_bounds(signal: Any) -> tuple[int, int]:
@@ -167,18 +178,24 @@ def _decoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any],
             ns[f"_lo{i}"], ns[f"_hi{i}"] = checked[s.name]
             tests.append(f"_lo{i} <= p{i} <= _hi{i}")
     lines.append(f"    return {{{', '.join(values)}}}, {' and '.join(tests) or 'True'}")
-    return lines
+    return lines, f"    return {''.join(f'p{i}, ' for i in range(len(signals)))}{' and '.join(tests) or 'True'}"
 
 
-def _encoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any]) -> list[str]:
-    """Body of ``encode(v)``: read, type-check, scale and round, range-check, then OR the fields in."""
+def _encoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any], zeros: frozenset[int] = frozenset(),
+                   read: bool = True) -> list[str]:
+    """Body of ``encode(v)``: read (``read``; else the values are the arguments ``a<i>``), type-check,
+    scale and round, range-check, then OR the fields in; the signals ``zeros`` (indices) are 0, raw 0,
+    and left out."""
     ns["_plain"] = _PLAIN
-    lines = [f"    a{i} = v[{s.name!r}]" for i, s in enumerate(signals)]
-    if signals:
-        lines.append(f"    if {' or '.join(f'type(a{i}) not in _plain' for i in range(len(signals)))}:")
+    used = [i for i in range(len(signals)) if i not in zeros]
+    lines = [f"    a{i} = v[{signals[i].name!r}]" for i in used] if read else []
+    if used:
+        lines.append(f"    if {' or '.join(f'type(a{i}) not in _plain' for i in used)}:")
         lines.append("        return None")
     fits, little, big = [], [], []
     for i, s in enumerate(signals):
+        if i in zeros:
+            continue
         conv = _plain_conversion(s)
         if isinstance(conv, IdentityConversion):
             lines.append(f"    r{i} = round(a{i})")
@@ -208,8 +225,15 @@ def _encoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any]) -> l
     return lines
 
 
+def _raw_zero(signal: Any) -> bool:
+    """Whether the physical value 0 of ``signal`` encodes as raw 0 (its field then adds nothing)."""
+    conv = _plain_conversion(signal)
+    return isinstance(conv, IdentityConversion) or conv.offset == 0
+
+
 def compile_message(message: Any, wanted: Sequence[str] | None = None,
-                    checked: dict[str, tuple[float, float]] | None = None) -> CompiledMessage:
+                    checked: dict[str, tuple[float, float]] | None = None,
+                    zeros: Sequence[str] = ()) -> CompiledMessage:
     """Compile ``message`` (a cantools message that :func:`unsupported_reason` accepts).
 
     Parameters
@@ -220,6 +244,9 @@ def compile_message(message: Any, wanted: Sequence[str] | None = None,
         The signals :attr:`CompiledMessage.decode` returns (default all, in DBC order).
     checked
         Per signal name its physical ``(lo, hi)``; ``decode`` says whether all of them lie inside.
+    zeros
+        Signals that :attr:`CompiledMessage.encode_args` leaves at 0 (raw 0: a CRC computed after, a
+        trailer filled in later); it takes the others, in the message's order.
 
     Raises
     ------
@@ -242,12 +269,41 @@ def compile_message(message: Any, wanted: Sequence[str] | None = None,
     length = int(message.length)
     dec_ns: dict[str, Any] = {}
     enc_ns: dict[str, Any] = {}
-    dec_src = "\n".join(["def decode(data):", *_decoder_lines([by_name[n] for n in names], length, dec_ns, checked)])
-    enc_src = "\n".join(["def encode(v):", *_encoder_lines(list(message.signals), length, enc_ns)])
-    for src, ns in ((dec_src, dec_ns), (enc_src, enc_ns)):
+    body, tuple_return = _decoder_lines([by_name[n] for n in names], length, dec_ns, checked)
+    dec_src = "\n".join(["def decode(data):", *body])
+    unpack_src = "\n".join(["def unpack(data):", *body[:-1], tuple_return])
+    signals = list(message.signals)
+    enc_src = "\n".join(["def encode(v):", *_encoder_lines(signals, length, enc_ns)])
+    fixed = frozenset(i for i, sig in enumerate(signals) if sig.name in set(zeros))
+    if {signals[i].name for i in fixed} != set(zeros) or not all(_raw_zero(signals[i]) for i in fixed):
+        raise ValueError(f"cannot compile {message.name}: zeros {list(zeros)} must be signals whose 0 is raw 0")
+    args = ", ".join(f"a{i}" for i in range(len(signals)) if i not in fixed)
+    enc_src = "\n\n".join([enc_src, "\n".join([f"def encode_args({args}):",
+                                                *_encoder_lines(signals, length, enc_ns, fixed, read=False)])])
+    for src, ns in ((dec_src, dec_ns), (unpack_src, dec_ns), (enc_src, enc_ns)):
         # our own generated source, from the DBC's numbers only; constants live in the namespace
         exec(compile(src, f"<compiled codec of {message.name}>", "exec"), ns)  # noqa: S102
-    return CompiledMessage(message.name, length, dec_ns["decode"], enc_ns["encode"], f"{dec_src}\n\n{enc_src}\n")
+    return CompiledMessage(message.name, length, dec_ns["decode"], enc_ns["encode"],
+                           f"{dec_src}\n\n{unpack_src}\n\n{enc_src}\n", dec_ns["unpack"], enc_ns["encode_args"],
+                           tuple(s.name for i, s in enumerate(signals) if i not in fixed))
+
+
+def frozen_constructor(cls: type) -> Callable[..., Any]:
+    """A constructor of the frozen, slotted dataclass ``cls`` taking its fields in order: the same object
+    as ``cls(*values)`` makes, its slots set through their descriptors instead of the generated
+    ``__init__``'s ``object.__setattr__`` per field (a third of the time, on the 1 kHz path); ``cls``
+    itself when it has a ``__post_init__``, a field outside ``__init__`` or a default factory."""
+    fields = dataclasses.fields(cls)
+    if (hasattr(cls, "__post_init__") or "__slots__" not in cls.__dict__ or any(not f.init for f in fields)
+            or any(f.name not in cls.__slots__ for f in fields)):
+        return cls
+    ns: dict[str, Any] = {"_new": object.__new__, "_cls": cls}
+    ns.update({f"_s{i}": cls.__dict__[f.name].__set__ for i, f in enumerate(fields)})
+    args = ", ".join(f"a{i}" for i in range(len(fields)))
+    src = "\n".join([f"def make({args}):", "    o = _new(_cls)", *(f"    _s{i}(o, a{i})" for i in range(len(fields))),
+                     "    return o"])
+    exec(compile(src, f"<constructor of {cls.__name__}>", "exec"), ns)  # noqa: S102 - our own source, field names only
+    return ns["make"]
 
 
 def _sample_values(message: Any, rng: random.Random) -> dict[str, int | float]:
@@ -272,7 +328,9 @@ def self_test(message: Any, compiled: CompiledMessage, frames: int = 4, seed: in
     n = compiled.length
     payloads = [bytes(n), b"\xff" * n, *(rng.randbytes(n) for _ in range(max(frames - 2, 0)))]
     for data in payloads:
-        ours, _ = compiled.decode(data)
+        ours, in_range = compiled.decode(data)
+        if compiled.unpack is not None and compiled.unpack(data) != (*ours.values(), in_range):
+            return f"unpack of {data.hex()}: {compiled.unpack(data)}, decode {ours} {in_range}"
         theirs = message.decode_simple(data, decode_choices=False, scaling=True)
         for name, value in ours.items():
             if type(value) is not type(theirs[name]) or value != theirs[name]:
@@ -288,18 +346,23 @@ def self_test(message: Any, compiled: CompiledMessage, frames: int = 4, seed: in
         got = compiled.encode(values)
         if got is not None and got != expected:
             return f"encode of {values}: {got.hex()}, cantools {expected.hex()}"
+        if compiled.encode_args is not None:
+            zeroed = {name: (values[name] if name in compiled.args else 0) for name in values}
+            if compiled.encode_args(*(zeroed[n] for n in compiled.args)) != compiled.encode(zeroed):
+                return f"encode_args of {zeroed} differs from encode"
     return None
 
 
 def compile_checked(message: Any, source: str, wanted: Sequence[str] | None = None,
-                    checked: dict[str, tuple[float, float]] | None = None) -> CompiledMessage | None:
+                    checked: dict[str, tuple[float, float]] | None = None,
+                    zeros: Sequence[str] = ()) -> CompiledMessage | None:
     """:func:`compile_message`, then :func:`self_test`; ``None`` where the message is not supported or
     the self-test finds a difference: the caller keeps cantools for it, and that is logged once per
     process and message (a warning naming the DBC ``source``, the message and why)."""
     reason = unsupported_reason(message)
     compiled = None
     if reason is None:
-        compiled = compile_message(message, wanted, checked)
+        compiled = compile_message(message, wanted, checked, zeros)
         reason = self_test(message, compiled)
     if reason is None:
         return compiled

@@ -63,6 +63,7 @@ class ChannelNis:
         m = len(names)
         self.names = names
         self._block = np.zeros((block, m))
+        self._flat = self._block.reshape(-1)  # a view, for add4
         self._pos = 0
         self._base = 0  # values folded so far
         self._sums = np.zeros((3, m))  # finite count, sum q, sum q^2
@@ -79,6 +80,18 @@ class ChannelNis:
         q *= inv_s
         self._pos += 1
         if self._pos == len(self._block):
+            self._fold()
+
+    def add4(self, q0: float, q1: float, q2: float, q3: float) -> None:
+        """One update's ``q_i = y_i^2 / S_ii`` of four channels as floats (what :meth:`add` computes)."""
+        pos = self._pos
+        flat, i = self._flat, 4 * pos
+        flat[i] = q0
+        flat[i + 1] = q1
+        flat[i + 2] = q2
+        flat[i + 3] = q3
+        self._pos = pos = pos + 1
+        if pos == len(self._block):
             self._fold()
 
     def _fold(self) -> None:

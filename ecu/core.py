@@ -82,10 +82,12 @@ from hil_suspension.dbc import (
 )
 
 from hil_suspension.dbc.bindings import stamp_modulo
+from hil_suspension.dbc.compiled import frozen_constructor
 
 from .estimator import Estimator, SensorNoise
 from .laws import CycleEstimate, Law
 from .nominal import N_BIAS, N_VEHICLE
+from .steady import float_law
 
 #: E2E statuses that reject a frame, and the fault flag each raises
 _E2E_FAULT = {
@@ -99,6 +101,8 @@ _REASON_FAULT = {"bad_length": FaultFlag.BAD_LENGTH}
 #: explains) after which the ECU takes the next set's timing as the new reference
 RESYNC_SETS = 50
 _isfinite = math.isfinite
+_NO_FAULT, _ACTIVE, _E2E_OK = FaultFlag.NONE, EcuMode.ACTIVE, E2EStatus.OK
+_command = frozen_constructor(CommandFrame)  # CommandFrame(...), faster
 
 
 def stuck_counts(noise: SensorNoise, dt: float, false_alarm: float = 1e-9) -> np.ndarray:
@@ -139,8 +143,20 @@ class CycleResult:
     sensor_counter: int | None
 
 
+_result = frozen_constructor(CycleResult)  # CycleResult(...), faster
 class EcuCore:
-    """Decode, supervise, estimate, control.  Pure: no bus, no clock, no threads."""
+    """Decode, supervise, estimate, control.  Pure: no bus, no clock, no threads.
+
+    The steady fast path: a cycle in which nothing but the usual is due (the ECU active without a
+    fault, a complete timely set that is neither a duplicate nor stuck, the estimator on its steady
+    gain, no ride height to apply, a law with a float form, :meth:`~ecu.laws.ControlLaw.float_law`)
+    takes :meth:`_steady_cycle`: the same decisions and the same numbers on Python floats, with the
+    estimator's fused cycle (:mod:`ecu.steady`); anything else, found before anything changes, takes
+    the full path, and what the update itself raises (a high or non-finite NIS, a non-finite state)
+    goes on through the full path's tail. ``steady_fast_path`` False (a subclass's) keeps the full path.
+    """
+
+    steady_fast_path = True
 
     def __init__(self, codec: Codec, law: Law, estimator: Estimator,
                  timeout_cycles: int = 3, recover_cycles: int = 3, use_height: bool = True,
@@ -187,7 +203,14 @@ class EcuCore:
         self._stamp_mod = stamp_modulo(codec.contract)
         self.max_lag = int(estimator.max_lag)
         self._ring = self.max_lag + 2
-        self._forces = np.zeros((self._ring, 2))
+        self._forces = [(0.0, 0.0)] * self._ring
+        self._u_prev = (0.0, 0.0)  # self._u as floats
+        self._law_seen: Any = None  # the law whose float form _law_floats is (None: it has none)
+        self._law_floats: Any = None
+        #: sensor frame ID -> (axle index, the codec's compiled decoder of that message alone)
+        self._fast_rx = {codec.contract.frame_id(name): (i, dec)
+                         for i, (name, axle) in enumerate((("SENS_FRONT", Axle.FRONT), ("SENS_REAR", Axle.REAR)))
+                         if (dec := codec.sensor_decoder(axle)) is not None}
         self._applied = [-1] * self._ring
         self._age_base: int | None = None
         self._stamp_refusals = 0  # sets in a row refused for their stamp
@@ -201,6 +224,18 @@ class EcuCore:
     # ------------------------------------------------------------------ ingress
     def on_frame(self, msg: can.Message) -> bool:
         """Take one frame; returns True when it completed a fresh front+rear sensor set."""
+        fast = self._fast_rx.get(msg.arbitration_id)
+        if fast is not None and (got := fast[1](msg)) is not None:  # a sensor frame, as decode gives it
+            frame, crc_ok, in_range = got
+            i = fast[0]
+            status = self._rx[i].check(frame.counter, crc_ok)
+            if status is _E2E_OK and in_range:
+                self.accepted["sensor"] += 1
+            elif not self._accept(status, in_range, "sensor"):
+                return False
+            self._latest[i] = frame
+            other = self._latest[1 - i]
+            return other is not None and other.counter == frame.counter and other.stamp == frame.stamp
         try:
             decoded = self.codec.decode(msg)
         except FrameError as exc:
@@ -284,6 +319,85 @@ class EcuCore:
 
     def cycle(self) -> CycleResult:
         """One control period on whatever arrived since the previous one."""
+        if self.steady_fast_path:
+            res = self._steady_cycle()
+            if res is not None:
+                return res
+        return self._full_cycle()
+
+    def _steady_cycle(self) -> CycleResult | None:
+        """:meth:`cycle` when nothing but the usual is due (class docstring); None, with nothing
+        changed, when something else is."""
+        front, rear = self._latest
+        est = self.estimator
+        if (front is None or rear is None or front.counter != rear.counter or front.stamp != rear.stamp
+                or self.mode is not _ACTIVE or self.faults is not _NO_FAULT or self._frame_faults is not _NO_FAULT
+                or self._restarting or self._cycle_inputs or (self.use_height and self._height is not None)
+                or self.timeout_cycles < 1 or not est.steady_ready()):
+            return None
+        step = self.cycles
+        stamp = front.stamp
+        if stamp is not None:
+            mod = self._stamp_mod
+            if mod is not None:  # _lateness: timely against the reference, which stays
+                age = (step - stamp) % mod
+                if age > mod // 2:
+                    age -= mod
+                if age != self._age_base:
+                    return None
+            if self._applied[step % self._ring] == step:
+                return None  # already applied
+        a = (front.body_accel, rear.body_accel, front.wheel_accel, rear.wheel_accel)
+        limit = self._stuck_at
+        if limit is not None:  # _stuck, committed below once the set is used
+            last, same = self._last_raw, self._same
+            n0 = same[0] + 1 if a[0] == last[0] else 1
+            n1 = same[1] + 1 if a[1] == last[1] else 1
+            n2 = same[2] + 1 if a[2] == last[2] else 1
+            n3 = same[3] + 1 if a[3] == last[3] else 1
+            if n0 >= limit[0] or n1 >= limit[1] or n2 >= limit[2] or n3 >= limit[3]:
+                return None
+            same[0], same[1], same[2], same[3] = n0, n1, n2, n3
+            self._last_raw = list(a)
+        self.cycles = step + 1
+        self._latest[0] = self._latest[1] = None
+        self._stamp_refusals = 0
+        p0, p1 = self._u_prev
+        nis = est.steady_update(a, p0, p1)
+        self._applied[step % self._ring] = step
+        counter = front.counter
+        self._echo = counter
+        self.updates += 1
+        implausible = _NO_FAULT
+        if self.nis_limit is not None:
+            self._high_nis = self._high_nis + 1 if not nis <= self.nis_limit else 0
+            if self._high_nis >= self.nis_cycles:
+                implausible = FaultFlag.IMPLAUSIBLE
+        if implausible is not _NO_FAULT or not _isfinite(nis) or not est.steady_finite():
+            return self._finish(step, a, counter, implausible, not _isfinite(nis))
+        self._bad_cycles = 0  # _supervise of a good cycle, active, no flag
+        self._good_cycles += 1
+        q, r0, r1 = est.steady_corner()
+        law = self.law
+        if law is not self._law_seen:
+            self._law_seen, self._law_floats = law, float_law(law)
+        floats = self._law_floats
+        if floats is None:
+            u0, u1 = self._demand(est.last_corner)
+        else:
+            u0, u1 = floats(q[0], q[1], q[2], q[3], r0, r1)
+            u0, u1 = self._limit(float(u0), float(u1))
+        u = self._u
+        u[0] = u0
+        u[1] = u1
+        self._forces[step % self._ring] = self._u_prev = (u0, u1)
+        est.steady_predict(u0, u1)
+        cmd = _command(self._tx_counter, counter, u0, u1)
+        self._tx_counter = (self._tx_counter + 1) & 0xF
+        return _result(cmd, _ACTIVE, True, counter)
+
+    def _full_cycle(self) -> CycleResult:
+        """:meth:`cycle`, every case."""
         self.cycles += 1
         step = self.cycles - 1
         front = self._latest[0]
@@ -323,16 +437,25 @@ class EcuCore:
                     est.update_height(np.array([self._height.susp_defl_front, self._height.susp_defl_rear]))
                     self._height = None
         if taken is None:
+            return self._finish(step, None, None, implausible, diverged)
+        return self._finish(step, accel, counter, implausible, diverged)
+
+    def _finish(self, step: int, accel: tuple[float, float, float, float] | None, counter: int | None,
+                implausible: FaultFlag, diverged: bool) -> CycleResult:
+        """The rest of a cycle after the update (``accel`` None: no set used): divergence, supervision,
+        the law, the prediction and the command."""
+        est = self.estimator
+        if accel is None:
             counter = None
             self._high_nis = 0  # "in a row" counts cycles, not updates
         if diverged or not est.finite():
             implausible |= FaultFlag.ESTIMATOR_DIVERGENCE
             est.reset()  # from the prior again, so the filter can come back
             self._restarting = True
-        self._supervise(taken is not None, implausible)
+        self._supervise(accel is not None, implausible)
         corner = est.corner_estimate()
         if self._cycle_inputs:
-            raw = np.array(taken[0]) if taken is not None else None
+            raw = np.array(accel) if accel is not None else None
             corner = CycleEstimate(corner.body_vel, corner.wheel_vel, corner.tire_defl_rate,
                                    None if raw is None else raw[:2], None if raw is None else raw[2:4],
                                    self.cycles - 1, self.mode)
@@ -340,11 +463,11 @@ class EcuCore:
         u = self._u
         u[0] = u0
         u[1] = u1
-        self._forces[step % self._ring] = u
+        self._forces[step % self._ring] = self._u_prev = (u0, u1)
         est.predict(u)
         cmd = CommandFrame(self._tx_counter, self._echo, u0, u1)
         self._tx_counter = (self._tx_counter + 1) & 0xF
-        return CycleResult(cmd, self.mode, taken is not None, counter)
+        return CycleResult(cmd, self.mode, accel is not None, counter)
 
     def _correct(self, accel: tuple[float, float, float, float], step: int, lateness: int) -> float | None:
         """The Kalman correction with the set sampled ``lateness`` steps before ``step``: at once when
@@ -355,7 +478,7 @@ class EcuCore:
             nis = est.update(np.array(accel), self._u)
         else:
             refused = est.late_rejected
-            nis = est.update_late(np.array(accel), self._forces[(sample - 1) % self._ring].copy(), lateness)
+            nis = est.update_late(np.array(accel), np.array(self._forces[(sample - 1) % self._ring]), lateness)
             if est.late_rejected != refused:
                 self.late["too_late"] += 1
                 return None
@@ -372,7 +495,10 @@ class EcuCore:
             u0, u1 = demand.tolist()
         else:  # a list, a tuple; any other shape as numpy broadcasts it (a scalar drives both corners)
             u0, u1 = np.broadcast_to(np.asarray(demand, dtype=float), 2).tolist()
-        u0, u1 = float(u0), float(u1)
+        return self._limit(float(u0), float(u1))
+
+    def _limit(self, u0: float, u1: float) -> tuple[float, float]:
+        """A demand clipped to what the wire carries; zero and ``ESTIMATOR_DIVERGENCE`` when not finite."""
         if not (_isfinite(u0) and _isfinite(u1)):
             return self._not_finite()
         return (self._lo_f if u0 < self._lo_f else self._hi_f if u0 > self._hi_f else u0,

@@ -37,7 +37,8 @@ Steady state: the filter starts with the full (time-varying) recursion of filter
 it switches to the steady path, which keeps the ECU cycle short: one fused step per update
 (innovation, ``S^-1 y``, corrected state and the quantities of :meth:`Estimator.corner_estimate` as
 one ``np.dot`` into preallocated arrays) and one per prediction (``[F B] [x; u]``), no filterpy
-call. With the accelerometers alone the limit is the DARE's gain (the path equals filterpy's
+call; :mod:`ecu.steady` is that cycle on Python floats, for the ECU's steady fast path.
+With the accelerometers alone the limit is the DARE's gain (the path equals filterpy's
 ``update_steadystate`` / ``predict_steadystate``, a test checks it to 1e-12). With the ride height
 every ``M``-th cycle (after that cycle's accelerometer update) the limit is periodic
 (:mod:`ecu.periodic`: one accelerometer gain per phase and the height's, from the lifted DARE of
@@ -64,7 +65,6 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -79,10 +79,9 @@ from .laws import CornerEstimate
 from .nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState, nominal_model
 from .periodic import MAX_PATTERNS, PeriodicGains, dare_gain, fused_update, periodic_gains
 from .sensor_model import SensorNoise, van_loan
+from .steady import SteadyCycle, propagate as _propagate
 
-if TYPE_CHECKING:  # filterpy and scipy are imported where the filter is built (a cheap ``--help``)
-    from filterpy.kalman import KalmanFilter
-
+# filterpy and scipy are imported where the filter is built (a cheap ``--help``)
 __all__ = ["CHANNELS", "CHI2_1_MEDIAN", "KURTOSIS_LIMIT", "QUANTITIES", "ROAD_STD", "ROAD_TAU", "AdaptConfig",
            "ChannelNis", "Estimator", "SensorNoise", "kurtosis_limit", "van_loan", "verdict"]
 
@@ -96,14 +95,7 @@ ROAD_STD = 0.01
 ROAD_TAU = 0.025
 
 
-def _propagate(kf: KalmanFilter, P: np.ndarray, steps: int) -> np.ndarray:
-    """``P`` through ``steps`` predictions, ``P <- F P F' + Q``."""
-    for _ in range(steps):
-        P = kf.F @ P @ kf.F.T + kf.Q
-    return P
-
-
-class Estimator(LateMeasurements):
+class Estimator(LateMeasurements, SteadyCycle):
     """Kalman filter of the half car from four accelerometers (and optional ride height).
 
     Call :meth:`update` with the accelerations sampled at ``t_k`` (or skip it when
@@ -195,7 +187,7 @@ class Estimator(LateMeasurements):
             np.hstack([m.C_defl, np.zeros((2, N_STATES - N_VEHICLE))]),
         ])  # rows in the order of QUANTITIES
         self.last_quantities = np.zeros(len(QUANTITIES))
-        self._last_tire: np.ndarray | None = None
+        self._last_tire: tuple[float, float] | None = None
         self.last_corner = CornerEstimate(np.zeros(2), np.zeros(2), np.zeros(2))
         self._u = np.zeros((2, 1))
         self._z = np.zeros((4, 1))
@@ -206,6 +198,7 @@ class Estimator(LateMeasurements):
         self._out = np.zeros(4 + 4 + n + len(QUANTITIES))
         self._xnext = np.zeros(n)
         self._FB = np.hstack([F, Bd])
+        self._views()
         self._M = np.zeros((len(self._out), 4 + 2 + n))
         self._fresh = False  # _out's quantities are those of the current x (an update, nothing since)
         self._hbuf = np.zeros(2 + n)  # the fused height update: [height(2), x(14)] -> [x+(14), quantities(8)]
@@ -581,7 +574,7 @@ class Estimator(LateMeasurements):
         self.last_quantities = v
         tire = v[4:6]
         rate = np.zeros(2) if self._last_tire is None else (tire - self._last_tire) / self.dt
-        self._last_tire = tire.copy()
+        self._last_tire = tuple(tire.tolist())
         self.last_corner = CornerEstimate(v[0:2], v[2:4], rate)
         return self.last_corner
 

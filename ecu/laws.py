@@ -77,6 +77,29 @@ class ControlLaw:
             force = np.clip(force, -self.f_max, self.f_max)
         return force
 
+    def float_law(self) -> Callable[[float, float, float, float, float, float], tuple[float, float]] | None:
+        """:meth:`__call__` on Python floats, ``f(bv_f, bv_r, wv_f, wv_r, rate_f, rate_r) -> (u_f, u_r)``:
+        the same operations in the same order per corner, so the same numbers (the ECU's steady fast
+        path calls it); None when a subclass has its own ``__call__``."""
+        if type(self).__call__ is not ControlLaw.__call__:
+            return None
+        law = self
+
+        def forces(b0: float, b1: float, w0: float, w1: float, r0: float, r1: float) -> tuple[float, float]:
+            g_body, g_wheel, g_tire = law.gains()
+            f0 = g_body * b0 + g_wheel * w0 + g_tire * r0
+            f1 = g_body * b1 + g_wheel * w1 + g_tire * r1
+            if law.semi_active:  # np.where(force * (zs' - zu') <= 0, force, 0); NaN gives 0, as there
+                f0 = f0 if f0 * (b0 - w0) <= 0.0 else 0.0
+                f1 = f1 if f1 * (b1 - w1) <= 0.0 else 0.0
+            if law.f_max is not None:  # np.clip(force, -m, m); NaN stays NaN, as there
+                m = float(law.f_max)
+                f0 = -m if f0 < -m else m if f0 > m else f0
+                f1 = -m if f1 < -m else m if f1 > m else f1
+            return f0, f1
+
+        return forces
+
     def describe(self) -> dict[str, Any]:
         d: dict[str, Any] = {"law": self.name}
         d.update({p: getattr(self, p) for p in self.parameters})

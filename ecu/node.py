@@ -50,6 +50,7 @@ from .diag.ecu import EcuDiagnostics
 from .estimator import Estimator, SensorNoise
 from .law_types import LawError
 from .laws import describe_law, is_firmware, make_law
+from .steady import float_law
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The ECU node's flags: the bus, real time, and every :class:`EcuConfig` option."""
@@ -95,6 +96,23 @@ class CheckedLaw:
             got = f"{u.size} values" if u.ndim <= 1 else f"an array of shape {u.shape}"
             raise LawError(f"control law {self.name!r} returned {got}, expected 2 (front and rear force, N)")
         return u
+
+    def float_law(self) -> Any:
+        """The law's float form (:meth:`~ecu.laws.ControlLaw.float_law`), counted and checked as a call; or None."""
+        inner = float_law(self.law)
+        if inner is None:
+            return None
+
+        def forces(*corner: float) -> tuple[float, float]:
+            c = self.calls
+            self.calls = c + 1
+            try:
+                return inner(*corner)
+            except Exception as exc:
+                raise LawError(f"control law {self.name!r} failed at cycle {c}: {type(exc).__name__}: "
+                               f"{one_line(exc)}") from exc
+
+        return forces
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.law, name)
@@ -158,10 +176,9 @@ class EcuNode(BusNode):
         i = c % self._capacity
         self.rec_time[i] = t_ready
         self.rec_counter[i] = -1 if res.sensor_counter is None else res.sensor_counter
-        est = self.core.estimator.last_corner
-        self.rec_est[i, 0:2] = est.body_vel
-        self.rec_est[i, 2:4] = est.wheel_vel
-        self.rec_defl[i] = self.core.estimator.last_quantities[4:8]
+        q = self.core.estimator.quantity_list()  # body_vel f/r, wheel_vel f/r, tire_defl f/r, susp_defl f/r
+        self.rec_est[i] = q[0:4]
+        self.rec_defl[i] = q[4:8]
         self.rec_force[i, 0] = res.command.force_front
         self.rec_force[i, 1] = res.command.force_rear
         state = int(self.core.faults), int(res.mode)

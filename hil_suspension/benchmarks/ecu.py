@@ -21,6 +21,7 @@ from hil_suspension.dbc import Axle, Codec, SensorFrame
 from hil_suspension.ecu.core import EcuCore
 from hil_suspension.ecu.estimator import Estimator
 from hil_suspension.ecu.laws import make_law
+from hil_suspension.ecu.steady import float_law
 from hil_suspension.plant.params import HALF_CARS
 from hil_suspension.plant.road import make_road
 from hil_suspension.sim.offline import road_delays
@@ -103,15 +104,24 @@ def _profile(compiled: bool, law: str, dt: float, frames: list) -> dict[str, flo
     """Mean microseconds per steady-gain cycle (every cycle where the gain never becomes steady) of each
     part (:data:`PARTS`; ``other`` the rest of the cycle: supervision, bookkeeping, the timers' own
     cost), by timing the parts' calls on one path."""
+    # pylint: disable=protected-access
     ecu, codec = _path(compiled, law, dt)
     totals = dict.fromkeys((*PARTS, "cycle"), 0)
     codec.decode = _Timed(codec.decode, totals, "decode")  # type: ignore[method-assign]
+    ecu._fast_rx = {k: (i, _Timed(dec, totals, "decode")) for k, (i, dec) in ecu._fast_rx.items()}
     encode = _Timed(codec.encode, totals, "encode")
-    ecu._rx = [_TimedReceiver(rx, totals) for rx in ecu._rx]  # pylint: disable=protected-access
+    ecu._rx = [_TimedReceiver(rx, totals) for rx in ecu._rx]
     est = ecu.estimator
-    for name in ("update", "predict", "corner_estimate", "finite"):
+    # the full path's calls, and the steady fast path's (ecu.steady)
+    for name in ("update", "predict", "corner_estimate", "finite", "steady_update", "steady_corner", "steady_predict",
+                 "steady_finite"):
         setattr(est, name, _Timed(getattr(est, name), totals, "estimator"))
+    floats = float_law(ecu.law)
+    if floats is not None:  # the fast path calls the law's float form
+        ecu._law_seen, ecu._law_floats = ecu.law, _Timed(floats, totals, "law")
     ecu.law = _Timed(ecu.law, totals, "law")
+    if floats is not None:
+        ecu._law_seen = ecu.law
     clock = time.perf_counter_ns
     before, first = dict(totals), 0  # totals before the steady gain, and its first cycle
     for k, (front, rear) in enumerate(frames):

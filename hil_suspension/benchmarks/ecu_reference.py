@@ -3,8 +3,8 @@ times the new path against in the same run, and the tests compare command frames
 
 :class:`NumpyEcuCore` is :class:`~hil_suspension.ecu.core.EcuCore` with its former numpy steps: the
 sensor set as a numpy array, ``np.asarray`` / ``np.isfinite`` / ``np.clip`` on the 2-element force and
-``np.where`` / ``np.any`` on the 4 stuck counters. With ``Codec(compiled=False)`` (cantools' own codec
-for every message) it is the whole former path.
+``np.where`` / ``np.any`` on the 4 stuck counters, every cycle through the full path. With
+``Codec(compiled=False)`` (cantools' own codec for every message) it is the whole former path.
 """
 
 from __future__ import annotations
@@ -19,7 +19,10 @@ __all__ = ["NumpyEcuCore"]
 
 
 class NumpyEcuCore(EcuCore):
-    """:class:`EcuCore` with the numpy steps it had before (same arguments, same results)."""
+    """:class:`EcuCore` with the numpy steps it had before (same arguments, same results), and its full
+    path every cycle (no steady fast path)."""
+
+    steady_fast_path = False
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
