@@ -22,6 +22,17 @@ The update is multiplicative in log space, ``log s <- log s + gain log(ratio)``,
 group's ratio leaves ``1 +- band``, so on a stationary road the model settles and the steady gain is
 recomputed (a DARE) only when the road changes. The class is pure bookkeeping: the estimator owns the
 filter and recomputes its gain when :meth:`RoadAdapter.take` returns new scales.
+
+What the wheel channels' NIS measures (issue 14's road-model study, :mod:`ecu.road_models`): with one
+road state per wheel the model's road velocity is white, so its predicted one-step wheel innovation is
+``(kt/m_t)^2 qc dt`` while the plant's ISO road is band-limited (nothing above ``n_max v``) and its
+one-step change is nearly predictable: the matched model gives a wheel NIS of 0.12-0.17 on every ISO
+class and speed, not 1. Steering that NIS to 1 lowers the road intensity about 8x and the body velocity
+gets worse. Steering it to ``road_target`` (0.13) from ISO C's model at 20 m/s (15.2 mm, 0.46 s)
+reaches the target (ISO A at 10 m/s, ISO C at 20 m/s with sky-hook: wheel NIS 0.13) but does not
+help the body velocity (ISO A at 10 m/s: 24.6 % against 18.4 % with the matched fixed model and
+24.5 % with the defaults; ISO D at 30 m/s: 89 % in its start-up transient): the correlation time must
+follow the speed too, and the road scale alone cannot give it.
 """
 
 from __future__ import annotations
@@ -49,7 +60,9 @@ class AdaptConfig:
     ``every``: updates per adaptation window; ``band``: relative distance of a group's NIS ratio
     from 1 within which nothing changes; ``gain``: fraction of the log-ratio applied per window
     (below 1 it averages the window noise over several windows); ``lo``/``hi``: the scales' range
-    relative to the configured model.
+    relative to the configured model; ``road_target``: the wheel channels' NIS the road scale steers to
+    (1: a road model whose one-step innovation is right; a one-state model of a band-limited ISO road
+    overstates that innovation by a nearly class-independent factor, module docstring).
     """
 
     every: int = ADAPT_EVERY
@@ -57,6 +70,7 @@ class AdaptConfig:
     gain: float = 0.7
     lo: float = 1e-3
     hi: float = 1e3
+    road_target: float = 1.0
 
     def __post_init__(self) -> None:
         check_int(self.every, "adapt every", low=64)
@@ -64,6 +78,7 @@ class AdaptConfig:
         check_number(self.gain, "adapt gain", positive=True, high=1.0)  # above 1 it overshoots
         check_number(self.lo, "adapt lo", positive=True, high=1.0)
         check_number(self.hi, "adapt hi", low=1.0)
+        check_number(self.road_target, "adapt road_target", positive=True)
 
 
 class RoadAdapter:
@@ -101,6 +116,7 @@ class RoadAdapter:
         """The new scales after a full window, or ``None`` when nothing changes (and a new window)."""
         c = self.config
         ratios = {g: float(self._sum[list(ch)].sum() / self._count[list(ch)].sum()) for g, ch in GROUPS.items()}
+        ratios["road"] /= c.road_target
         self.restart()
         self.windows += 1
         self.last_ratios = ratios

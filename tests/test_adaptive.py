@@ -181,7 +181,16 @@ def test_the_adapter_steps_in_log_space_within_its_limits():
     assert not r.due
 
 
-@pytest.mark.parametrize("kw", [{"every": 10}, {"gain": 1.5}, {"gain": 0}, {"lo": 2.0}, {"hi": 0.5}, {"band": -1}])
+def test_the_road_scale_steers_the_wheel_nis_to_its_target():
+    r = RoadAdapter(AdaptConfig(every=100, band=0.05, gain=1.0, road_target=0.13))
+    r.add(np.full(4, 100.0), np.array([100.0, 100.0, 13.0, 13.0]))  # wheels at the target: nothing changes
+    assert r.take() is None and r.last_ratios["road"] == pytest.approx(1.0)
+    r.add(np.full(4, 100.0), np.array([100.0, 100.0, 26.0, 26.0]))  # twice the target: twice the intensity
+    assert r.take() == {"road": pytest.approx(2.0), "body": 1.0}
+
+
+@pytest.mark.parametrize("kw", [{"every": 10}, {"gain": 1.5}, {"gain": 0}, {"lo": 2.0}, {"hi": 0.5}, {"band": -1},
+                                {"road_target": 0}])
 def test_bad_adaptation_settings_are_one_config_error(kw):
     with pytest.raises(ConfigError):
         AdaptConfig(**kw)

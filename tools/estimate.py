@@ -35,7 +35,12 @@ Variants: NAME=JSON with the estimator's settings, e.g.
   --variant today={} --variant adaptive='{"adapt": {}}' --variant iso='{"road_tau": 0.5, "road_std": 0.02}'
 (settings: road_std m, road_tau s, accel_model_psd, steady_tol, steady_cycles; adapt, the learnt
 road model, as an object of its fields every, band, gain, lo, hi ({} for the defaults), or null
-for a fixed road model, the default; noise and cal as objects of their fields)."""
+for a fixed road model, the default; noise and cal as objects of their fields; road_model, the road
+process of ecu.road_models, as an object {"std", "tau", "kind": "displacement" or "velocity"} or
+"matched": per case the closed-form model of the road the plant makes (ISO 8608: its velocity
+intensity and variance; the paper road: its body-band PSD and mean velocity; others: road_std and
+road_tau); height: true adds the ride-height frame every SENS_HEIGHT cycle). The column body mm/s is
+the front body velocity's RMS error | the filter's own std of it (its covariance at the end)."""
 
 
 def parse_variant(text: str) -> tuple[str, dict]:

@@ -24,6 +24,12 @@ chi-square dof each) and the whole run's verdict (:meth:`Estimator.consistency`)
 of the truth-frame quantities (``e' (C P C')^-1 e`` with :meth:`Estimator.quantity_covariance`,
 8 dof, every :data:`NEES_STRIDE`-th step of the window).
 
+A variant is the estimator's keyword arguments and two more (:data:`CASE_KEYS`): ``road_model``
+(a :class:`~ecu.road_models.RoadModel` as a dict, or ``"matched"``: :func:`matched_road_model` of the
+case's road) and ``height`` (the ride-height frame every SENS_HEIGHT cycle,
+:meth:`Estimator.update_height`). Each row also carries the filter's own std of the velocities at
+the end (``body_pred_mm_s``, ``wheel_pred_mm_s``), the Riccati prediction to set against the error.
+
 Pass: every corner's error <= 10 % (15 % with effects) or <= 1 mm/s absolute (a tiny true RMS,
 e.g. after a bump), and every channel's window NIS mean within +-10 % (+-20 % with effects)
 of its 1 dof. :func:`run_cases` runs cases over processes; every case is seeded from its own
@@ -44,13 +50,17 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from hil_suspension.dbc import Contract
-from hil_suspension.dbc.values import check_int, check_number, json_safe, parse_pairs
+from hil_suspension.dbc.values import ConfigError, check_int, check_number, json_safe, parse_pairs
 from hil_suspension.ecu.estimator import CHANNELS, QUANTITIES, Estimator, SensorNoise
 from hil_suspension.ecu.laws import make_law
-from hil_suspension.ecu.nominal import Calibration
+from hil_suspension.ecu.nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState
+from hil_suspension.ecu.road_models import RoadModel, iso_displacement, paper_displacement, road_blocks
+from hil_suspension.ecu.sensor_model import van_loan
 from hil_suspension.plant.core import TRUTH, PlantCore, PlantDivergedError
 from hil_suspension.plant.params import HALF_CARS
 from hil_suspension.plant.road import make_road, wheel_delays
+from hil_suspension.plant.road.iso import IsoRoad
+from hil_suspension.plant.road.paper import PaperRandomRoad
 from hil_suspension.plant.sensors import SensorConfig
 from hil_suspension.sim.bus_effects import (EFFECT_USAGE, Delivery, Effect, EstimationError, apply_effects,
                                            deliver, delivery, parse_effects)
@@ -134,14 +144,104 @@ def parse_law(spec: str) -> tuple[str, dict[str, float]]:
     return base, gains
 
 
-#: Estimator keyword arguments a variant may set (``cal`` and ``noise`` as dicts of their fields)
-VARIANT_KEYS = tuple(p for p in inspect.signature(Estimator).parameters if p != "dt")
+#: variant settings that are not Estimator arguments: the road model (:func:`with_road_model`) and
+#: the ride-height sensor (``height``: true, its frame every SENS_HEIGHT cycle)
+CASE_KEYS = ("road_model", "height")
+#: Estimator keyword arguments a variant may set (``cal`` and ``noise`` as dicts of their fields), and CASE_KEYS
+VARIANT_KEYS = tuple(p for p in inspect.signature(Estimator).parameters if p != "dt") + CASE_KEYS
+_DEFAULT_PSD = inspect.signature(Estimator).parameters["accel_model_psd"].default
+
+
+def _set_process(est: Estimator, A: np.ndarray, qc_road: np.ndarray, accel_model_psd: float | None,
+                 bias_rows: Sequence[int]) -> None:
+    """``est``'s F, Q (its parts) and ``[F B]`` for the continuous ``A`` and road ``Qc``; the body's
+    model error and the bias walks (on ``bias_rows``) as the estimator builds them."""
+    n, kf = A.shape[0], est.kf
+    qc_body, qc_rest = np.zeros((n, n)), np.zeros((n, n))
+    psd = _DEFAULT_PSD if accel_model_psd is None else accel_model_psd
+    qc_body[EstState.HEAVE_VEL, EstState.HEAVE_VEL] = psd
+    qc_body[EstState.PITCH_RATE, EstState.PITCH_RATE] = psd / (est.cal.lf * est.cal.lr)
+    for i in (EstState.WHEEL_VEL_F, EstState.WHEEL_VEL_R):
+        qc_rest[i, i] = psd
+    for i in bias_rows:
+        qc_rest[i, i] = est.noise.bias_walk ** 2
+    F, q_road = van_loan(A, qc_road, est.dt)
+    est._Q_parts = {"road": q_road, "body": van_loan(A, qc_body, est.dt)[1], "rest": van_loan(A, qc_rest, est.dt)[1]}
+    kf.F, kf.Q = F, q_road + est._Q_parts["body"] + est._Q_parts["rest"]
+    est._FB = np.hstack([F, kf.B])
+
+
+def with_road_model(est: Estimator, model: RoadModel, accel_model_psd: float | None = None) -> Estimator:
+    """``est`` with its road process replaced by ``model`` (:mod:`ecu.road_models`): F, Q, the prior
+    and the steady gain rebuilt (``accel_model_psd``: the one ``est`` was built with, ``None``: the
+    default). A prototype of the change to ``Estimator.__init__`` that issue 14's report gives (the
+    same matrices, built there instead of after the fact)."""
+    m, kf, n = est.model, est.kf, N_STATES
+    road = slice(N_VEHICLE + N_BIAS, n)
+    A = np.zeros((n, n))
+    A[:N_VEHICLE, :N_VEHICLE] = m.A
+    Gw = np.zeros((n, 2))
+    A[road, road], A[:N_VEHICLE, road], Gw[:N_VEHICLE], Gw[road] = road_blocks(model, m.G)
+    _set_process(est, A, model.qc * (Gw @ Gw.T), accel_model_psd, range(N_VEHICLE, N_VEHICLE + N_BIAS))
+    P0 = est._P0.copy()
+    P0[road, road] = np.eye(2) * model.std ** 2
+    est._P0, kf.P = P0, P0.copy()
+    est._set_gain()
+    return est
+
+
+def matched_road_model(road: Any) -> dict[str, Any] | None:
+    """The closed-form road model (:mod:`ecu.road_models`) of the road the plant makes, as a
+    variant's ``road_model``: an ISO 8608 road's displacement model (its velocity intensity and
+    variance), the paper road's (its body-band PSD and mean velocity intensity); ``None`` for the
+    others (the variant's ``road_std``/``road_tau`` stay)."""
+    if isinstance(road, IsoRoad):
+        m = iso_displacement(road.gd_n0, road.speed, road.n_min, road.n_max)
+    elif isinstance(road, PaperRandomRoad):
+        m = paper_displacement(road.std, road.hold)
+    else:
+        return None
+    return {"std": m.std, "tau": m.tau, "kind": m.kind}
+
+
+def band_prototype(est: Estimator, road: IsoRoad, cut: float = 1.0) -> Estimator:
+    """An experiment (issue 14): ``est`` with a second-order road per wheel, ``r'' + (a+b) r' + ab r = w``,
+    whose height PSD is flat below ``a``, ``f^-2`` between and ``f^-4`` above ``b = cut 2 pi n_max v``;
+    ``qc = 2 pi^2 Gd n0^2 v b^2`` (the band's velocity PSD), ``a`` from the variance. The road velocity
+    needs a state: the wheel accelerometers' bias states carry it here (the table's plant has no bias),
+    which is why this is a prototype only."""
+    from scipy.optimize import brentq
+
+    m, kf, n = est.model, est.kf, N_STATES
+    v = road.speed
+    b = cut * 2 * np.pi * road.n_max * v
+    qc = 2 * np.pi ** 2 * road.gd_n0 * 0.01 * v * b ** 2  # ISO n0 = 0.1
+    var = road.variance()
+    a = brentq(lambda a: qc / (2 * a * b * (a + b)) - var, 1e-6, b)
+    r, vel = slice(12, 14), slice(10, 12)
+    A = np.zeros((n, n))
+    A[:N_VEHICLE, :N_VEHICLE] = m.A
+    A[:N_VEHICLE, vel] = m.G  # t' = zu' - r'
+    A[r, vel] = np.eye(2)
+    A[vel, r], A[vel, vel] = -a * b * np.eye(2), -(a + b) * np.eye(2)
+    Gw = np.zeros((n, 2))
+    Gw[vel] = np.eye(2)
+    _set_process(est, A, qc * (Gw @ Gw.T), None, (EstState.BIAS_BODY_F, EstState.BIAS_BODY_R))
+    kf.H = kf.H.copy()
+    kf.H[:, vel] = 0.0
+    P0 = est._P0.copy()
+    P0[r, r] = np.eye(2) * var
+    P0[vel, vel] = np.eye(2) * qc / (2 * (a + b))
+    est._P0, kf.P = P0, P0.copy()
+    est._set_gain()
+    return est
 
 
 def make_estimator(settings: dict[str, Any], dt: float) -> Estimator:
     """The estimator of a variant: ``Estimator(dt=dt, **settings)``, ``cal`` and ``noise`` given as
-    dicts of :class:`Calibration` and :class:`SensorNoise` fields."""
-    kw = dict(settings)
+    dicts of :class:`Calibration` and :class:`SensorNoise` fields; ``road_model`` (a dict of
+    :class:`~ecu.road_models.RoadModel` fields) through :func:`with_road_model`."""
+    kw = {k: v for k, v in settings.items() if k not in CASE_KEYS}
     for key, cls in (("cal", Calibration), ("noise", SensorNoise)):
         if key in kw and isinstance(kw[key], dict):
             names = [f.name for f in dataclasses.fields(cls)]
@@ -149,7 +249,17 @@ def make_estimator(settings: dict[str, Any], dt: float) -> Estimator:
             if bad:
                 raise EstimationError(f"{key} has no field {bad[0]!r}; choose from {names}")
             kw[key] = cls(**kw[key])
-    return Estimator(dt=dt, **kw)
+    est = Estimator(dt=dt, **kw)
+    rm = settings.get("road_model")
+    if rm == "matched" or str(rm).startswith("band"):  # resolved per case (matched_road_model); nothing to check here
+        rm = None
+    if rm is not None:
+        try:
+            model = RoadModel.of(rm, 0.0, 0.0)
+        except ConfigError as exc:
+            raise EstimationError(str(exc)) from None
+        with_road_model(est, model, kw.get("accel_model_psd"))
+    return est
 
 
 def check_variants(variants: dict[str, dict[str, Any]], dt: float | None = None) -> dict[str, dict[str, Any]]:
@@ -236,11 +346,19 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
         raise EstimationError(f"case {case.key}: its window {t0:g}..{t1:g} s holds no step")
     zr = road.profiles(dt, n, delays)
     plant = PlantCore(params, zr, dt, sensors=SensorConfig(seed=s.seed + 1))
-    est = make_estimator(case.settings, dt)
+    settings = dict(case.settings)
+    band = settings.get("road_model") if str(settings.get("road_model")).startswith("band") else None
+    if settings.get("road_model") == "matched" or band:
+        settings["road_model"] = matched_road_model(road)
+    est = make_estimator(settings, dt)
+    if band and isinstance(road, IsoRoad):
+        band_prototype(est, road, float(band[4:] or 1.0))
     base, gains = parse_law(case.law)
     law = make_law(base, **gains)
     lsb, lo, hi = _wire_limits()
     d = delivery(n, case.effect, case_seed(case, s.seed))
+    height_every, height_lsb = _height(case.settings, dt)
+    defl_rows = [TRUTH.index("susp_deflection_front"), TRUTH.index("susp_deflection_rear")]
     vel = [TRUTH.index(q) for q in VELOCITIES]
     qrows = [TRUTH.index(q) for q in QUANTITIES]
     estimate, truth = np.zeros((n - k0, 4)), np.zeros((n - k0, 4))
@@ -260,6 +378,8 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
             sums0 = est.channels.sums()
         deliver(est, d, k, readings, forces)
         current = d.current(k)
+        if height_every and k % height_every == 0:  # the ride height, as SENS_HEIGHT carries it
+            est.update_height(np.round(plant.truth()[defl_rows] / height_lsb) * height_lsb)
         corner = est.corner_estimate()
         if k >= k0:
             t = plant.truth()
@@ -295,10 +415,21 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
                late_applied=est.late_applied, late_rejected=est.late_rejected)
     row["nis"] = _nis(est, sums0, case.effect)
     row["nees"] = _nees(nees, nq, nees_updated)
+    cov = np.diag(np.asarray(est.quantity_covariance(0)["covariance"]))  # the filter's own error, at the end
+    pred = 1e3 * np.sqrt(cov[[QUANTITIES.index(q) for q in VELOCITIES]])
+    row.update(body_pred_mm_s=pred[:2].tolist(), wheel_pred_mm_s=pred[2:].tolist(), height_every=height_every)
     row["passed"] = bool(diverged is None and row["error_pass"] and all(c["pass"] for c in row["nis"].values()))
     if s.keep_arrays:
         row["arrays"] = {"estimate": estimate, "truth": truth, "use": d.use[k0:].copy()}
     return row
+
+
+def _height(settings: dict[str, Any], dt: float) -> tuple[int, float]:
+    """A variant's ride-height updates: every how many steps (0: none) and the signal's resolution."""
+    if not settings.get("height"):
+        return 0, 0.0
+    c = Contract.load()
+    return max(1, round(c.cycle_time_s("SENS_HEIGHT") / dt)), c.signal_resolution("SUSP_DEFL_F")
 
 
 def _errors(estimate: np.ndarray, truth: np.ndarray, effect: Effect) -> dict[str, Any]:
@@ -395,19 +526,21 @@ def table_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     """One line per row: errors in % (front/rear, * above the limit), NIS mean per channel with its
     mark, NEES over its dof, the case's result; then a legend."""
     head = (f"{'road':8s} {'m/s':>4s} {'law':10s} {'effects':19s} {'variant':10s} {'body err %':>13s} "
-            f"{'wheel err %':>13s} " + " ".join(f"{'NIS ' + c:>12s}" for c in CHANNELS) + f" {'NEES/8':>8s} result")
+            f"{'wheel err %':>13s} {'body mm/s':>11s} " + " ".join(f"{'NIS ' + c:>12s}" for c in CHANNELS) + f" {'NEES/8':>8s} result")
     lines = [head]
     for r in rows:
         cells = []
         for kind, qs in (("body", VELOCITIES[:2]), ("wheel", VELOCITIES[2:])):
             f, b = (_num(v) for v in r[f"{kind}_err_pct"])
             cells.append(f"{f + '/' + b + ('*' if not all(r['corner_pass'][q] for q in qs) else ' '):>13s}")
+        pred = r.get("body_pred_mm_s")
+        cells.append(f"{_num(r['body_err_abs_mm_s'][0]) + '|' + (_num(pred[0]) if pred else '-'):>11s}")
         nis = " ".join(f"{_num(r['nis'][c]['mean'], 2):>7s} {_mark(r['nis'][c]['pass'])}" for c in CHANNELS)
         result = _mark(r["passed"]) + (f" (diverged at {r['diverged_at_s']:g} s)" if r.get("diverged_at_s") is not None else "")
         lines.append(f"{r['road']:8s} {r['speed']:4g} {r['law']:10s} {r['effects']:19s} {r['variant']:10s} "
-                     f"{cells[0]} {cells[1]} {nis} {_num(r['nees']['ratio'], 2):>8s} {result}")
+                     f"{cells[0]} {cells[1]} {cells[2]} {nis} {_num(r['nees']['ratio'], 2):>8s} {result}")
     lines.append("errors: relative RMS of the corner velocity, % front/rear; * marks a corner above the limit "
-                 "(10 %, 15 % with effects) and above 1 mm/s; NIS: window mean, 1 dof, PASS within +-10 % "
+                 "(10 %, 15 % with effects) and above 1 mm/s; body mm/s: the front body velocity's RMS error | the filter's own std of it (its covariance at the end); NIS: window mean, 1 dof, PASS within +-10 % "
                  "(+-20 % with effects); NEES/8: mean NEES of the 8 truth quantities over its 8 dof")
     return lines
 
