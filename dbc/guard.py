@@ -35,9 +35,17 @@ REJECT_REASONS = {
 }
 
 
-def receiver_for(key: SecOcKey | bytes, layout: SecOcLayout, freshness: FreshnessStore | int = 0) -> SecOcReceiver:
+#: a node's receivers try this many FV ranges beyond the reconstructed one (SecOcReceiver's
+#: ``verify_attempts``): a message follows its sender again after up to 4 * 256 - 1 frames lost (a
+#: receiver that stalled about a second at 1 kHz), for up to 5 MACs per forged frame instead of 2
+VERIFY_ATTEMPTS = 3
+
+
+def receiver_for(key: SecOcKey | bytes, layout: SecOcLayout, freshness: FreshnessStore | int = 0,
+                 verify_attempts: int = 0) -> SecOcReceiver:
     """The SecOC receiver of a secured message with ``layout``."""
-    return SecOcReceiver(key, layout.data_id, layout.profile, freshness, payload_length=layout.authentic)
+    return SecOcReceiver(key, layout.data_id, layout.profile, freshness, payload_length=layout.authentic,
+                         verify_attempts=verify_attempts)
 
 
 def check_frame(layout: SecOcLayout, receiver: SecOcReceiver, msg: can.Message) -> SecOcStatus:
@@ -79,7 +87,7 @@ class SecOcGuard:
             if contract.sender(name) == node:
                 self._tx[frame_id] = (layout, SecOcSender(key, layout.data_id, layout.profile, self.store))
             elif node in contract.receivers(name):
-                self._rx[frame_id] = (layout, receiver_for(key, layout, self.store))
+                self._rx[frame_id] = (layout, receiver_for(key, layout, self.store, VERIFY_ATTEMPTS))
         #: refused frames by reason (``secoc_bad_mac``, ``secoc_replayed``, ...)
         self.rejected: Counter[str] = Counter()
 
@@ -123,6 +131,12 @@ class SecOcGuard:
         reason = REJECT_REASONS.get(status, f"secoc_{status.name.lower()}")
         self.rejected[reason] += 1
         return reason
+
+    @property
+    def resyncs(self) -> int:
+        """Frames accepted after more lost frames than the truncated FV can follow (the receivers'
+        ``verify_attempts``, :data:`VERIFY_ATTEMPTS`)."""
+        return sum(rx.resyncs for _, rx in self._rx.values())
 
     def save(self) -> None:
         """Write the freshness values sent and accepted to the store's file (atomic)."""

@@ -24,9 +24,15 @@ the latest's most significant bits + 1 with the received bits. It is then accept
 MAC verifies over it, it is newer than the latest and at most ``window`` above it.
 Verification changes no state unless it returns OK: a forged frame cannot move the receiver.
 
-With a truncated FV the receiver can follow at most ``2**fv_bits - 1`` lost frames; after more the
-MAC no longer verifies over any reconstructed value and the message needs a resynchronisation
-(AUTOSAR's FV master sync message), which this module does not provide.
+With a truncated FV the reconstruction follows at most ``2**fv_bits - 1`` lost frames. After more (a
+receiver that stalled, a bus that was down) a receiver built with ``verify_attempts`` N > 0 tries, once
+the reconstructed value and the replay check have failed, the same truncated bits in each of the next N
+FV ranges (``fv + k * 2**fv_bits``, k = 1..N), in the spirit of AUTOSAR's
+``SecOCAuthenticationVerifyAttempts``: an authentic frame after up to ``(N + 1) * 2**fv_bits - 1``
+lost ones is accepted again (OK, counted in :attr:`SecOcReceiver.resyncs`), as the sender's own
+counter proves it fresh. The price: a forged frame costs N + 2 MACs instead of 2, and its chance of
+passing grows from ``2**-mac_bits`` to ``(N + 1) * 2**-mac_bits`` (3e-7 for N = 4 with 24 bits). Beyond
+that the message needs AUTOSAR's FV master sync, which this module does not provide.
 
 >>> key = bytes(16)                                  # a test key; real ones come from generate_key_file
 >>> tx = SecOcSender(key, 0x0123, SecOcProfile())
@@ -341,12 +347,22 @@ class SecOcReceiver:
     payload_length
         If given, a secured PDU of any other length than ``payload_length + profile.trailer_bytes``
         is BAD_LENGTH.
+    verify_attempts
+        FV ranges beyond the reconstructed one tried after it failed (module docstring; 0: none, the
+        plain [SWS_SecOC_00094] rule). Only for a truncated FV.
+
+    Attributes
+    ----------
+    resyncs
+        Frames accepted by one of the ``verify_attempts`` (more than ``2**fv_bits - 1`` lost before each).
     """
 
-    __slots__ = ("data_id", "profile", "payload_length", "_mac", "_latest", "_store", "status", "_sizes")
+    __slots__ = ("data_id", "profile", "payload_length", "_mac", "_latest", "_store", "status", "_sizes",
+                 "verify_attempts", "resyncs")
 
     def __init__(self, key: SecOcKey | bytes | bytearray, data_id: int, profile: SecOcProfile | None = None,
-                 freshness: Freshness | int = 0, *, payload_length: int | None = None) -> None:
+                 freshness: Freshness | int = 0, *, payload_length: int | None = None,
+                 verify_attempts: int = 0) -> None:
         self.profile = profile or SecOcProfile()
         self.data_id = _check_data_id(data_id)
         self.payload_length = (None if payload_length is None else
@@ -356,6 +372,8 @@ class SecOcReceiver:
         self.status: SecOcStatus | None = None  # of the last verify
         p = self.profile  # its lengths, resolved once (they are asked per frame)
         self._sizes = (p.trailer_bytes, p.fv_bytes, p.mac_bytes, p.fv_bits, p.window)
+        self.verify_attempts = _int(verify_attempts, "SecOC verify_attempts", 0, 64) if p.fv_bits < 64 else 0
+        self.resyncs = 0
 
     @property
     def latest(self) -> int:
@@ -393,6 +411,13 @@ class SecOcReceiver:
         old = fv if fv <= latest else fv - (1 << fv_bits)
         if 0 <= old <= latest and hmac.compare_digest(self._mac(payload, old), mac):
             return SecOcStatus.REPLAYED, payload, old
+        for k in range(1, self.verify_attempts + 1):  # more than 2**fv_bits - 1 frames lost?
+            later = fv + (k << fv_bits)
+            if later > FV_MAX:
+                break
+            if hmac.compare_digest(self._mac(payload, later), mac):
+                self.resyncs += 1
+                return SecOcStatus.OK, payload, later
         return SecOcStatus.BAD_MAC, payload, fv
 
     def __repr__(self) -> str:

@@ -301,6 +301,7 @@ class EcuNode(BusNode):
             rt=self.rt_report,
             records=self.records_kept(),
             diag=self.diag.report(),
+            secoc_resyncs=self.guard.resyncs if self.guard is not None else None,
         )
         return rep
 

@@ -362,6 +362,7 @@ class PlantNode(BusNode):
             "seed": self.config.seed, "commands": int(self.command_fresh.sum()), "command_timeouts": self.command_timeouts,
             "superseded": self.superseded,
             "rejected": dict(sorted(self.rejected.items())), "saturated": dict(self.codec.saturated),
+            "secoc_resyncs": self.guard.resyncs if self.guard is not None else None,
             "force_range": self.core.actuator.range(),
             "faults": self.faults.describe(), "fault_seed": self.config.fault_seed,
             "metrics": self.core.metrics(self.metrics_settle_s) if self.core.k else {},

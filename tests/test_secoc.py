@@ -176,6 +176,47 @@ def test_more_lost_frames_than_the_truncated_freshness_value_can_tell_are_refuse
     assert rx.verify(tx.protect(b"v"))[0] is BAD_MAC and rx.latest == 0
 
 
+@pytest.mark.parametrize("attempts", [1, 3])
+def test_verify_attempts_follow_a_sender_after_more_lost_frames_than_the_fv_can_tell(attempts):
+    """(attempts + 1) * 256 - 1 lost frames are followed again; one more are not; a forged frame
+    (random MAC, or a genuine MAC over another payload) still moves nothing."""
+    from hil_suspension.dbc.secoc import cmac_aes128
+
+    tx, rx = pair(verify_attempts=attempts)
+    assert rx.verify(tx.protect(b"a"))[0] is OK
+    lost = (attempts + 1) * 256 - 1
+    for _ in range(lost):
+        tx.protect(b"lost")
+    genuine = tx.protect(b"b")
+    assert rx.verify(b"c" + genuine[1:]) == (BAD_MAC, None) and rx.latest == 1  # another payload, its MAC
+    assert rx.verify(genuine[:-3] + bytes(3)) == (BAD_MAC, None) and rx.resyncs == 0
+    assert rx.verify(genuine) == (OK, b"b") and rx.latest == lost + 2 and rx.resyncs == 1
+    assert rx.verify(genuine) == (REPLAYED, None)
+    assert rx.verify(tx.protect(b"c")) == (OK, b"c") and rx.resyncs == 1  # in step again
+    for _ in range(lost + 1):  # one more than the attempts reach
+        tx.protect(b"lost")
+    assert rx.verify(tx.protect(b"d"))[0] is BAD_MAC and rx.latest == lost + 3
+    # the MAC really is over the reconstructed full FV (an independent CMAC)
+    assert genuine[-3:] == cmac_aes128(KEY, DATA_ID.to_bytes(2, "big") + b"b" + (lost + 2).to_bytes(8, "big"))[:3]
+
+
+def test_a_nodes_guard_follows_its_sender_after_a_stall():
+    from hil_suspension.dbc import Contract
+    from hil_suspension.dbc.guard import VERIFY_ATTEMPTS, SecOcGuard
+    from hil_suspension.dbc.secoc import generate_key_file
+    from hil_suspension.dbc import Codec, CommandFrame
+
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        key = generate_key_file(os.path.join(tmp, "k.key"))
+        contract = Contract.load()
+        ecu, plant = SecOcGuard(contract, "ECU", key), SecOcGuard(contract, "PLANT", key)
+        codec = Codec(contract)
+        cmd = [ecu.sign(codec.encode(CommandFrame(k & 0xF, 0, 0.0, 0.0))) for k in range(VERIFY_ATTEMPTS * 256 + 200)]
+        assert plant.verify(cmd[0]) is None
+        assert plant.verify(cmd[-1]) is None and plant.resyncs == 1  # 3 * 256 + 198 lost between them
+
+
 def test_bad_lengths():
     tx, rx = pair(payload_length=4)
     pdu = tx.protect(b"1234")
