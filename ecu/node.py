@@ -257,6 +257,9 @@ class EcuNode(BusNode):
     def _serve_realtime(self, bus: can.BusABC, stop: StopFlag) -> None:
         self.loop = loop = PeriodicLoop(int(round(self.period_s * 1e9)), MonotonicClock(),
                                         lateness_recorder=self.lateness)
+        # half a period after the plant's grid (runtime.loop.PeriodicLoop.start_in_phase): its sensor
+        # set is on the bus when the ECU wakes, whichever node started first
+        loop.start_in_phase(loop.period_ns // 2)
         while not stop.is_set():
             loop.wait()
             t_rx, stamp = time.monotonic_ns(), 0.0

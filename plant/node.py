@@ -313,6 +313,7 @@ class PlantNode(BusNode):
     def _run_realtime(self, bus: can.BusABC, stop: StopFlag) -> None:
         core = self.core
         self.loop = loop = PeriodicLoop(int(round(self.dt * 1e9)), MonotonicClock(), lateness_recorder=self.lateness)
+        loop.start_in_phase(0)  # the ECU runs half a period later (ecu.node)
         while not core.done and not stop.is_set():
             tick = loop.wait()
             k = core.k

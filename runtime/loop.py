@@ -138,6 +138,18 @@ class PeriodicLoop:
         self._next_deadline = t0
         self._done_pending = False
 
+    def start_in_phase(self, phase_ns: int = 0) -> None:
+        """Anchor the schedule on the clock's period grid: the first deadline is the earliest
+        ``t >= now + period`` with ``t % period == phase_ns % period``. Two loops of the same period
+        on one clock (CLOCK_MONOTONIC is shared by every process of a host) started this way keep
+        that phase between them whenever each started: the plant at phase 0, the ECU half a period
+        later, so a sensor set sent at the plant's deadline is there when the ECU wakes, not racing
+        it (two free-running loops at a random phase leave the ECU 0 or 2 sets a cycle when they
+        wake together)."""
+        period = self.period_ns
+        earliest = self.clock.now_ns() + period
+        self.start(earliest + (phase_ns - earliest) % period)
+
     @property
     def started(self) -> bool:
         return self._t0 is not None

@@ -627,3 +627,22 @@ def test_node_background_error_is_reraised_on_exit():
             node.report_error(ZeroDivisionError("in a thread"))
             node.report_error(ValueError("later one is ignored"))
     assert node.calls == ["start", "shutdown"]
+
+
+@pytest.mark.parametrize("start_ns", [0, 1, 499_999, 500_000, 500_001, 7_250_123])
+def test_loops_started_in_phase_keep_their_phase_whenever_each_starts(start_ns):
+    """The plant's loop on the period grid, the ECU's half a period later: the first deadline is at
+    least a period ahead and on its phase, whatever the start time."""
+    from hil_suspension.runtime.clock import FakeClock
+    from hil_suspension.runtime.loop import PeriodicLoop
+
+    period = 1_000_000
+    for phase in (0, period // 2, period + 3):
+        clock = FakeClock()
+        clock.advance(start_ns)
+        loop = PeriodicLoop(period, clock)
+        loop.start_in_phase(phase)
+        first = loop.next_deadline_ns
+        assert first % period == phase % period
+        assert start_ns + period <= first < start_ns + 2 * period
+        assert loop.wait().deadline_ns == first and loop.wait().deadline_ns == first + period
