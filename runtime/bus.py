@@ -31,7 +31,7 @@ default 2 Mbit/s, :data:`runtime.canbits.DEFAULT_DATA_BITRATE`). Given the DBC c
 Interfaces
 ----------
 Any python-can interface, and ``hil-local`` (:data:`LOCAL_INTERFACE`,
-:class:`runtime.localbus.LocalBus`): separate processes of this host over AF_UNIX datagram
+:class:`runtime.localbus.LocalBus`): separate processes of this host over AF_UNIX stream
 sockets in one directory per channel, for hosts without SocketCAN. ``open_bus`` opens it
 directly; ``can.Bus(interface="hil-local", ...)`` finds it by its entry point.
 """

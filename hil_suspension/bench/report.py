@@ -356,13 +356,17 @@ def format_report(rep: dict[str, Any]) -> str:
             lines.append(f"    {f['spec']:34s} at {f['injected_s']:.3f} s: {det}; {fb}{rec}")
     r = rep.get("recorder")
     if r:
-        lost = [f"{r[k]} {what}" for k, what in (("dropped_socket", "in its socket queue"),
-                                                 ("dropped_interface", "by the interface")) if r.get(k)]
+        local = t["interface"] == "hil-local"  # its own count of the gaps; senders' buffers, not its own, hold frames
+        lost = [f"{r[k]} {what}" for k, what in (
+            ("dropped_socket", "in its hil-local connections (sequence gaps)" if local else "in its socket queue"),
+            ("dropped_interface", "by the interface")) if r.get(k)]
         counted = r.get("dropped_socket") is not None
         lines.append(f"  log: {rep['log']} ({r['frames']} frames; "
                      + (f"LOST {', '.join(lost)}" if lost else
-                        ("0 dropped by the kernel" if counted else "in-process bus, nothing can drop"))
-                     + buffer_note(r.get("receive_buffer_bytes"), r.get("receive_buffer_asked_bytes") or 0) + ")")
+                        ("0 lost (hil-local sequence numbers)" if local and counted else
+                         "0 dropped by the kernel" if counted else "in-process bus, nothing can drop"))
+                     + ("" if local else buffer_note(r.get("receive_buffer_bytes"), r.get("receive_buffer_asked_bytes") or 0))
+                     + ")")
         if r.get("stamps"):
             lines.append("  run.log stamps: " + ("simulated time (lock-step)" if r["stamps"] == "simulated"
                                                  else "wall clock (time of reception)"))

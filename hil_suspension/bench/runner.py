@@ -4,7 +4,7 @@ By default both nodes run as separate processes on socketcan ``vcan0``, each giv
 configuration as one file (``plant.json``, ``ecu.json`` in the run's folder). With no bus
 named and no usable ``vcan0`` on this host, it says so in one line and falls back: a
 real-time run to the same separate processes over ``hil-local`` (:mod:`runtime.localbus`,
-AF_UNIX datagram sockets), a lock-step run to both nodes in this process over python-can's
+AF_UNIX stream sockets), a lock-step run to both nodes in this process over python-can's
 ``virtual`` interface, with the configuration objects themselves (results real, timings not
 representative). A bus named explicitly that is not there is an error, never a silent fallback.
 

@@ -16,7 +16,8 @@ set the flag) still writes the frames already queued, then closes the file.
 
 Dropped frames are the ones the kernel counted while recording (:class:`Drops`): on
 ``socketcan`` the socket's receive-queue drops (``SO_MEMINFO``, the counter ``SO_RXQ_OVFL``
-reports; python-can reads neither) and the interface's ``rx_dropped``. Others report none.
+reports; python-can reads neither) and the interface's ``rx_dropped``; on ``hil-local`` the bus's
+own count (its sequence gaps). Others report none.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ from can.io.canutils import CanutilsLogWriter
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import check_int, check_number, one_line
 from hil_suspension.runtime import BusConfig, Clock, MonotonicClock, Node, StopFlag, open_bus
+from hil_suspension.runtime.localbus import INTERFACE as LOCAL_INTERFACE
+from hil_suspension.runtime.localbus import LocalBus
 from hil_suspension.runtime.process import Stall
 
 from hil_suspension.canlog.candump import write_candump
@@ -130,13 +133,21 @@ def interface_drops(channel: str, sys_net: Path = Path("/sys/class/net")) -> int
 
 @dataclass(frozen=True, slots=True)
 class Drops:
-    """Kernel drop counters at one moment (None: not reported)."""
+    """Drop counters at one moment (None: not reported): on socketcan the kernel's, on ``hil-local``
+    the bus's own count of the frames sent to it that it never got (:attr:`runtime.localbus.LocalBus.dropped`,
+    from the gaps in each sender's sequence numbers) as the socket figure. python-can's virtual bus
+    queues without limit: nothing to report."""
 
     socket: int | None
     interface: int | None
+    source: str = "in the socket queue (SO_MEMINFO)"  #: where ``socket`` counts
 
     @classmethod
     def read(cls, bus: can.BusABC, config: BusConfig) -> Drops:
+        if config.interface == LOCAL_INTERFACE:
+            local = bus if isinstance(bus, LocalBus) else getattr(bus, "bus", None)  # BitrateBus wraps it
+            dropped = local.dropped if isinstance(local, LocalBus) else None
+            return cls(dropped, None, "in its hil-local connections (sequence gaps)")
         if config.interface != "socketcan":
             return cls(None, None)
         return cls(socket_drops(bus), interface_drops(config.channel))
@@ -144,12 +155,12 @@ class Drops:
     def since(self, before: Drops) -> Drops:
         def diff(a: int | None, b: int | None) -> int | None:
             return None if a is None or b is None else (a - b) % (1 << 32)  # u32 counters wrap
-        return Drops(diff(self.socket, before.socket), diff(self.interface, before.interface))
+        return Drops(diff(self.socket, before.socket), diff(self.interface, before.interface), self.source)
 
     def describe(self, channel: str) -> str:
         parts = []
         if self.socket is not None:
-            parts.append(f"{self.socket} in the socket queue (SO_MEMINFO)")
+            parts.append(f"{self.socket} {self.source}")
         if self.interface is not None:
             parts.append(f"{self.interface} by {channel} (rx_dropped)")
         return "dropped " + (", ".join(parts) if parts else "not reported by this interface")
