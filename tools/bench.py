@@ -20,7 +20,7 @@ import json
 from pathlib import Path
 from typing import Any, Callable
 
-from hil_suspension.benchmarks import attack, busload, compute, latency, lockstep, loop, secoc, uds
+from hil_suspension.benchmarks import attack, busload, compute, diag_load, latency, lockstep, loop, secoc, uds
 from hil_suspension.benchmarks.attack import KINDS as ATTACKS
 from hil_suspension.benchmarks.busload import bench_busload
 from hil_suspension.benchmarks.common import Limit, check_limits
@@ -164,6 +164,27 @@ def _uds(args: argparse.Namespace, names: dict[str, str]) -> Result:
     return report, uds.format_fuzz(report)
 
 
+def _diag_load_args(p: argparse.ArgumentParser) -> None:
+    lim = diag_load.LIMITS
+    _number(p, "--rounds", lim["rounds"], 3, "real-time rounds of each kind, interleaved A B A B ...")
+    _number(p, "--duration", lim["duration"], 10.0, "simulated (= real) seconds of each round", shown="10")
+    _number(p, "--rate", lim["rate"], 20.0, "the tester's requests per second in the B rounds", shown="20")
+    _number(p, "--tester-present-s", lim["tester_present_s"], 2.0, "TesterPresent period, s", shown="2")
+    _number(p, "--lockstep-duration", lim["lockstep_duration"], 2.0,
+            "seconds of each lock-step run compared bit for bit (0: none)", shown="2")
+    p.add_argument("-c", "--channel", default="vcan0", help="SocketCAN channel (default vcan0; without it: in-process)")
+    p.add_argument("--vm", action="store_true", help="run the benchmark inside 'hil vm' (processes on its vcan0)")
+    p.add_argument("--out", type=Path, default=None, help="folder for the runs (default: a temporary one)")
+    p.add_argument("--json-out", default=None, help=argparse.SUPPRESS)  # used by --vm
+
+
+def _diag_load(args: argparse.Namespace, names: dict[str, str]) -> Result:
+    return diag_load.bench_diag_load(rounds=args.rounds, duration=args.duration, rate=args.rate,
+                                     tester_present_s=args.tester_present_s, lockstep_duration=args.lockstep_duration,
+                                     channel=args.channel, vm=args.vm, out=args.out, json_out=args.json_out,
+                                     names=names)
+
+
 # Benchmarks by name: (help, add_args, run). Adding a benchmark is one function pair and one dict
 # entry: add_args(parser) adds its options (numeric ones with _number, so their range is checked
 # before it runs), run(args, names) returns (report, lines), a JSON-ready dict and the text printed
@@ -184,6 +205,8 @@ BENCHES: dict[str, tuple[str, Callable[[argparse.ArgumentParser], None],
                _attack),
     "uds-fuzz": ("random UDS requests over ISO-TP against the ECU's diagnostics, each answer checked, the loop "
                  "compared", _uds_args, _uds),
+    "diag-load": ("ECU lateness with and without a tester's steady UDS load (interleaved real-time rounds), and "
+                  "lock-step results bit for bit (--vm here)", _diag_load_args, _diag_load),
 }
 
 

@@ -29,9 +29,11 @@ from __future__ import annotations
 import random
 import time
 from collections import Counter
+from dataclasses import dataclass
 from typing import Any
 
 import can
+import numpy as np
 
 from hil_suspension.dbc import Axle, Codec, Contract, SensorFrame
 from hil_suspension.ecu.core import EcuCore
@@ -43,7 +45,7 @@ from hil_suspension.ecu.laws import make_law
 
 from hil_suspension.benchmarks.common import Limit, check_limits
 
-__all__ = ["fuzz_uds", "format_fuzz", "LIMITS", "violations_of"]
+__all__ = ["fuzz_uds", "format_fuzz", "LIMITS", "violations_of", "BitCompare"]
 
 LIMITS = {"requests": Limit(1, 10_000_000, "requests"), "idle_cycles": Limit(0, 10_000_000, "cycles")}
 
@@ -135,6 +137,34 @@ def _request(rng: random.Random) -> tuple[bytes, bool]:
     return bytes([sid]) + bytes(body), rng.random() < 0.2
 
 
+def _bits(value: Any) -> bytes | None:
+    """The bits a value is compared by: bytes as they are, numbers as float64 (``-0.0`` is not
+    ``0.0``, a NaN equals the same NaN), ``None`` as nothing."""
+    if value is None or isinstance(value, (bytes, bytearray, memoryview)):
+        return None if value is None else bytes(value)
+    return np.asarray(value, dtype=np.float64).tobytes()
+
+
+@dataclass
+class BitCompare:
+    """A loop's outputs against the same loop's without diagnostics, compared bit for bit one by one:
+    how many, how many differ and the index of the first that does (``None``: none)."""
+
+    compared: int = 0
+    mismatches: int = 0
+    first: int | None = None
+
+    def compare(self, got: Any, want: Any) -> bool:
+        """Whether ``got`` and ``want`` (bytes, numbers or sequences of numbers) have the same bits."""
+        same = _bits(got) == _bits(want)
+        if not same:
+            self.mismatches += 1
+            if self.first is None:
+                self.first = self.compared
+        self.compared += 1
+        return same
+
+
 class _Rig:
     """An ECU core with its diagnostics, a reference core without, and the tester's two ISO-TP links."""
 
@@ -155,7 +185,7 @@ class _Rig:
         self.ecu_bus = can.Bus(interface="virtual", channel=channel)
         self.noise = random.Random(seed + 2)
         self.k = 0
-        self.mismatches = 0
+        self.commands = BitCompare()
         self.diag_ns = 0
         self.core_ns = 0
         self.cycles = 0
@@ -199,8 +229,8 @@ class _Rig:
         got = self.core.cycle()
         self.core_ns += time.perf_counter_ns() - t0
         want = self.reference.cycle()
-        if (got.command.force_front, got.command.force_rear) != (want.command.force_front, want.command.force_rear):
-            self.mismatches += 1
+        self.commands.compare((got.command.force_front, got.command.force_rear),
+                              (want.command.force_front, want.command.force_rear))
 
     def exchange(self, req: bytes, functional: bool) -> bytes | None:
         link = self.func if functional else self.phys
@@ -259,12 +289,12 @@ def fuzz_uds(requests: int = 100_000, seed: int = 1, idle_cycles: int = 2000,
     wall = time.perf_counter() - t0
     return {"requests": requests, "multi_frame": multi, "seed": seed, "outcomes": dict(sorted(outcomes.items())),
             "violations": dict(violations), "examples": examples, "control_cycles": rig.k,
-            "command_mismatches": rig.mismatches, "isotp_errors": dict(rig.diag.physical.errors),
+            "command_mismatches": rig.commands.mismatches, "isotp_errors": dict(rig.diag.physical.errors),
             "idle_cycles_timed": rig.cycles,
             "diag_us_per_idle_cycle": rig.diag_ns / max(rig.cycles, 1) / 1e3,
             "core_us_per_cycle": idle_core_ns / max(idle_cycles, 1) / 1e3,
             "core_us_per_fuzzed_cycle": core_ns / max(core_cycles, 1) / 1e3, "wall_s": wall,
-            "passed": not violations and rig.mismatches == 0}
+            "passed": not violations and rig.commands.mismatches == 0}
 
 
 def format_fuzz(r: dict[str, Any]) -> list[str]:
