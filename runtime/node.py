@@ -265,12 +265,17 @@ def recent_p99_us(recorder: Any, window: int = STATUS_WINDOW) -> float | None:
     return float(np.partition(x, k)[k]) / 1e3
 
 
-def write_json_atomically(path: Path, data: Any, indent: int | None = None) -> None:
-    """``data`` as JSON at ``path``, never half-written: a temporary file beside it (named by this
-    process, so writers in several processes never share one), then ``os.replace``."""
+def write_text_atomically(path: Path, text: str) -> None:
+    """``text`` at ``path``, never half-written: a temporary file beside it (named by this process,
+    so writers in several processes never share one), then ``os.replace``."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(data, indent=indent) + ("" if indent is None else "\n"), encoding="utf-8")
+    tmp.write_text(text, encoding="utf-8")
     os.replace(tmp, path)
+
+
+def write_json_atomically(path: Path, data: Any, indent: int | None = None) -> None:
+    """``data`` as JSON at ``path``, never half-written (:func:`write_text_atomically`)."""
+    write_text_atomically(path, json.dumps(data, indent=indent) + ("" if indent is None else "\n"))
 
 
 class _StatusWriter:

@@ -155,3 +155,31 @@ def _memory_cycles(pattern: str, flag: FaultFlag = FaultFlag.OVERRUN) -> list[in
 def test_maturation_and_aging_as_the_diagnostics_toml_documents(pattern, expected):
     assert (SPEC.confirm_cycles, SPEC.aging_cycles) == (2, 3)  # the patterns are written for these
     assert _memory_cycles(pattern) == expected
+
+
+def test_status_changes_are_written_in_the_background_cycle_ends_at_once(tmp_path):
+    """A control cycle's change goes to the writer thread (latest state wins); the start and end of an
+    operation cycle and a clear are on disk when they return; a write that failed is raised."""
+    import json
+
+    path = tmp_path / "ecu.dtc.json"
+    memory = FaultMemory(SPEC, path)
+    memory.start_cycle()
+    assert json.loads(path.read_text())["in_cycle"] is True  # at once
+    timeout = int(FaultFlag.SENSOR_TIMEOUT)
+    for flags in (timeout, 0, timeout, 0):
+        memory.report(flags)
+    memory._writer.flush()
+    on_disk = json.loads(path.read_text())["dtcs"]
+    assert on_disk == json.loads(memory._text())["dtcs"]
+    assert on_disk[f"{SPEC.dtc_of('C1001-00').number:06X}"]["status"] == 0x26
+    memory.end_cycle()
+    assert FaultMemory(SPEC, path).status_of("C1001-00") == 0x26  # read back: still pending after a failing cycle
+    path.parent.joinpath("gone").mkdir()
+    broken = FaultMemory(SPEC, tmp_path / "gone" / "ecu.dtc.json")
+    broken.start_cycle()
+    (tmp_path / "gone" / "ecu.dtc.json").unlink()
+    (tmp_path / "gone").rmdir()
+    broken.report(timeout)
+    with pytest.raises(OSError):
+        broken.end_cycle()

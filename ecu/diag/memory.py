@@ -24,8 +24,12 @@ bit 7 (warningIndicatorRequested) is not supported (the status availability mask
 
 An operation cycle is one run of the ECU or the time between two ECUResets: :meth:`start_cycle`
 and :meth:`end_cycle` are called by the diagnostics at those points, never by the memory itself.
-The memory persists in a JSON file (written atomically at each status change and at the end of
-a cycle), so maturation and aging carry across runs on the same file.
+The memory persists in a JSON file, so maturation and aging carry across runs on the same file.
+It is written atomically at the start and end of each operation cycle and at a clear, at once; a
+status change within a cycle is written by a background thread (:class:`_FileWriter`, the latest
+state wins), so the control loop never waits for the file system (a run whose flags toggle wrote
+about one file every third 1 ms cycle, each 0.5-1 ms of the loop's time). A crash loses at most the
+changes of the write under way.
 
 Snapshots (freeze frames): at a DTC's first failure since the last clear, record
 ``snapshot_record`` holds the snapshot DIDs' bytes at that cycle; at every new failure (testFailed
@@ -35,12 +39,14 @@ rising) record ``latest_record`` is overwritten.
 from __future__ import annotations
 
 import json
+import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from hil_suspension.runtime.node import write_json_atomically
+
+from hil_suspension.runtime.node import write_text_atomically
 
 from .spec import DiagError, DiagSpec, DtcSpec
 
@@ -82,6 +88,50 @@ class DtcRecord:
         self.snapshots = {int(r): {int(k, 16): bytes.fromhex(v) for k, v in s.items()} for r, s in d["snapshots"].items()}
 
 
+class _FileWriter:
+    """Writes the texts handed to it to one file from its own thread, the latest one winning (a text
+    not yet written when the next comes is replaced by it); :meth:`flush` waits until it is idle."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._cond = threading.Condition()
+        self._pending: str | None = None
+        self._busy = False
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+
+    def put(self, text: str) -> None:
+        with self._cond:
+            self._pending = text
+            if self._thread is None:  # started at the first change, so a memory only read costs no thread
+                self._thread = threading.Thread(target=self._loop, name="dtc-memory", daemon=True)
+                self._thread.start()
+            self._cond.notify()
+
+    def _loop(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None:
+                    self._cond.wait()
+                text, self._pending, self._busy = self._pending, None, True
+            try:
+                write_text_atomically(self.path, text)
+            except OSError as exc:  # raised on the ECU's thread by the next flush
+                self._error = exc
+            with self._cond:
+                self._busy = False
+                self._cond.notify_all()
+
+    def flush(self) -> None:
+        """Wait until nothing is pending or being written; a write that failed is raised here."""
+        with self._cond:
+            while self._pending is not None or self._busy:
+                self._cond.wait()
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
+
+
 class FaultMemory:
     """The ECU's DTCs, fed once per control cycle with the supervision's fault flags.
 
@@ -106,6 +156,7 @@ class FaultMemory:
         self.in_cycle = False
         self._dirty = False
         self._last_flags = -1  # report() with the same flags again changes nothing: skipped
+        self._writer = _FileWriter(self.path) if self.path is not None else None
         if self.path is not None and self.path.exists():
             self._load()
 
@@ -121,14 +172,25 @@ class FaultMemory:
             raise DiagError(f"fault memory {self.path} is unreadable ({type(exc).__name__}: {exc}); "
                             f"move it away to start with an empty memory") from None
 
-    def save(self) -> None:
-        """Write the memory atomically (a temporary file renamed over the old one)."""
-        self._dirty = False
-        if self.path is None:
-            return
+    def _text(self) -> str:
         data = {"operation_cycle": self.operation_cycle, "in_cycle": self.in_cycle,
                 "dtcs": {f"{n:06X}": r.to_json() for n, r in self.records.items()}}
-        write_json_atomically(self.path, data, indent=1)
+        return json.dumps(data) + "\n"  # no indent: json's C encoder, a fraction of the pure one's time
+
+    def save(self) -> None:
+        """Write the memory atomically (a temporary file renamed over the old one), now: after any
+        write the background thread still had to do."""
+        self._dirty = False
+        if self._writer is None:
+            return
+        self._writer.flush()
+        write_text_atomically(self._writer.path, self._text())
+
+    def save_later(self) -> None:
+        """Hand the memory's state to the background writer (the control cycle's path)."""
+        self._dirty = False
+        if self._writer is not None:
+            self._writer.put(self._text())
 
     # ------------------------------------------------------------------ operation cycles
     def start_cycle(self) -> None:
@@ -177,7 +239,7 @@ class FaultMemory:
             if rec.status != old:
                 self._dirty = True
         if self._dirty:
-            self.save()
+            self.save_later()
 
     def _failed(self, rec: DtcRecord, old: int) -> None:
         if old & TF:

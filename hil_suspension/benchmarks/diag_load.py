@@ -54,6 +54,7 @@ from hil_suspension.dbc.secoc import generate_key_file
 from hil_suspension.ecu.diag.client import DiagClient, bus_connection
 from hil_suspension.ecu.diag.spec import DiagSpec
 from hil_suspension.runtime import socketcan_available
+from hil_suspension.runtime.bus import LOCAL_INTERFACE
 from hil_suspension.runtime.errors import RuntimeConfigError
 
 from hil_suspension.benchmarks.common import Limit, check_limits, percentiles_us, verdict, where
@@ -262,18 +263,18 @@ def _collect(report: Any, out: Path, contract: Contract) -> dict[str, Any]:
 
 
 class _Bus:
-    """Where a round runs: socketcan ``vcan0`` (node processes) or a ``virtual`` channel of this process."""
+    """Where a round runs: socketcan ``vcan0`` or ``hil-local`` (node processes; the tester one more
+    member of the bus), or a ``virtual`` channel of this process (the lock-step pair)."""
 
-    def __init__(self, channel: str, in_process: bool) -> None:
-        self.channel, self.in_process = channel, in_process
+    def __init__(self, channel: str, interface: str) -> None:
+        self.channel, self.interface = channel, interface
+        self.in_process = interface == "virtual"
 
     def keys(self) -> dict[str, Any]:
-        return {"interface": "virtual" if self.in_process else "socketcan", "channel": self.channel}
+        return {"interface": self.interface, "channel": self.channel}
 
     def open(self) -> can.BusABC:
-        if self.in_process:
-            return can.Bus(interface="virtual", channel=self.channel)
-        return can.Bus(interface="socketcan", channel=self.channel)
+        return can.Bus(interface=self.interface, channel=self.channel)
 
 
 def run_once(scenario: Scenario, bus: _Bus, out: Path, traffic: dict[str, float] | None,
@@ -337,7 +338,8 @@ def bench_diag_load(rounds: int = 3, duration: float = 10.0, rate: float = 20.0,
     base = scenario or Scenario()
     contract = Contract.load(base.plant.dbc)
     ok, why = socketcan_available(channel)
-    bus = _Bus(channel, False) if ok else _Bus(f"hil-diag-load-{uuid.uuid4().hex[:8]}", True)
+    # without vcan, real time runs as separate processes over hil-local, as hil run does
+    bus = _Bus(channel, "socketcan") if ok else _Bus(f"hil-diag-load-{uuid.uuid4().hex[:8]}", LOCAL_INTERFACE)
     traffic = {"rate": rate, "tester_present_s": tester_present_s}
     with tempfile.TemporaryDirectory(prefix="hil-diag-load-") as tmp:
         folder = Path(out) if out is not None else Path(tmp)
@@ -351,8 +353,8 @@ def bench_diag_load(rounds: int = 3, duration: float = 10.0, rate: float = 20.0,
         lock = _lockstep(base, lockstep_duration, folder, traffic, contract, run) if lockstep_duration else None
     timing = timing_summary(results)
     answered = [r["tester"]["answered"] for r in results if r["kind"] == "B"]
-    report = {"where": where(), "bus": "in-process (virtual; timings of one interpreter's threads)" if bus.in_process
-              else f"processes on socketcan {channel}", "fallback_reason": why if bus.in_process else None,
+    report = {"where": where(), "bus": f"processes on {bus.interface} {bus.channel}",
+              "fallback_reason": None if ok else why,
               "rounds_of_each": rounds, "duration_s": duration, "rate_per_s": rate,
               "tester_present_s": tester_present_s, "rounds": results, "timing": timing, "lockstep": lock,
               "requests_answered": sum(answered),
@@ -376,7 +378,7 @@ def _lockstep(base: Scenario, duration: float, folder: Path, traffic: dict[str, 
         keys: dict[str, Any] = {"mode": "lockstep", "duration": duration}
         if key is not None:  # the same key in each run's folder, each with fresh freshness values
             keys["key"] = str(shutil.copy(key, out / "secoc.key"))
-        bus = _Bus(f"hil-diag-load-{uuid.uuid4().hex[:8]}", True)
+        bus = _Bus(f"hil-diag-load-{uuid.uuid4().hex[:8]}", "virtual")
         report, stats = run(base.with_keys(**keys), bus, out, traffic if kind == "B" else None, contract)
         tester = stats if kind == "B" else tester
         runs.append(_collect(report, out, contract))
