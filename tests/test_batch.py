@@ -180,3 +180,23 @@ def test_fallbacks_are_reported(monkeypatch):
     ref = simulate_batch([linear], zr, ["body_accel"], method="stepped")
     assert list(res["method"]) == ["stepped"] and "ill-conditioned" in res["notes"][0]
     assert res["body_accel"][0] == ref["body_accel"][0]
+
+
+def test_the_compiled_kernel_goes_on_without_numbas_disk_cache_where_it_has_no_place(monkeypatch):
+    """numba raises at decoration when no cache locator is writable (hil vm's guest): compiled
+    without the cache instead of failing the import."""
+    numba = pytest.importorskip("numba")
+    from hil_suspension.sim import compiled
+
+    calls = []
+    real = numba.njit
+
+    def njit(*args, cache=False, **kw):
+        calls.append(cache)
+        if cache:
+            raise RuntimeError("cannot cache function 'f': no locator available for file 'x.py'")
+        return real(*args, cache=cache, **kw)
+
+    monkeypatch.setattr(numba, "njit", njit)
+    f = compiled._njit()(lambda x: x + 1)
+    assert calls == [True, False] and f(41) == 42

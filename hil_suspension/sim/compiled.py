@@ -89,8 +89,20 @@ def real_modal(Phi: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
     return T, J * d[:, None] / d[None, :]
 
 
+def _njit(**options):
+    """``numba.njit(cache=True, **options)``, or without the on-disk cache where numba finds no
+    writable place for it (a read-only install and home, as inside ``hil vm``'s guest): compiled
+    once per process then, instead of failing at import."""
+    def decorate(fn):
+        try:
+            return numba.njit(cache=True, **options)(fn)
+        except RuntimeError:  # "cannot cache function ...: no locator available"
+            return numba.njit(cache=False, **options)(fn)
+    return decorate
+
+
 if AVAILABLE:
-    @numba.njit(cache=True, fastmath={"contract"}, boundscheck=False)
+    @_njit(fastmath={"contract"}, boundscheck=False)
     def _kernel(Jd, Bu, Br, Fb, Fw, Dt, gains, semi, fmax, low, high, c0, sos, W,  # pragma: no cover - compiled
                 tn, tc, tw, tq):
         """:data:`TILE` scenarios (the last axis of every array but ``sos`` and ``W``) stepped together.
