@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import secrets
 import threading
 from pathlib import Path
 
@@ -64,8 +64,18 @@ class FreshnessStore:
         #: reserve the next range in a background thread once half of the current one is used
         self.prefetch = prefetch
         self._lock = threading.Lock()
+        # the background writer: one long-lived thread (started at the first prefetch) that only does
+        # the file's system calls, which release the GIL; the text is made on the caller's thread.
+        # A thread per reservation held the sender's thread for 0.5-0.7 ms each time (its start, and
+        # the Python it ran before its first system call), an overrun of a 1 ms loop every 128 frames
+        self._cond = threading.Condition()
+        self._pending: tuple[dict[int, int], str] | None = None
+        self._busy = False
         self._writer: threading.Thread | None = None
         self._error: BaseException | None = None
+        # this store's temporary file (named once: an abandoned store of the same file, a crash in a
+        # test, may still be writing its own)
+        self._tmp = self.path.parent / f".{self.path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
         self._load()
 
     @classmethod
@@ -118,7 +128,7 @@ class FreshnessStore:
                 self.waits += 1
                 self._reserve(data_id, min(fv + self.reserve - 1, FV_MAX))  # durable before the frame leaves
         elif (self.prefetch and fv > bound - self.reserve // 2 and bound < FV_MAX
-              and (self._writer is None or not self._writer.is_alive())):
+              and self._pending is None and not self._busy):
             # a finished writer is collected here (its error re-raised); waiting for the sender to
             # reach its bound to do that left every second reservation to a blocking write
             self._join()
@@ -132,9 +142,7 @@ class FreshnessStore:
             grow = {d: min(self._tx_bound[d] + self.reserve, sent + ahead, FV_MAX)
                     for d, sent in self._tx.items() if d in self._tx_bound}
             grow = {d: b for d, b in grow.items() if b > self._tx_bound[d]}
-            self._writer = threading.Thread(target=self._reserve_in_background, args=(grow,),
-                                            name="secoc-freshness", daemon=True)
-            self._writer.start()
+            self._submit(grow)
         self._tx[data_id] = fv
 
     def _reserve(self, data_id: int, new_bound: int) -> None:
@@ -148,16 +156,46 @@ class FreshnessStore:
             self._write(bound, dict(self._rx))
             self._tx_bound = bound
 
-    def _reserve_in_background(self, new_bounds: dict[int, int]) -> None:
-        try:
-            self._reserve_many(new_bounds)
-        except BaseException as exc:  # re-raised on the caller's thread by the next sent() or save()
-            self._error = exc
+    def _submit(self, new_bounds: dict[int, int]) -> None:
+        """Hand a reservation to the background writer (the file's text made here)."""
+        bound = dict(self._tx_bound)
+        for data_id, new_bound in new_bounds.items():
+            bound[data_id] = max(new_bound, bound.get(data_id, 0))
+        text = self._text(bound, dict(self._rx))
+        with self._cond:
+            self._pending = (bound, text)
+            if self._writer is None:
+                self._writer = threading.Thread(target=self._write_in_background, name="secoc-freshness",
+                                                daemon=True)
+                self._writer.start()
+            self._cond.notify()
+
+    def _write_in_background(self) -> None:
+        while True:
+            with self._cond:
+                while self._pending is None:
+                    self._cond.wait()
+                (bound, text), self._pending, self._busy = self._pending, None, True
+            try:
+                with self._lock:
+                    self._write_text(text)
+                    self._tx_bound = bound
+            except BaseException as exc:  # re-raised on the caller's thread by the next sent() or save()
+                self._error = exc
+            with self._cond:
+                self._busy = False
+                self._cond.notify_all()
+
+    def _wait_idle(self) -> None:
+        """Wait until the background writer has nothing pending or under way."""
+        if self._writer is not None:
+            with self._cond:
+                while self._pending is not None or self._busy:
+                    self._cond.wait()
 
     def _join(self) -> None:
-        writer, self._writer = self._writer, None
-        if writer is not None:
-            writer.join()
+        """Wait until the background writer is idle; its error, if any, is raised here."""
+        self._wait_idle()
         error, self._error = self._error, None
         if error is not None:
             raise error
@@ -173,21 +211,30 @@ class FreshnessStore:
         with self._lock:
             self._write(self._tx_bound, dict(self._rx))
 
-    def _write(self, tx: dict[int, int], rx: dict[int, int]) -> None:
+    def _text(self, tx: dict[int, int], rx: dict[int, int]) -> str:
         doc = {"version": self.VERSION, "tx": {str(k): v for k, v in sorted(tx.items())},
                "rx": {str(k): v for k, v in sorted(rx.items())}}
+        return json.dumps(doc) + "\n"
+
+    def _write(self, tx: dict[int, int], rx: dict[int, int]) -> None:
+        self._write_text(self._text(tx, rx))
+
+    def _write_text(self, text: str) -> None:
+        """``text`` as the store's file: a temporary file of this process (mode 0600), fsync,
+        ``os.replace``, fsync of the folder; system calls only, so another thread runs meanwhile."""
         folder = self.path.parent
+        tmp = self._tmp
         try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=folder)  # mode 0600
             try:
-                with os.fdopen(fd, "w") as f:
-                    json.dump(doc, f)
-                    f.write("\n")
-                    f.flush()
-                    os.fsync(f.fileno())
+                fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+                try:
+                    os.write(fd, text.encode())
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
                 os.replace(tmp, self.path)
             except BaseException:
-                Path(tmp).unlink(missing_ok=True)
+                tmp.unlink(missing_ok=True)
                 raise
             dfd = os.open(folder, os.O_RDONLY)
             try:

@@ -318,8 +318,7 @@ def test_a_sender_whose_prefetch_finished_early_never_waits(tmp_path):
     tx = SecOcSender(KEY, DATA_ID, freshness=store)
     for _ in range(200):
         tx.protect(b"")
-        if store._writer is not None:
-            store._writer.join()  # the write is done; the store itself has not looked yet
+        store._wait_idle()  # the write is done; the store itself has not looked yet
     assert store.waits == 1  # the first frame only
     assert store.writes == 1 + len(range(5, 201, 8))  # then one ahead of time at 5, 13, 21, ... (every 8)
 
