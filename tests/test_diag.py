@@ -333,6 +333,7 @@ def test_memory_persists_across_power_cycles_and_clear(tmp_path):
         assert cl.supported_dtcs()[C1001] == 0x00  # cleared (0x50), then tested and passed in the next cycle
         cl.clear()
         assert cl.read_dtcs(0x2F) == {}
+    again.diag.close()  # the shutdown writes the memory (within a cycle, changes are written every SAVE_EVERY cycles)
     # the file holds the cleared memory; the next power-up starts a cycle: not completed this cycle
     assert {r.status for r in Ecu(path).diag.memory.records.values()} == {0x40}
 

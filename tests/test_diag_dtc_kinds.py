@@ -17,7 +17,7 @@ from hil_suspension.dbc import Axle, Codec, Contract, EcuMode, FaultFlag, Sensor
 from hil_suspension.ecu.core import EcuCore
 from hil_suspension.ecu.diag.client import DiagClient, LockstepConnection
 from hil_suspension.ecu.diag.ecu import EcuDiagnostics
-from hil_suspension.ecu.diag.memory import FaultMemory
+from hil_suspension.ecu.diag.memory import SAVE_EVERY, FaultMemory
 from hil_suspension.ecu.diag.spec import DiagSpec
 from hil_suspension.ecu.estimator import Estimator
 from hil_suspension.ecu.laws import make_law
@@ -167,12 +167,25 @@ def test_status_changes_are_written_in_the_background_cycle_ends_at_once(tmp_pat
     memory.start_cycle()
     assert json.loads(path.read_text())["in_cycle"] is True  # at once
     timeout = int(FaultFlag.SENSOR_TIMEOUT)
-    for flags in (timeout, 0, timeout, 0):
+    number = f"{SPEC.dtc_of('C1001-00').number:06X}"
+    writes = []
+    real_put = memory._writer.put
+    memory._writer.put = lambda text: (writes.append(text), real_put(text))
+    for flags in (timeout, 0, timeout, 0):  # four changes in four cycles: none written yet
         memory.report(flags)
+    assert writes == []
+    for _ in range(SAVE_EVERY - 5):
+        memory.report(0)
+    assert writes == []
+    memory.report(0)  # SAVE_EVERY cycles after the cycle's start: one write of the latest state
+    assert len(writes) == 1
+    for _ in range(3 * SAVE_EVERY):  # nothing changed since: nothing more written
+        memory.report(0)
+    assert len(writes) == 1
     memory._writer.flush()
     on_disk = json.loads(path.read_text())["dtcs"]
     assert on_disk == json.loads(memory._text())["dtcs"]
-    assert on_disk[f"{SPEC.dtc_of('C1001-00').number:06X}"]["status"] == 0x26
+    assert on_disk[number]["status"] == 0x26
     memory.end_cycle()
     assert FaultMemory(SPEC, path).status_of("C1001-00") == 0x26  # read back: still pending after a failing cycle
     path.parent.joinpath("gone").mkdir()

@@ -25,11 +25,12 @@ bit 7 (warningIndicatorRequested) is not supported (the status availability mask
 An operation cycle is one run of the ECU or the time between two ECUResets: :meth:`start_cycle`
 and :meth:`end_cycle` are called by the diagnostics at those points, never by the memory itself.
 The memory persists in a JSON file, so maturation and aging carry across runs on the same file.
-It is written atomically at the start and end of each operation cycle and at a clear, at once; a
-status change within a cycle is written by a background thread (:class:`_FileWriter`, the latest
-state wins), so the control loop never waits for the file system (a run whose flags toggle wrote
-about one file every third 1 ms cycle, each 0.5-1 ms of the loop's time). A crash loses at most the
-changes of the write under way.
+It is written atomically at the start and end of each operation cycle and at a clear, at once; the
+status changes within a cycle are written at most every :data:`SAVE_EVERY` control cycles, by a
+background thread (:class:`_FileWriter`, the latest state wins), so the control loop never waits for
+the file system and makes the file's text at most once per ``SAVE_EVERY`` cycles (a real-time run
+whose flags toggled wrote about one file every third 1 ms cycle, each 0.5-1 ms of the loop's time).
+A crash loses at most the last ``SAVE_EVERY`` cycles' changes.
 
 Snapshots (freeze frames): at a DTC's first failure since the last clear, record
 ``snapshot_record`` holds the snapshot DIDs' bytes at that cycle; at every new failure (testFailed
@@ -86,6 +87,10 @@ class DtcRecord:
         self.status = int(d["status"]) & AVAILABILITY
         self.failed_cycles, self.passed_cycles = int(d["failed_cycles"]), int(d["passed_cycles"])
         self.snapshots = {int(r): {int(k, 16): bytes.fromhex(v) for k, v in s.items()} for r, s in d["snapshots"].items()}
+
+
+#: control cycles between two writes of the changes within an operation cycle (0.1 s at 1 kHz)
+SAVE_EVERY = 100
 
 
 class _FileWriter:
@@ -157,6 +162,8 @@ class FaultMemory:
         self._dirty = False
         self._last_flags = -1  # report() with the same flags again changes nothing: skipped
         self._writer = _FileWriter(self.path) if self.path is not None else None
+        self._reports = 0   # report() calls (control cycles) in this operation cycle
+        self._saved_at = 0  # the report() count at the latest write
         if self.path is not None and self.path.exists():
             self._load()
 
@@ -181,6 +188,7 @@ class FaultMemory:
         """Write the memory atomically (a temporary file renamed over the old one), now: after any
         write the background thread still had to do."""
         self._dirty = False
+        self._saved_at = self._reports
         if self._writer is None:
             return
         self._writer.flush()
@@ -189,6 +197,7 @@ class FaultMemory:
     def save_later(self) -> None:
         """Hand the memory's state to the background writer (the control cycle's path)."""
         self._dirty = False
+        self._saved_at = self._reports
         if self._writer is not None:
             self._writer.put(self._text())
 
@@ -227,7 +236,12 @@ class FaultMemory:
     # ------------------------------------------------------------------ tests
     def report(self, flags: int) -> None:
         """The result of every DTC's test in this control cycle: failed where ``flags`` holds its flag."""
-        if not self.in_cycle or flags == self._last_flags:
+        if not self.in_cycle:
+            return
+        self._reports += 1
+        if flags == self._last_flags:
+            if self._dirty and self._reports - self._saved_at >= SAVE_EVERY:
+                self.save_later()
             return
         self._last_flags = flags
         for bit, rec in self._by_flag:
@@ -238,7 +252,7 @@ class FaultMemory:
                 rec.status = old & ~(TF | TNCTOC | TNCSLC)
             if rec.status != old:
                 self._dirty = True
-        if self._dirty:
+        if self._dirty and self._reports - self._saved_at >= SAVE_EVERY:
             self.save_later()
 
     def _failed(self, rec: DtcRecord, old: int) -> None:
