@@ -71,6 +71,7 @@ class FreshnessStore:
         self._cond = threading.Condition()
         self._pending: tuple[dict[int, int], str] | None = None
         self._busy = False
+        self._closed = False
         self._writer: threading.Thread | None = None
         self._error: BaseException | None = None
         # this store's temporary file (named once: an abandoned store of the same file, a crash in a
@@ -165,6 +166,7 @@ class FreshnessStore:
         with self._cond:
             self._pending = (bound, text)
             if self._writer is None:
+                self._closed = False
                 self._writer = threading.Thread(target=self._write_in_background, name="secoc-freshness",
                                                 daemon=True)
                 self._writer.start()
@@ -173,8 +175,10 @@ class FreshnessStore:
     def _write_in_background(self) -> None:
         while True:
             with self._cond:
-                while self._pending is None:
+                while self._pending is None and not self._closed:
                     self._cond.wait()
+                if self._pending is None:  # closed, nothing left to write
+                    return
                 (bound, text), self._pending, self._busy = self._pending, None, True
             try:
                 with self._lock:
@@ -185,6 +189,18 @@ class FreshnessStore:
             with self._cond:
                 self._busy = False
                 self._cond.notify_all()
+
+    def close(self) -> None:
+        """End the background writer once its reservation is written (its error raised here); the
+        store stays usable (a later prefetch starts a new one)."""
+        writer = self._writer
+        if writer is not None:
+            with self._cond:
+                self._closed = True
+                self._cond.notify_all()
+            writer.join()
+            self._writer = None
+        self._join()
 
     def _wait_idle(self) -> None:
         """Wait until the background writer has nothing pending or under way."""

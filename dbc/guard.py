@@ -142,6 +142,11 @@ class SecOcGuard:
         """Write the freshness values sent and accepted to the store's file (atomic)."""
         self.store.save()
 
+    def close(self) -> None:
+        """Save, and end the store's background writer (the node's shutdown)."""
+        self.store.save()
+        self.store.close()
+
 
 def guard_for(contract: Contract, node: str, key_path: str | Path | None) -> SecOcGuard | None:
     """The SecOC layer of ``node`` on ``contract``: ``None`` for a contract without secured

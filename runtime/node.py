@@ -367,7 +367,7 @@ class BusNode(Node):
         if self._own_bus and self._bus is not None:
             self._bus.shutdown()
         if self.guard is not None:
-            self.guard.save()
+            self.guard.close()  # saves, and ends the freshness store's writer thread
         if self._result:
             self.write_result(self._result)
 

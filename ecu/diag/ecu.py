@@ -146,6 +146,7 @@ class EcuDiagnostics:
     def close(self) -> None:
         """The ECU's shutdown: the operation cycle ends (pending cleared where the tests passed, aging)."""
         self.memory.end_cycle()
+        self.memory.close()
 
     def report(self) -> dict[str, Any]:
         """For the run report: the DTCs that are not in their cleared state, requests, gain writes."""

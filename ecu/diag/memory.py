@@ -104,11 +104,13 @@ class _FileWriter:
         self._busy = False
         self._error: BaseException | None = None
         self._thread: threading.Thread | None = None
+        self._closed = False
 
     def put(self, text: str) -> None:
         with self._cond:
             self._pending = text
             if self._thread is None:  # started at the first change, so a memory only read costs no thread
+                self._closed = False
                 self._thread = threading.Thread(target=self._loop, name="dtc-memory", daemon=True)
                 self._thread.start()
             self._cond.notify()
@@ -116,8 +118,10 @@ class _FileWriter:
     def _loop(self) -> None:
         while True:
             with self._cond:
-                while self._pending is None:
+                while self._pending is None and not self._closed:
                     self._cond.wait()
+                if self._pending is None:  # closed, nothing left to write
+                    return
                 text, self._pending, self._busy = self._pending, None, True
             try:
                 write_text_atomically(self.path, text)
@@ -126,6 +130,18 @@ class _FileWriter:
             with self._cond:
                 self._busy = False
                 self._cond.notify_all()
+
+    def close(self) -> None:
+        """Write what is pending, then end the thread (a later :meth:`put` starts a new one)."""
+        thread = self._thread
+        if thread is None:
+            return
+        with self._cond:
+            self._closed = True
+            self._cond.notify_all()
+        thread.join()
+        self._thread = None
+        self.flush()  # raises a failed write
 
     def flush(self) -> None:
         """Wait until nothing is pending or being written; a write that failed is raised here."""
@@ -193,6 +209,11 @@ class FaultMemory:
             return
         self._writer.flush()
         write_text_atomically(self._writer.path, self._text())
+
+    def close(self) -> None:
+        """End the background writer (after the last write); the memory stays usable."""
+        if self._writer is not None:
+            self._writer.close()
 
     def save_later(self) -> None:
         """Hand the memory's state to the background writer (the control cycle's path)."""
