@@ -13,6 +13,7 @@ import secrets
 import threading
 from pathlib import Path
 
+from .background import LatestWriter
 from .secoc import FV_MAX, SecOcError, _int
 
 __all__ = ["FreshnessFileError", "FreshnessStore"]
@@ -68,12 +69,7 @@ class FreshnessStore:
         # the file's system calls, which release the GIL; the text is made on the caller's thread.
         # A thread per reservation held the sender's thread for 0.5-0.7 ms each time (its start, and
         # the Python it ran before its first system call), an overrun of a 1 ms loop every 128 frames
-        self._cond = threading.Condition()
-        self._pending: tuple[dict[int, int], str] | None = None
-        self._busy = False
-        self._closed = False
-        self._writer: threading.Thread | None = None
-        self._error: BaseException | None = None
+        self._writer = LatestWriter(self._write_reservation, "secoc-freshness")
         # this store's temporary file (named once: an abandoned store of the same file, a crash in a
         # test, may still be writing its own)
         self._tmp = self.path.parent / f".{self.path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
@@ -129,7 +125,7 @@ class FreshnessStore:
                 self.waits += 1
                 self._reserve(data_id, min(fv + self.reserve - 1, FV_MAX))  # durable before the frame leaves
         elif (self.prefetch and fv > bound - self.reserve // 2 and bound < FV_MAX
-              and self._pending is None and not self._busy):
+              and self._writer.idle):
             # a finished writer is collected here (its error re-raised); waiting for the sender to
             # reach its bound to do that left every second reservation to a blocking write
             self._join()
@@ -162,59 +158,26 @@ class FreshnessStore:
         bound = dict(self._tx_bound)
         for data_id, new_bound in new_bounds.items():
             bound[data_id] = max(new_bound, bound.get(data_id, 0))
-        text = self._text(bound, dict(self._rx))
-        with self._cond:
-            self._pending = (bound, text)
-            if self._writer is None:
-                self._closed = False
-                self._writer = threading.Thread(target=self._write_in_background, name="secoc-freshness",
-                                                daemon=True)
-                self._writer.start()
-            self._cond.notify()
+        self._writer.put((bound, self._text(bound, dict(self._rx))))
 
-    def _write_in_background(self) -> None:
-        while True:
-            with self._cond:
-                while self._pending is None and not self._closed:
-                    self._cond.wait()
-                if self._pending is None:  # closed, nothing left to write
-                    return
-                (bound, text), self._pending, self._busy = self._pending, None, True
-            try:
-                with self._lock:
-                    self._write_text(text)
-                    self._tx_bound = bound
-            except BaseException as exc:  # re-raised on the caller's thread by the next sent() or save()
-                self._error = exc
-            with self._cond:
-                self._busy = False
-                self._cond.notify_all()
+    def _write_reservation(self, item: tuple[dict[int, int], str]) -> None:  # on the writer's thread
+        bound, text = item
+        with self._lock:
+            self._write_text(text)
+            self._tx_bound = bound
 
     def close(self) -> None:
         """End the background writer once its reservation is written (its error raised here); the
         store stays usable (a later prefetch starts a new one)."""
-        writer = self._writer
-        if writer is not None:
-            with self._cond:
-                self._closed = True
-                self._cond.notify_all()
-            writer.join()
-            self._writer = None
-        self._join()
+        self._writer.close()
 
     def _wait_idle(self) -> None:
         """Wait until the background writer has nothing pending or under way."""
-        if self._writer is not None:
-            with self._cond:
-                while self._pending is not None or self._busy:
-                    self._cond.wait()
+        self._writer.wait_idle()
 
     def _join(self) -> None:
         """Wait until the background writer is idle; its error, if any, is raised here."""
-        self._wait_idle()
-        error, self._error = self._error, None
-        if error is not None:
-            raise error
+        self._writer.flush()
 
     def accepted(self, data_id: int, fv: int) -> None:
         """Record the latest accepted FV of ``data_id`` (in memory until :meth:`save`)."""

@@ -899,3 +899,31 @@ def test_plain_contract_has_no_step_end(plain: Contract) -> None:
     with pytest.raises(UnknownFrameError, match="unknown frame ID 0x102") as exc:
         codec.decode(can.Message(arbitration_id=STEP_END_ID, is_extended_id=False, data=bytes(8), is_fd=True))
     assert exc.value.reason == "unknown_id"
+
+
+def test_latest_writer_writes_the_latest_item_raises_its_errors_and_ends_its_thread():
+    import threading
+
+    from hil_suspension.dbc.background import LatestWriter
+
+    gate, written = threading.Event(), []
+
+    def write(item):
+        gate.wait()  # the first write holds the thread until the test lets it go
+        if item == "bad":
+            raise OSError("disk full")
+        written.append(item)
+
+    w = LatestWriter(write, "test-writer")
+    w.put(1)
+    w.put(2)
+    w.put(3)  # 2 was replaced by 3 before the thread took it (or 1 was)
+    gate.set()
+    w.flush()
+    assert written[-1] == 3 and len(written) <= 2 and w.idle
+    w.put("bad")
+    with pytest.raises(OSError, match="disk full"):
+        w.flush()
+    w.put(4)
+    w.close()
+    assert written[-1] == 4 and not any(t.name == "test-writer" for t in threading.enumerate())

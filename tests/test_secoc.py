@@ -200,21 +200,20 @@ def test_verify_attempts_follow_a_sender_after_more_lost_frames_than_the_fv_can_
     assert genuine[-3:] == cmac_aes128(KEY, DATA_ID.to_bytes(2, "big") + b"b" + (lost + 2).to_bytes(8, "big"))[:3]
 
 
-def test_a_nodes_guard_follows_its_sender_after_a_stall():
-    from hil_suspension.dbc import Contract
+def test_a_nodes_guard_follows_its_sender_after_a_stall(tmp_path):
+    from hil_suspension.dbc import Codec, CommandFrame, Contract
     from hil_suspension.dbc.guard import VERIFY_ATTEMPTS, SecOcGuard
     from hil_suspension.dbc.secoc import generate_key_file
-    from hil_suspension.dbc import Codec, CommandFrame
 
-    import tempfile
-    with tempfile.TemporaryDirectory() as tmp:
-        key = generate_key_file(os.path.join(tmp, "k.key"))
-        contract = Contract.load()
-        ecu, plant = SecOcGuard(contract, "ECU", key), SecOcGuard(contract, "PLANT", key)
-        codec = Codec(contract)
-        cmd = [ecu.sign(codec.encode(CommandFrame(k & 0xF, 0, 0.0, 0.0))) for k in range(VERIFY_ATTEMPTS * 256 + 200)]
-        assert plant.verify(cmd[0]) is None
-        assert plant.verify(cmd[-1]) is None and plant.resyncs == 1  # 3 * 256 + 198 lost between them
+    key = generate_key_file(tmp_path / "k.key")
+    contract = Contract.load()
+    ecu, plant = SecOcGuard(contract, "ECU", key), SecOcGuard(contract, "PLANT", key)
+    codec = Codec(contract)
+    cmd = [ecu.sign(codec.encode(CommandFrame(k & 0xF, 0, 0.0, 0.0))) for k in range(VERIFY_ATTEMPTS * 256 + 200)]
+    assert plant.verify(cmd[0]) is None
+    assert plant.verify(cmd[-1]) is None and plant.resyncs == 1  # 3 * 256 + 198 lost between them
+    ecu.close()
+    plant.close()
 
 
 def test_bad_lengths():

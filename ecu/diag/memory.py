@@ -27,7 +27,7 @@ and :meth:`end_cycle` are called by the diagnostics at those points, never by th
 The memory persists in a JSON file, so maturation and aging carry across runs on the same file.
 It is written atomically at the start and end of each operation cycle and at a clear, at once; the
 status changes within a cycle are written at most every :data:`SAVE_EVERY` control cycles, by a
-background thread (:class:`_FileWriter`, the latest state wins), so the control loop never waits for
+background thread (:class:`~hil_suspension.dbc.background.LatestWriter`, the latest state wins), so the control loop never waits for
 the file system and makes the file's text at most once per ``SAVE_EVERY`` cycles (a real-time run
 whose flags toggled wrote about one file every third 1 ms cycle, each 0.5-1 ms of the loop's time).
 A crash loses at most the last ``SAVE_EVERY`` cycles' changes.
@@ -40,13 +40,13 @@ rising) record ``latest_record`` is overwritten.
 from __future__ import annotations
 
 import json
-import threading
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 
+from hil_suspension.dbc.background import LatestWriter
 from hil_suspension.runtime.node import write_text_atomically
 
 from .spec import DiagError, DiagSpec, DtcSpec
@@ -93,66 +93,6 @@ class DtcRecord:
 SAVE_EVERY = 100
 
 
-class _FileWriter:
-    """Writes the texts handed to it to one file from its own thread, the latest one winning (a text
-    not yet written when the next comes is replaced by it); :meth:`flush` waits until it is idle."""
-
-    def __init__(self, path: Path) -> None:
-        self.path = path
-        self._cond = threading.Condition()
-        self._pending: str | None = None
-        self._busy = False
-        self._error: BaseException | None = None
-        self._thread: threading.Thread | None = None
-        self._closed = False
-
-    def put(self, text: str) -> None:
-        with self._cond:
-            self._pending = text
-            if self._thread is None:  # started at the first change, so a memory only read costs no thread
-                self._closed = False
-                self._thread = threading.Thread(target=self._loop, name="dtc-memory", daemon=True)
-                self._thread.start()
-            self._cond.notify()
-
-    def _loop(self) -> None:
-        while True:
-            with self._cond:
-                while self._pending is None and not self._closed:
-                    self._cond.wait()
-                if self._pending is None:  # closed, nothing left to write
-                    return
-                text, self._pending, self._busy = self._pending, None, True
-            try:
-                write_text_atomically(self.path, text)
-            except OSError as exc:  # raised on the ECU's thread by the next flush
-                self._error = exc
-            with self._cond:
-                self._busy = False
-                self._cond.notify_all()
-
-    def close(self) -> None:
-        """Write what is pending, then end the thread (a later :meth:`put` starts a new one)."""
-        thread = self._thread
-        if thread is None:
-            return
-        with self._cond:
-            self._closed = True
-            self._cond.notify_all()
-        thread.join()
-        self._thread = None
-        self.flush()  # raises a failed write
-
-    def flush(self) -> None:
-        """Wait until nothing is pending or being written; a write that failed is raised here."""
-        with self._cond:
-            while self._pending is not None or self._busy:
-                self._cond.wait()
-        error, self._error = self._error, None
-        if error is not None:
-            raise error
-
-
 class FaultMemory:
     """The ECU's DTCs, fed once per control cycle with the supervision's fault flags.
 
@@ -177,7 +117,9 @@ class FaultMemory:
         self.in_cycle = False
         self._dirty = False
         self._last_flags = -1  # report() with the same flags again changes nothing: skipped
-        self._writer = _FileWriter(self.path) if self.path is not None else None
+        path = self.path
+        self._writer = (LatestWriter(lambda text: write_text_atomically(path, text), "dtc-memory")
+                        if path is not None else None)
         self._reports = 0   # report() calls (control cycles) in this operation cycle
         self._saved_at = 0  # the report() count at the latest write
         if self.path is not None and self.path.exists():
@@ -208,7 +150,7 @@ class FaultMemory:
         if self._writer is None:
             return
         self._writer.flush()
-        write_text_atomically(self._writer.path, self._text())
+        write_text_atomically(self.path, self._text())
 
     def close(self) -> None:
         """End the background writer (after the last write); the memory stays usable."""
