@@ -214,8 +214,14 @@ def test_user_law_by_import_path_runs(tmp_path):
 def _stop_leaked_recorders(leaked: list[threading.Thread]) -> None:
     """Stop python-can notifiers (and their buses and log writers) running ``leaked`` threads,
     so one leak does not spill into the tests after it."""
+    if not leaked:
+        return
     for obj in gc.get_objects():
-        if isinstance(obj, can.Notifier) and any(t in leaked for t in getattr(obj, "_readers", [])):
+        try:
+            notifier = isinstance(obj, can.Notifier)
+        except ReferenceError:  # a weak proxy whose object is gone (another library's, from an earlier test)
+            continue
+        if notifier and any(t in leaked for t in getattr(obj, "_readers", [])):
             obj.stop()
             for listener in obj.listeners:
                 listener.stop()
