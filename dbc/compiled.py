@@ -29,6 +29,7 @@ import dataclasses
 import logging
 import random
 import struct
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -353,19 +354,34 @@ def self_test(message: Any, compiled: CompiledMessage, frames: int = 4, seed: in
     return None
 
 
+#: compile_checked's results per cantools message object (weak: a contract's messages go with it)
+_COMPILED: weakref.WeakKeyDictionary[Any, dict[tuple, CompiledMessage | None]] = weakref.WeakKeyDictionary()
+
+
 def compile_checked(message: Any, source: str, wanted: Sequence[str] | None = None,
                     checked: dict[str, tuple[float, float]] | None = None,
                     zeros: Sequence[str] = ()) -> CompiledMessage | None:
     """:func:`compile_message`, then :func:`self_test`; ``None`` where the message is not supported or
     the self-test finds a difference: the caller keeps cantools for it, and that is logged once per
-    process and message (a warning naming the DBC ``source``, the message and why)."""
+    process and message (a warning naming the DBC ``source``, the message and why).
+
+    Once per message object and arguments in a process: a contract is loaded once per file version
+    (:meth:`~hil_suspension.dbc.contract.Contract.load`) and every :class:`~hil_suspension.dbc.Codec`
+    on it shares the compiled codecs (read-only), instead of compiling and self-testing again."""
+    key_args = (tuple(wanted) if wanted is not None else None,
+                tuple(sorted(checked.items())) if checked else (), tuple(zeros))
+    per_message = _COMPILED.setdefault(message, {})
+    if key_args in per_message:
+        return per_message[key_args]
     reason = unsupported_reason(message)
     compiled = None
     if reason is None:
         compiled = compile_message(message, wanted, checked, zeros)
         reason = self_test(message, compiled)
     if reason is None:
+        per_message[key_args] = compiled
         return compiled
+    per_message[key_args] = None
     key = (source, message.name)
     if key not in _FALLBACK_LOGGED:
         _FALLBACK_LOGGED.add(key)
