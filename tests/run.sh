@@ -36,8 +36,9 @@ fi
 unit_suite() {  # unit_suite DEFAULT_WORKERS PYTEST_ARGS...
     local workers=${HIL_TEST_WORKERS:-$1}
     shift
-    .venv/bin/python -m pytest -q -n "$workers" --dist loadfile "$@"
+    $unit_nice .venv/bin/python -m pytest -q -n "$workers" --dist loadfile "$@"
 }
+unit_nice=""
 if [ "$what" = unit ]; then
     unit_suite auto "$@"
     exit 0
@@ -113,6 +114,10 @@ vcan_suite "$@" >"$vcan_log" 2>&1 &
 vcan_pid=$!
 echo "tests/run.sh: vcan suite started in the background ($where); unit suite now"
 unit_status=0
+# beside the VM the unit suite yields the CPU to qemu (nice 10): the VM's suite is the longer one, and the
+# unit suite's one process fits into what the guest leaves (fresh clone, this 2-core host: the VM 606 s
+# beside a unit suite at the same priority, 498 s alone)
+[ "$where" = vm ] && unit_nice="nice -n 10"
 unit_suite 0 "$@" || unit_status=$?
 echo "tests/run.sh: unit suite exit status $unit_status; waiting for the vcan suite"
 vcan_status=0
