@@ -145,22 +145,22 @@ class FreshnessStore:
     def _reserve(self, data_id: int, new_bound: int) -> None:
         self._reserve_many({data_id: new_bound})
 
-    def _reserve_many(self, new_bounds: dict[int, int]) -> None:
-        with self._lock:
-            bound = dict(self._tx_bound)
-            for data_id, new_bound in new_bounds.items():
-                bound[data_id] = max(new_bound, bound.get(data_id, 0))
-            self._write(bound, dict(self._rx))
-            self._tx_bound = bound
-
-    def _submit(self, new_bounds: dict[int, int]) -> None:
-        """Hand a reservation to the background writer (the file's text made here)."""
+    def _reservation(self, new_bounds: dict[int, int]) -> tuple[dict[int, int], str]:
+        """The bounds raised to ``new_bounds`` (never lowered) and the file's text with them."""
         bound = dict(self._tx_bound)
         for data_id, new_bound in new_bounds.items():
             bound[data_id] = max(new_bound, bound.get(data_id, 0))
-        self._writer.put((bound, self._text(bound, dict(self._rx))))
+        return bound, self._text(bound, dict(self._rx))
 
-    def _write_reservation(self, item: tuple[dict[int, int], str]) -> None:  # on the writer's thread
+    def _reserve_many(self, new_bounds: dict[int, int]) -> None:
+        """A reservation written now, on the caller's thread (the background writer is idle)."""
+        self._write_reservation(self._reservation(new_bounds))
+
+    def _submit(self, new_bounds: dict[int, int]) -> None:
+        """Hand a reservation to the background writer (the file's text made here)."""
+        self._writer.put(self._reservation(new_bounds))
+
+    def _write_reservation(self, item: tuple[dict[int, int], str]) -> None:
         bound, text = item
         with self._lock:
             self._write_text(text)

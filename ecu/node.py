@@ -98,8 +98,7 @@ class CheckedLaw:
         try:
             u = np.asarray(self.law(corner), dtype=float)
         except Exception as exc:
-            raise LawError(f"control law {self.name!r} failed at cycle {c}: {type(exc).__name__}: "
-                           f"{one_line(exc)}") from exc
+            raise self._failed(c, exc) from exc
         if u.shape != (2,):
             got = f"{u.size} values" if u.ndim <= 1 else f"an array of shape {u.shape}"
             raise LawError(f"control law {self.name!r} returned {got}, expected 2 (front and rear force, N)")
@@ -117,10 +116,13 @@ class CheckedLaw:
             try:
                 return inner(*corner)
             except Exception as exc:
-                raise LawError(f"control law {self.name!r} failed at cycle {c}: {type(exc).__name__}: "
-                               f"{one_line(exc)}") from exc
+                raise self._failed(c, exc) from exc
 
         return forces
+
+    def _failed(self, cycle: int, exc: Exception) -> LawError:
+        return LawError(f"control law {self.name!r} failed at cycle {cycle}: {type(exc).__name__}: "
+                        f"{one_line(exc)}")
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.law, name)
