@@ -11,7 +11,8 @@ Two modes:
   ECU's own monotonic clock, half a period after the plant's grid, using whatever arrived
   since the previous cycle; a sensor set not complete at the wake-up is waited for up to
   :data:`RX_WINDOW` of a period (a 60 s run over hil-local on this 2-core host: 98.4 % of the
-  cycles with a fresh set, against 88.5 % without the window).
+  cycles with a fresh set, against 88.5 % without the window). The diagnostics are its
+  lower-priority task: served in the cycle's slack after the command (:data:`DIAG_SLACK`).
 
 The bus carries kernel filters for the ECU's frames only (``Contract.receive_ids``).
 
@@ -74,6 +75,14 @@ def config_from_args(args: argparse.Namespace) -> EcuConfig:
 #: waited for up to this fraction of a period after the ECU's deadline, then the cycle runs without it
 #: (predict only, counted towards SENSOR_TIMEOUT); the cycle still ends before the plant's next step
 RX_WINDOW = 0.3
+
+#: real time: the diagnostics (ISO-TP and the UDS requests, up to a few hundred microseconds each
+#: on this project's 2-core host) are a lower-priority task in the control cycle's slack: served
+#: after the cycle's command and status are out, and only while at least this fraction of a period
+#: is left before the loop's next deadline; else they wait for a later cycle, at most
+#: :data:`DIAG_MAX_DEFER` cycles (then served anyway: the answer is due within P2, 50 ms)
+DIAG_SLACK = 0.5
+DIAG_MAX_DEFER = 20
 
 #: the fault flags' bits and names, for the status
 _FLAG_NAMES = tuple((int(f), f.name) for f in FaultFlag if f)
@@ -157,6 +166,7 @@ class EcuNode(BusNode):
                             nis_limit=config.nis_limit, nis_cycles=config.nis_cycles)
         #: UDS over ISO-TP (:mod:`hil_suspension.ecu.diag`): gets the diagnostic request frames, runs once per cycle
         self.diag = EcuDiagnostics.for_node(self)
+        self._diag_waited = 0  # consecutive cycles the diagnostics were deferred (real time)
         self._rear_id = self.contract.frame_id("SENS_REAR")
         self._step_end_id = self.contract.frame_id("STEP_END") if "STEP_END" in self.contract.message_names else -1
         self._capacity = n = config.capacity
@@ -207,7 +217,10 @@ class EcuNode(BusNode):
         return {"cycles": n, "kept": kept, "first_cycle": n - kept, "last_cycle": n - 1, "dropped": n - kept,
                 "capacity": cap, "changes": len(self.changes)}
 
-    def _run_cycle(self, bus: can.BusABC, t_rx: int, rx_stamp: float = 0.0) -> None:
+    def _run_cycle(self, bus: can.BusABC, t_rx: int, rx_stamp: float = 0.0, diag_until: int | None = None) -> None:
+        """One cycle: the core, its command, the status when due, the diagnostics. ``diag_until``
+        (real time): the monotonic time after which the diagnostics are not served in this cycle
+        (:data:`DIAG_SLACK`); ``None``: always served (lock-step: the simulated time decides)."""
         t0 = time.monotonic_ns()
         res = self.core.cycle()
         msg = self._sign(self.codec.encode(res.command))
@@ -222,8 +235,11 @@ class EcuNode(BusNode):
         self._record(res, t1)
         if self.core.cycles % self.status_every == 0:
             bus.send(self._sign(self.codec.encode(self.core.status_frame())))
-        for frame in self.diag.cycle():
+        serve = diag_until is None or time.monotonic_ns() <= diag_until or self._diag_waited >= DIAG_MAX_DEFER
+        deferred = self.diag.deferred
+        for frame in self.diag.cycle(serve=serve):
             bus.send(frame)
+        self._diag_waited = self._diag_waited + 1 if self.diag.deferred != deferred else 0
         self.tick_status()
 
     def _forged(self, msg: can.Message) -> bool:
@@ -271,6 +287,7 @@ class EcuNode(BusNode):
         # set is on the bus when the ECU wakes, whichever node started first
         loop.start_in_phase(loop.period_ns // 2)
         window = int(loop.period_ns * RX_WINDOW)
+        slack = int(loop.period_ns * DIAG_SLACK)
         while not stop.is_set():
             tick = loop.wait()
             t_rx, stamp = time.monotonic_ns(), 0.0
@@ -289,7 +306,7 @@ class EcuNode(BusNode):
                     continue
                 complete = self.core.on_frame(msg) or complete
                 t_rx, stamp = time.monotonic_ns(), msg.timestamp
-            self._run_cycle(bus, t_rx, stamp)
+            self._run_cycle(bus, t_rx, stamp, loop.next_deadline_ns - slack)
             loop.mark_done()
             late = loop.overruns + loop.missed
             self.core.note_overrun(late - self.core.overruns)

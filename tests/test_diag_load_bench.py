@@ -49,6 +49,22 @@ def test_rounds_interleave_and_the_verdict_comes_from_their_lateness():
     assert "PASS" in lines[-1] and any("1.04, 1.05, 1.15" in line for line in lines)
 
 
+def test_the_nodes_real_time_priority_reaches_every_round_and_the_grant_is_reported():
+    seen = []
+
+    def fake_run(scenario, bus, out, traffic, contract):
+        seen.append((scenario.plant.rt.priority, scenario.ecu.rt.priority))
+        rep = _report(10.0, 100.0)
+        data = {**rep.to_dict(), "rt": {n: {"granted": {"policy": "FIFO", "priority": 50}} for n in ("plant", "ecu")}}
+        rep.to_dict = lambda: data
+        return rep, None if traffic is None else {"sent": 1, "answered": 1, "negative": 0, "unanswered": 0}
+
+    report, lines = bench_diag_load(rounds=1, duration=1.0, lockstep_duration=0.0, rt_priority=50, run=fake_run)
+    assert seen == [(50, 50)] * 2 and report["rt_priority"] == 50
+    assert [r["rt"] for r in report["rounds"]] == [{"plant": "FIFO 50", "ecu": "FIFO 50"}] * 2
+    assert "nodes' scheduling: ecu FIFO 50, plant FIFO 50" in lines[0]
+
+
 def test_the_pooled_ratio_above_the_target_is_a_miss():
     rounds = [{"kind": k, "lateness": {"p50_us": 10.0, "p99_us": v}} for k, v in (("A", 100.0), ("B", 111.0))]
     assert timing_summary(rounds)["pooled_p99_ratio"] == pytest.approx(1.11) and 1.11 > TARGET_RATIO

@@ -172,6 +172,9 @@ def _diag_load_args(p: argparse.ArgumentParser) -> None:
     _number(p, "--tester-present-s", lim["tester_present_s"], 2.0, "TesterPresent period, s", shown="2")
     _number(p, "--lockstep-duration", lim["lockstep_duration"], 2.0,
             "seconds of each lock-step run compared bit for bit (0: none)", shown="2")
+    _number(p, "--rt-priority", lim["rt_priority"], None,
+            "SCHED_FIFO priority of the plant's and the ECU's loops in every round, as a HIL bench runs them "
+            "(default: none, as 'hil run' does); the report says what the kernel granted", shown="none")
     p.add_argument("-c", "--channel", default="vcan0", help="SocketCAN channel (default vcan0; without it: in-process)")
     p.add_argument("--vm", action="store_true", help="run the benchmark inside 'hil vm' (processes on its vcan0)")
     p.add_argument("--out", type=Path, default=None, help="folder for the runs (default: a temporary one)")
@@ -181,8 +184,8 @@ def _diag_load_args(p: argparse.ArgumentParser) -> None:
 def _diag_load(args: argparse.Namespace, names: dict[str, str]) -> Result:
     return diag_load.bench_diag_load(rounds=args.rounds, duration=args.duration, rate=args.rate,
                                      tester_present_s=args.tester_present_s, lockstep_duration=args.lockstep_duration,
-                                     channel=args.channel, vm=args.vm, out=args.out, json_out=args.json_out,
-                                     names=names)
+                                     rt_priority=args.rt_priority, channel=args.channel, vm=args.vm, out=args.out,
+                                     json_out=args.json_out, names=names)
 
 
 # Benchmarks by name: (help, add_args, run). Adding a benchmark is one function pair and one dict

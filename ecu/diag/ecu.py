@@ -84,6 +84,11 @@ class EcuDiagnostics:
         if power_up:
             self.memory.start_cycle()
         self.dropped_functional = 0
+        #: cycles whose serving was deferred while ISO-TP had work (``cycle(serve=False)``)
+        self.deferred = 0
+        # both links idle and no frame since: a cycle skips their checks (links change only in
+        # on_frame and in cycle)
+        self._quiet = True
 
     @classmethod
     def for_node(cls, node: Any) -> EcuDiagnostics:
@@ -112,6 +117,7 @@ class EcuDiagnostics:
         """Take one diagnostic request frame (remote and CAN FD frames are not ISO-TP here: dropped)."""
         if msg.is_remote_frame or msg.is_fd or not msg.data:
             return
+        self._quiet = False
         if msg.arbitration_id == self.phys_id:
             self.physical.feed(msg)
         elif msg.data[0] >> 4 == 0:  # functional: single frames only
@@ -119,8 +125,14 @@ class EcuDiagnostics:
         else:
             self.dropped_functional += 1
 
-    def cycle(self, now_ns: int | None = None) -> list[can.Message]:
-        """One control cycle's diagnostics at ``now_ns`` (default: :attr:`clock`); the frames to send."""
+    def cycle(self, now_ns: int | None = None, serve: bool = True) -> list[can.Message]:
+        """One control cycle's diagnostics at ``now_ns`` (default: :attr:`clock`); the frames to send.
+
+        ``serve``: whether ISO-TP and the requests are served in this cycle. False does only the
+        cycle's bookkeeping (fault memory, staged gains, session timer): the frames received stay
+        queued for a later cycle, as a lower-priority task waits for the control task's slack (the
+        real-time node, :data:`~hil_suspension.ecu.node.DIAG_SLACK`); :attr:`deferred` counts such
+        cycles while something was waiting."""
         self._now = now_ns = self.clock() if now_ns is None else now_ns
         server = self.server
         if server.reset_pending is not None and not self.physical.sending():
@@ -129,8 +141,14 @@ class EcuDiagnostics:
             self.memory.report(int(self._core.faults))
         server.cycle()
         server.tick(now_ns)
+        if self._quiet:
+            return []  # nothing received since both links were last seen idle
         if self.physical.idle() and self.functional.idle():
+            self._quiet = True
             return []  # nothing on ISO-TP
+        if not serve:
+            self.deferred += 1
+            return []
         for link, functional in ((self.physical, False), (self.functional, True)):
             link.process(do_tx=False)
             while link.available():
@@ -154,4 +172,4 @@ class EcuDiagnostics:
         return {**self.server.describe(), "operation_cycle": self.memory.operation_cycle, "dtcs": dtcs,
                 "memory_file": None if self.memory.path is None else str(self.memory.path),
                 "isotp_errors": {**self.physical.errors, **self.functional.errors},
-                "dropped_functional": self.dropped_functional}
+                "dropped_functional": self.dropped_functional, "deferred_cycles": self.deferred}

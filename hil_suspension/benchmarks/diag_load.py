@@ -71,6 +71,7 @@ LIMITS = {
     "rate": Limit(0.0, 500.0, "requests/s", whole=False, above=True),
     "tester_present_s": Limit(0.0, 60.0, "s", whole=False, above=True),
     "lockstep_duration": Limit(0.0, 600.0, "s", whole=False),
+    "rt_priority": Limit(1, 99, "(SCHED_FIFO)"),
 }
 #: the tester stops sending this long before the plant's end (the ECU is still up to answer)
 END_MARGIN_S = 0.5
@@ -307,6 +308,16 @@ def _lateness(report: Any) -> dict[str, Any]:
             "cycles": ecu.get("cycles"), "missed": loop.get("missed"), "overruns": loop.get("overruns")}
 
 
+def _granted(report: Any) -> dict[str, Any]:
+    """What the kernel granted each node's loop (policy and priority; :mod:`runtime.rt`)."""
+    rt = report.to_dict().get("rt") or {}
+    out = {}
+    for name in ("plant", "ecu"):
+        granted = (rt.get(name) or {}).get("granted") or {}
+        out[name] = f"{granted.get('policy', '?')} {granted.get('priority', '?')}"
+    return out
+
+
 def _in_vm(argv: list[str]) -> tuple[dict[str, Any], list[str]]:
     result = (Path("out") / "bench" / "diag-load.json").resolve()
     status, report = run_hil_in_vm_json(["bench", "diag-load", *argv, "--json-out", str(result)], result,
@@ -318,7 +329,8 @@ def _in_vm(argv: list[str]) -> tuple[dict[str, Any], list[str]]:
 
 
 def bench_diag_load(rounds: int = 3, duration: float = 10.0, rate: float = 20.0, tester_present_s: float = 2.0,
-                    lockstep_duration: float = 2.0, scenario: Scenario | None = None, channel: str = "vcan0",
+                    lockstep_duration: float = 2.0, rt_priority: int | None = None,
+                    scenario: Scenario | None = None, channel: str = "vcan0",
                     vm: bool = False, out: str | Path | None = None, json_out: str | Path | None = None,
                     names: dict[str, str] | None = None,
                     run: Callable[..., tuple[Any, dict[str, Any] | None]] = run_once) -> tuple[dict[str, Any], list[str]]:
@@ -326,15 +338,18 @@ def bench_diag_load(rounds: int = 3, duration: float = 10.0, rate: float = 20.0,
     at ``rate`` requests/s and TesterPresent every ``tester_present_s``), then a lock-step pair of
     ``lockstep_duration`` s (0: none) compared bit for bit; the report and its lines.
 
+    ``rt_priority``: the SCHED_FIFO priority both nodes ask for in every real-time round (``None``:
+    none); the kernel's grant is in each round's ``rt``.
     ``vm``: all of it inside ``hil vm``. ``out``: the runs' folders (default a temporary one).
     ``run``: how one run is run (:func:`run_once`; a test gives its own)."""
     given = check_limits(LIMITS, dict(rounds=rounds, duration=duration, rate=rate, tester_present_s=tester_present_s,
-                                      lockstep_duration=lockstep_duration), names)
-    rounds, duration, rate, tester_present_s, lockstep_duration = (
-        given[k] for k in ("rounds", "duration", "rate", "tester_present_s", "lockstep_duration"))
+                                      lockstep_duration=lockstep_duration, rt_priority=rt_priority), names)
+    rounds, duration, rate, tester_present_s, lockstep_duration, rt_priority = (
+        given[k] for k in ("rounds", "duration", "rate", "tester_present_s", "lockstep_duration", "rt_priority"))
     if vm:
         return _in_vm(["--rounds", str(rounds), "--duration", repr(duration), "--rate", repr(rate),
-                       "--tester-present-s", repr(tester_present_s), "--lockstep-duration", repr(lockstep_duration)])
+                       "--tester-present-s", repr(tester_present_s), "--lockstep-duration", repr(lockstep_duration)]
+                      + ([] if rt_priority is None else ["--rt-priority", str(rt_priority)]))
     base = scenario or Scenario()
     contract = Contract.load(base.plant.dbc)
     ok, why = socketcan_available(channel)
@@ -344,17 +359,20 @@ def bench_diag_load(rounds: int = 3, duration: float = 10.0, rate: float = 20.0,
     with tempfile.TemporaryDirectory(prefix="hil-diag-load-") as tmp:
         folder = Path(out) if out is not None else Path(tmp)
         results = []
+        realtime = base.with_keys(mode="realtime", duration=duration)
+        if rt_priority is not None:
+            realtime = realtime.with_keys(rt_priority=rt_priority)
         for i, kind in enumerate(round_plan(rounds)):
             load = os.getloadavg()
-            report, tester = run(base.with_keys(mode="realtime", duration=duration), bus,
+            report, tester = run(realtime, bus,
                                  folder / f"rt-{i:02d}-{kind}", traffic if kind == "B" else None, contract)
             results.append({"kind": kind, "lateness": _lateness(report), "tester": tester,
-                            "load_average": list(load)})
+                            "load_average": list(load), "rt": _granted(report)})
         lock = _lockstep(base, lockstep_duration, folder, traffic, contract, run) if lockstep_duration else None
     timing = timing_summary(results)
     answered = [r["tester"]["answered"] for r in results if r["kind"] == "B"]
     report = {"where": where(), "bus": f"processes on {bus.interface} {bus.channel}",
-              "fallback_reason": None if ok else why,
+              "fallback_reason": None if ok else why, "rt_priority": rt_priority,
               "rounds_of_each": rounds, "duration_s": duration, "rate_per_s": rate,
               "tester_present_s": tester_present_s, "rounds": results, "timing": timing, "lockstep": lock,
               "requests_answered": sum(answered),
@@ -389,7 +407,8 @@ def format_diag_load(r: dict[str, Any]) -> list[str]:
     t = r["timing"]
     lines = [f"hil bench diag-load ({r['where']}, {r['bus']}): ECU wake-up lateness, {r['rounds_of_each']} rounds "
              f"of each, A B A B ..., {r['duration_s']:g} s each; B with a tester at {r['rate_per_s']:g} req/s "
-             f"+ TesterPresent every {r['tester_present_s']:g} s",
+             f"+ TesterPresent every {r['tester_present_s']:g} s; nodes' scheduling: "
+             + ", ".join(sorted({f"{k} {v}" for x in r["rounds"] for k, v in (x.get("rt") or {}).items()})),
              f"  {'round':6s} {'p50':>8s} {'p99':>8s} {'max':>8s} (us) {'cycles':>7s} {'missed':>7s}  answered/sent"
              f"  load average"]
     for i, x in enumerate(r["rounds"]):
