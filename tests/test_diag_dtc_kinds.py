@@ -157,9 +157,10 @@ def test_maturation_and_aging_as_the_diagnostics_toml_documents(pattern, expecte
     assert _memory_cycles(pattern) == expected
 
 
-def test_status_changes_are_written_in_the_background_cycle_ends_at_once(tmp_path):
-    """A control cycle's change goes to the writer thread (latest state wins); the start and end of an
-    operation cycle and a clear are on disk when they return; a write that failed is raised."""
+def test_status_changes_are_written_when_served_cycle_ends_at_once(tmp_path):
+    """A control cycle's change marks the memory for a write (at most every SAVE_EVERY cycles), done
+    by write_pending (the diagnostics' slack); the start and end of an operation cycle and a clear are
+    on disk when they return; a write that failed is raised."""
     import json
 
     path = tmp_path / "ecu.dtc.json"
@@ -168,26 +169,31 @@ def test_status_changes_are_written_in_the_background_cycle_ends_at_once(tmp_pat
     assert json.loads(path.read_text())["in_cycle"] is True  # at once
     timeout = int(FaultFlag.SENSOR_TIMEOUT)
     number = f"{SPEC.dtc_of('C1001-00').number:06X}"
-    writes = []
-    real_put = memory._writer.put
-    memory._writer.put = lambda text: (writes.append(text), real_put(text))
-    for flags in (timeout, 0, timeout, 0):  # four changes in four cycles: none written yet
+    on_disk = lambda: json.loads(path.read_text())["dtcs"][number]["status"]  # noqa: E731
+    before = on_disk()
+    for flags in (timeout, 0, timeout, 0):  # four changes in four cycles: none due yet
         memory.report(flags)
-    assert writes == []
+    assert not memory.save_pending and not memory.write_pending()
     for _ in range(SAVE_EVERY - 5):
         memory.report(0)
-    assert writes == []
-    memory.report(0)  # SAVE_EVERY cycles after the cycle's start: one write of the latest state
-    assert len(writes) == 1
-    for _ in range(3 * SAVE_EVERY):  # nothing changed since: nothing more written
+    assert not memory.save_pending
+    memory.report(0)  # SAVE_EVERY cycles after the cycle's start: due, not yet written
+    assert memory.save_pending and on_disk() == before
+    assert memory.write_pending() and not memory.save_pending
+    assert json.loads(path.read_text())["dtcs"] == json.loads(memory._text())["dtcs"]
+    assert on_disk() == 0x26
+    for _ in range(3 * SAVE_EVERY):  # nothing changed since: nothing more due
         memory.report(0)
-    assert len(writes) == 1
-    memory._writer.flush()
-    on_disk = json.loads(path.read_text())["dtcs"]
-    assert on_disk == json.loads(memory._text())["dtcs"]
-    assert on_disk[number]["status"] == 0x26
+    assert not memory.save_pending
+    memory.report(timeout)
+    for _ in range(SAVE_EVERY):
+        memory.report(timeout)
+    assert memory.save_pending
+    memory.close()  # the node's shutdown writes what is pending
+    assert not memory.save_pending and on_disk() == json.loads(memory._text())["dtcs"][number]["status"]
     memory.end_cycle()
-    assert FaultMemory(SPEC, path).status_of("C1001-00") == 0x26  # read back: still pending after a failing cycle
+    # read back: failing at the cycle's end (testFailed), pending, failed this cycle and since the clear
+    assert FaultMemory(SPEC, path).status_of("C1001-00") == 0x27
     path.parent.joinpath("gone").mkdir()
     broken = FaultMemory(SPEC, tmp_path / "gone" / "ecu.dtc.json")
     broken.start_cycle()

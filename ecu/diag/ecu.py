@@ -128,11 +128,12 @@ class EcuDiagnostics:
     def cycle(self, now_ns: int | None = None, serve: bool = True) -> list[can.Message]:
         """One control cycle's diagnostics at ``now_ns`` (default: :attr:`clock`); the frames to send.
 
-        ``serve``: whether ISO-TP and the requests are served in this cycle. False does only the
-        cycle's bookkeeping (fault memory, staged gains, session timer): the frames received stay
-        queued for a later cycle, as a lower-priority task waits for the control task's slack (the
-        real-time node, :data:`~hil_suspension.ecu.node.DIAG_SLACK`); :attr:`deferred` counts such
-        cycles while something was waiting."""
+        ``serve``: whether ISO-TP, the requests and the fault memory's file are served in this
+        cycle. False does only the cycle's bookkeeping (the tests' results, staged gains, session
+        timer): the frames received and the memory's pending write wait for a later cycle, as a
+        lower-priority task waits for the control task's slack (the real-time node,
+        :data:`~hil_suspension.ecu.node.DIAG_SLACK`); :attr:`deferred` counts such cycles while
+        something was waiting."""
         self._now = now_ns = self.clock() if now_ns is None else now_ns
         server = self.server
         if server.reset_pending is not None and not self.physical.sending():
@@ -141,13 +142,14 @@ class EcuDiagnostics:
             self.memory.report(int(self._core.faults))
         server.cycle()
         server.tick(now_ns)
-        if self._quiet:
-            return []  # nothing received since both links were last seen idle
-        if self.physical.idle() and self.functional.idle():
-            self._quiet = True
-            return []  # nothing on ISO-TP
-        if not serve:
+        memory = self.memory
+        if memory.save_pending and serve:
+            memory.write_pending()  # the fault memory's file, written with the requests' slack
+        if not self._quiet and self.physical.idle() and self.functional.idle():
+            self._quiet = True  # nothing on ISO-TP: later cycles skip the links' checks
+        if not serve and (memory.save_pending or not self._quiet):
             self.deferred += 1
+        if self._quiet or not serve:
             return []
         for link, functional in ((self.physical, False), (self.functional, True)):
             link.process(do_tx=False)

@@ -26,11 +26,14 @@ An operation cycle is one run of the ECU or the time between two ECUResets: :met
 and :meth:`end_cycle` are called by the diagnostics at those points, never by the memory itself.
 The memory persists in a JSON file, so maturation and aging carry across runs on the same file.
 It is written atomically at the start and end of each operation cycle and at a clear, at once; the
-status changes within a cycle are written at most every :data:`SAVE_EVERY` control cycles, by a
-background thread (:class:`~hil_suspension.dbc.background.LatestWriter`, the latest state wins), so the control loop never waits for
-the file system and makes the file's text at most once per ``SAVE_EVERY`` cycles (a real-time run
-whose flags toggled wrote about one file every third 1 ms cycle, each 0.5-1 ms of the loop's time).
-A crash loses at most the last ``SAVE_EVERY`` cycles' changes.
+status changes within a cycle are written at most every :data:`SAVE_EVERY` control cycles, and
+not by the report that finds them due: :meth:`FaultMemory.report` only sets
+:attr:`FaultMemory.save_pending`, and the diagnostics write it (:meth:`FaultMemory.write_pending`)
+when they are served, in the real-time control cycle's slack (:mod:`hil_suspension.ecu.diag.ecu`).
+A real-time run whose flags toggled wrote about one file every third 1 ms cycle, each 0.5-1 ms of
+the loop's time, when every change was written; a writer thread instead stalled the loop thread for
+1-13 ms at some of its hand-offs on a loaded 2-core host (the GIL's switch interval is 5 ms). A crash
+loses at most the last ``SAVE_EVERY`` cycles' changes (and the cycles the write waited for slack).
 
 Snapshots (freeze frames): at a DTC's first failure since the last clear, record
 ``snapshot_record`` holds the snapshot DIDs' bytes at that cycle; at every new failure (testFailed
@@ -46,7 +49,6 @@ from pathlib import Path
 from typing import Any
 
 
-from hil_suspension.dbc.background import LatestWriter
 from hil_suspension.runtime.node import write_text_atomically
 
 from .spec import DiagError, DiagSpec, DtcSpec
@@ -117,9 +119,8 @@ class FaultMemory:
         self.in_cycle = False
         self._dirty = False
         self._last_flags = -1  # report() with the same flags again changes nothing: skipped
-        path = self.path
-        self._writer = (LatestWriter(lambda text: write_text_atomically(path, text), "dtc-memory")
-                        if path is not None else None)
+        #: changes waiting to be written (:meth:`write_pending`)
+        self.save_pending = False
         self._reports = 0   # report() calls (control cycles) in this operation cycle
         self._saved_at = 0  # the report() count at the latest write
         if self.path is not None and self.path.exists():
@@ -143,26 +144,29 @@ class FaultMemory:
         return json.dumps(data) + "\n"  # no indent: json's C encoder, a fraction of the pure one's time
 
     def save(self) -> None:
-        """Write the memory atomically (a temporary file renamed over the old one), now: after any
-        write the background thread still had to do."""
+        """Write the memory atomically (a temporary file renamed over the old one), now."""
         self._dirty = False
         self._saved_at = self._reports
-        if self._writer is None:
-            return
-        self._writer.flush()
-        write_text_atomically(self.path, self._text())
+        self.save_pending = False
+        if self.path is not None:
+            write_text_atomically(self.path, self._text())
 
     def close(self) -> None:
-        """End the background writer (after the last write); the memory stays usable."""
-        if self._writer is not None:
-            self._writer.close()
+        """Write what is pending (the memory stays usable)."""
+        self.write_pending()
 
     def save_later(self) -> None:
-        """Hand the memory's state to the background writer (the control cycle's path)."""
+        """Mark the memory's state for the next :meth:`write_pending` (the control cycle's path)."""
         self._dirty = False
         self._saved_at = self._reports
-        if self._writer is not None:
-            self._writer.put(self._text())
+        self.save_pending = self.path is not None
+
+    def write_pending(self) -> bool:
+        """Write the memory if :meth:`save_later` marked it; whether it wrote."""
+        if not self.save_pending:
+            return False
+        self.save()
+        return True
 
     # ------------------------------------------------------------------ operation cycles
     def start_cycle(self) -> None:
