@@ -13,7 +13,7 @@ import numpy as np
 from scipy.special import gammaincinv
 
 from hil_suspension.canlog.record import buffer_note
-from hil_suspension.dbc import Contract
+from hil_suspension.dbc import Contract, EcuMode
 from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import one_line
 from hil_suspension.ecu.config import EcuConfig
@@ -186,6 +186,29 @@ def flag_history(ecu: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
             np.concatenate([ecu["changes_mode"][before], modes]))
 
 
+def realtime_section(plant: Any, ecu: Any, dt: float) -> dict[str, Any] | None:
+    """What the ECU's loop did while the plant ran (``None`` for a run without plant steps or
+    ECU records): its cycles from the plant's first step to one step after its last, the share of
+    them with a fresh sensor set (a recorded counter), and the fallbacks (entries into
+    PASSIVE_FALLBACK) then and after the plant's end, when the ECU, still running until it is
+    stopped, times out on the sensors it no longer gets. Over the kept records (the window the
+    report's ``records`` names) for the cycles, over the whole detection log for the fallbacks."""
+    sent = plant["send_time_ns"]
+    t, counter = ecu["time_ns"], ecu["counter"]
+    if not sent.size or not t.size:
+        return None
+    first, end = int(sent[0]), int(sent[-1]) + int(round(dt * 1e9))
+    during = (t >= first) & (t <= end)
+    ht, _, modes = flag_history(ecu)
+    entered = np.flatnonzero((modes[1:] == EcuMode.PASSIVE_FALLBACK) & (modes[:-1] != EcuMode.PASSIVE_FALLBACK)) + 1
+    when = ht[entered]
+    cycles = int(during.sum())
+    fresh = int((counter[during] >= 0).sum())
+    return {"cycles_while_plant_ran": cycles, "fresh_cycles": fresh,
+            "fresh_fraction": fresh / cycles if cycles else None,
+            "fallbacks_while_plant_ran": int((when <= end).sum()), "fallbacks_after_plant_end": int((when > end).sum())}
+
+
 def fault_section(prep: dict[str, Any], plant: Any, ecu: Any, dt: float) -> list[dict[str, Any]]:
     """Each injected fault: injected, detected (cycles), fallback, recovered (``plant.faults.fault_outcomes``).
 
@@ -243,7 +266,8 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
                                          "force_range", "loop")},
         "ecu": {**{k: erep[k] for k in ("cycles", "updates", "mode", "fallbacks", "accepted", "rejected",
                                         "overruns", "saturated", "loop", "detected", "fallback_reasons")},
-                "records": erep.get("records"), "late_sets": erep.get("late_sets")},
+                "records": erep.get("records"), "late_sets": erep.get("late_sets"),
+                "while_plant_ran": realtime_section(plant, ecu, dt) if pc.mode == "realtime" else None},
         "faults": fault_section(prep, plant, ecu, dt),
         "log": str(out / "run.log"),
     }
@@ -325,6 +349,11 @@ def format_report(rep: dict[str, Any]) -> str:
     e, p = rep["ecu"], rep["plant"]
     lines.append(f"  ECU: {e['cycles']} cycles, {e['updates']} updates, {e['fallbacks']} fallbacks, mode {e['mode']}, "
                  f"rejected {e['rejected'] or 0}")
+    run = e.get("while_plant_ran")
+    if run and run["cycles_while_plant_ran"]:
+        lines.append(f"  ECU while the plant ran: {run['fresh_cycles']} of {run['cycles_while_plant_ran']} cycles with a "
+                     f"fresh sensor set ({100 * run['fresh_fraction']:.2f} %), {run['fallbacks_while_plant_ran']} "
+                     f"fallbacks; {run['fallbacks_after_plant_end']} after its end (sensor time-out once it stopped)")
     if e.get("late_sets"):
         lines.append("  " + describe_late_sets(e["late_sets"]))
     if rep.get("diag"):
