@@ -18,7 +18,8 @@ from pathlib import Path
 
 import can
 
-from .codec import data_frame
+_new_message = can.Message.__new__
+
 from .contract import Contract
 from .trailer import SecOcLayout
 from .freshness import FreshnessStore
@@ -88,23 +89,33 @@ class SecOcGuard:
                 self._tx[frame_id] = (layout, SecOcSender(key, layout.data_id, layout.profile, self.store))
             elif node in contract.receivers(name):
                 self._rx[frame_id] = (layout, receiver_for(key, layout, self.store, VERIFY_ATTEMPTS))
+        # per ID what a frame's signing and checking need, resolved once (they run per frame): the
+        # frame length, the authentic PDU's end, the secured PDU's end, and the sender's trailer or
+        # the receiver's verify
+        self._signers = {i: (lay.length, lay.authentic, lay.secured_end, tx.trailer) for i, (lay, tx) in self._tx.items()}
+        self._checkers = {i: (lay.length, lay.secured_end, rx.verify) for i, (lay, rx) in self._rx.items()}
         #: refused frames by reason (``secoc_bad_mac``, ``secoc_replayed``, ...)
         self.rejected: Counter[str] = Counter()
 
     def sign(self, msg: can.Message) -> can.Message:
         """``msg`` with its SecOC trailer filled in (unchanged when the node does not secure that ID)."""
-        entry = self._tx.get(msg.arbitration_id)
+        entry = self._signers.get(msg.arbitration_id)
         if entry is None or msg.is_extended_id:
             return msg
-        layout, sender = entry
+        length, authentic, end, trailer = entry
         data = msg.data
-        if len(data) != layout.length or not msg.is_fd or msg.is_remote_frame:
+        if len(data) != length or not msg.is_fd or msg.is_remote_frame:
             return msg  # a frame the contract cannot carry (a wrong-DLC fault): sent as it is, refused
-        authentic = layout.authentic
-        data = bytearray(data)
-        data[authentic:authentic + sender.trailer_bytes] = sender.trailer(data[:authentic])
-        signed = data_frame(msg.arbitration_id, data, True)
-        signed.dlc, signed.bitrate_switch = msg.dlc, msg.bitrate_switch
+        payload = bytes(data[:authentic])
+        signed = _new_message(can.Message)  # codec.data_frame's fields, the sender's DLC and bit-rate switch
+        signed.timestamp = 0.0
+        signed.arbitration_id = msg.arbitration_id
+        signed.is_extended_id = signed.is_remote_frame = signed.is_error_frame = signed.error_state_indicator = False
+        signed.channel = None
+        signed.dlc = msg.dlc
+        signed.data = bytearray(payload + trailer(payload) + data[end:] if end < length else payload + trailer(payload))
+        signed.is_fd = signed.is_rx = True
+        signed.bitrate_switch = msg.bitrate_switch
         return signed
 
     def carries(self, msg: can.Message) -> bool:
@@ -122,10 +133,17 @@ class SecOcGuard:
         """``None`` when ``msg`` may go on to E2E (authentic, or not a secured message of this node),
         else the reason it is refused (counted in :attr:`rejected`). Receiver state moves only on
         an authentic frame."""
-        entry = self._rx.get(msg.arbitration_id)
+        entry = self._checkers.get(msg.arbitration_id)
         if entry is None or msg.is_extended_id:
             return None
-        status = check_frame(*entry, msg)
+        length, end, verify = entry
+        data = msg.data
+        # check_frame's tests, in its order, on a well-formed frame with no padding after the MAC at once
+        if (end == length and not msg.is_remote_frame and not msg.is_error_frame and msg.is_fd and data is not None
+                and len(data) == length):
+            status = verify(bytes(data))[0]
+        else:
+            status = check_frame(*self._rx[msg.arbitration_id], msg)
         if status is SecOcStatus.OK:
             return None
         reason = REJECT_REASONS.get(status, f"secoc_{status.name.lower()}")

@@ -14,6 +14,8 @@ Records live in preallocated arrays (no allocation on the hot path).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from hil_suspension.dbc.errors import HilError
@@ -36,6 +38,10 @@ RECORDED = (
 SENSED = ("body_accel_front", "body_accel_rear", "wheel_accel_front", "wheel_accel_rear")
 TRUTH = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear",
          "susp_deflection_front", "susp_deflection_rear", "tire_deflection_front", "tire_deflection_rear")
+
+
+# np.dot gives what ``@`` gives here (the same BLAS product), through fewer layers
+_dot, _isfinite = np.dot, math.isfinite
 
 
 class PlantDivergedError(HilError, RuntimeError):
@@ -76,7 +82,8 @@ class PlantCore:
         self._Dus = self._Du[self._sense_rows]
         self._force_C, self._force_D = plant.force_C, plant.force_D
         self.sensors = Accelerometers(sensors or SensorConfig(), dt)
-        # one step as one product: [records; forces; x_{k+1}] = M [x_k; u_k; w_k] (see advance)
+        # one step as one product: [records; forces; x_{k+1}] = M [x_k; u_k; w_k] (see advance), written
+        # straight into the step's row of the history (records, forces and the state at once)
         n, nf = plant.n_states, self._force_C.shape[0]
         zeros = np.zeros((nf, self._Gr.shape[1]))
         self._M = np.block([[self._C, self._Du, self._Dr], [self._force_C, self._force_D, zeros],
@@ -84,13 +91,26 @@ class PlantCore:
         self._rows = (len(RECORDED), len(RECORDED) + nf)
         self._z = np.zeros(self._M.shape[1])  # [x; u; w], filled in place each step
         self._u_at = (n, n + self._Gu.shape[1])
+        #: one row per step: [records; forces; x_{k+1}] (``records``, ``forces`` are views of it)
+        self._history = np.zeros((self.n_steps, self._M.shape[0]))
+        self._w_rows = np.ascontiguousarray(self._W.T)  # w_k as a contiguous row
+        self._Ct = np.ascontiguousarray(self._C[self._truth_rows])
         self.x = np.zeros(n)
         self.k = 0
-        self._u_prev = np.zeros(2)
-        self.records = np.zeros((len(RECORDED), self.n_steps))
-        self.forces = np.zeros((2, self.n_steps))
+        # the command of the previous step as actuated: z's u slot, which holds it until the next advance
+        self._u_prev = self._z[self._u_at[0]:self._u_at[1]]
         # the two corners' command saturated with floats (clip_float: np.clip's result, bit for bit)
         self._bounds = self.actuator.corner_bounds(2) if self._u_at[1] - self._u_at[0] == 2 else None
+
+    @property
+    def records(self) -> np.ndarray:
+        """Recorded outputs (layout ``RECORDED``) per step, ``(len(RECORDED), n_steps)`` (a view)."""
+        return self._history[:, :self._rows[0]].T
+
+    @property
+    def forces(self) -> np.ndarray:
+        """Actuator forces per step, ``(2, n_steps)`` (a view)."""
+        return self._history[:, self._rows[0]:self._rows[1]].T
 
     @property
     def done(self) -> bool:
@@ -98,44 +118,40 @@ class PlantCore:
 
     def true_accel(self) -> np.ndarray:
         """True ``[body_f, body_r, wheel_f, wheel_r]`` at ``t_k`` with the previous step's command."""
-        return self._Cs @ self.x + self._Dus @ self._u_prev
+        return _dot(self._Cs, self.x) + _dot(self._Dus, self._u_prev)
 
     def sense(self) -> np.ndarray:
         """Accelerometer readings at ``t_k`` (m/s^2, before the wire's range and resolution)."""
-        return self.sensors.read(self.true_accel())
+        return self.sensors.read(_dot(self._Cs, self.x) + _dot(self._Dus, self._u_prev))  # true_accel(), inline
 
     def truth(self) -> np.ndarray:
         """True corner velocities, suspension and tyre deflections at ``t_k`` (layout ``TRUTH``)."""
-        return self._C[self._truth_rows] @ self.x
+        return _dot(self._Ct, self.x)
 
     def advance(self, u_cmd: np.ndarray) -> None:
         """Apply the command for step ``k`` (through the actuator) and step to ``k + 1``."""
         k = self.k
         # y = C x + Du u + Dr w;  f = force_C x + force_D u;  x' = Phi x + Gu u + Gr w, as one product
-        z, (a, b), (r, f) = self._z, self._u_at, self._rows
-        z[:a] = self.x
+        z, (a, b), f = self._z, self._u_at, self._rows[1]
         bounds = self._bounds
         if bounds is not None and len(u_cmd) == 2:
             (lo_f, hi_f), (lo_r, hi_r) = bounds
             z[a] = clip_float(float(u_cmd[0]), lo_f, hi_f)
             z[a + 1] = clip_float(float(u_cmd[1]), lo_r, hi_r)
-            u = z[a:b].copy()
         else:
-            u = self.actuator.clip(np.asarray(u_cmd, dtype=float))
-            z[a:b] = u
-        z[b:] = self._W[:, k]
-        out = self._M @ z
-        self.records[:, k] = out[:r]
-        self.forces[:, k] = out[r:f]
-        self.x = out[f:]
-        self._u_prev = u
+            z[a:b] = self.actuator.clip(np.asarray(u_cmd, dtype=float))
+        z[b:] = self._w_rows[k]
+        row = self._history[k]
+        _dot(self._M, z, row)
+        self.x = x = row[f:]
+        z[:a] = x
         self.k = k + 1
-        if not np.isfinite(self.x).all():
+        if not _isfinite(_dot(x, x)) and not np.isfinite(x).all():  # x.x finite: every entry finite
             raise PlantDivergedError(f"plant state became non-finite at step {k} (t = {k * self.dt:.3f} s)")
 
     def outputs(self) -> dict[str, np.ndarray]:
         """Recorded outputs of the steps done so far."""
-        return {n: self.records[i, :self.k] for i, n in enumerate(RECORDED)}
+        return {n: self._history[:self.k, i].copy() for i, n in enumerate(RECORDED)}
 
     def metrics(self, settle: float = 0.0) -> dict[str, float]:
         return vehicle_metrics(self.outputs(), self.model.corners, self.model.static_loads, self.dt, settle)

@@ -103,6 +103,7 @@ class PlantNode(BusNode):
         self._step_ends = ([self.codec.encode(StepEndFrame(c)) for c in range(16)] if self.guard is not None
                            and config.mode == "lockstep" else [])
         self._cmd_id = self.contract.frame_id("ACT_CMD")
+        self._lockstep = config.mode == "lockstep"
         c = self.contract
         self._ids = frozenset(c.frame_id(name) for name in c.message_names)
         #: IDs whose DBC message is classical CAN: an FD frame on one of them is not the contract's
@@ -154,19 +155,20 @@ class PlantNode(BusNode):
 
     # ------------------------------------------------------------------ frames
     def _send_step(self, bus: can.BusABC, k: int) -> None:
-        core, enc, sign = self.core, self.codec.encode, self._sign
+        core, sign, send, guard = self.core, self._sign, bus.send, self.guard
         frames = self.faults.step(k, core.sense())
-        if self.config.mode == "lockstep":
-            if self.guard is None:
-                frames = lockstep_marker(frames, self._rear_id)
-            else:
-                frames = lockstep_marker(frames, self._rear_id, self._step_ends[k & 0xF], self.guard.carries)
+        if self._lockstep:
+            frames = (lockstep_marker(frames, self._rear_id) if guard is None
+                      else lockstep_marker(frames, self._rear_id, self._step_ends[k & 0xF], guard.carries))
         # stamped before sending: a command answering this step (the ECU may run before this thread
         # resumes) is always later than its step's stamp, so commands match their steps by time
         self.send_time[k] = time.monotonic_ns()
         self.send_time_real[k] = time.time_ns()
         for msg in frames:
-            bus.send(sign(msg))  # signed last: after the faults the plant's software injects
+            send(sign(msg))  # signed last: after the faults the plant's software injects
+        if k % self.truth_every and (not self.config.height or k % self.height_every):
+            return  # most steps: neither the truth nor the ride height is due
+        enc = self.codec.encode
         truth_due = k % self.truth_every == 0
         height_due = self.config.height and k % self.height_every == 0 and not self.faults.silent(k)
         t = core.truth() if truth_due or height_due else None
@@ -234,11 +236,12 @@ class PlantNode(BusNode):
             # latency: the step whose counter the command echoes (the latest such step)
             # (in lock-step only an answer to this very step: after a fault the echo can be stale)
             j = self._answered_step(k, cmd.sensor_counter, t_rx)
-            if 0 <= j <= k and (j == k or self.config.mode != "lockstep"):
+            if 0 <= j <= k and (j == k or not self._lockstep):
                 self.latency.record(t_rx - self.send_time[j])
-                arrived = int(rx_stamp * 1e9) if self._kernel_ts and rx_stamp else 0
-                if arrived >= self.send_time_real[j] > 0:  # an answer older than 16 steps aliases: left out
-                    self.kernel_latency.record(arrived - self.send_time_real[j])
+                if self._kernel_ts and rx_stamp:
+                    arrived = int(rx_stamp * 1e9)
+                    if arrived >= self.send_time_real[j] > 0:  # an answer older than 16 steps aliases: left out
+                        self.kernel_latency.record(arrived - self.send_time_real[j])
         else:
             self._since_command += 1
             if self._since_command >= self.config.command_timeout:

@@ -12,7 +12,8 @@ the same order as with threads, so the results are the same bit for bit.
 
 Protocols (duck-typed): the driver has ``done`` (every step run), ``begin_step(bus) -> k``,
 ``take_frame(msg) -> bool`` (True for the step's answer) and ``end_step()``; a follower is a pair
-``(bus, take)`` with ``take(bus, msg)`` for each frame it receives. The buses' ``recv(0.0)`` must
+``(bus, take)`` with ``take(bus, msg)`` for each frame it receives (an exception it raises comes out
+as :class:`FollowerFailed`, naming the follower, its cause the exception). The buses' ``recv(0.0)`` must
 return None only when nothing is queued for them (:class:`runtime.virtual.LocalVirtualBus`, what
 :func:`runtime.bus.open_bus` opens for ``virtual``).
 """
@@ -24,7 +25,16 @@ from typing import Any
 
 from .errors import LockstepStall
 
-__all__ = ["run_lockstep", "LockstepStall"]
+__all__ = ["run_lockstep", "LockstepStall", "FollowerFailed"]
+
+
+class FollowerFailed(Exception):
+    """A follower's ``take`` raised (the exception is ``__cause__``): ``index`` is the follower's
+    place in ``followers``, so the caller can name the node that failed."""
+
+    def __init__(self, index: int) -> None:
+        super().__init__(f"follower {index} failed")
+        self.index = index
 
 
 def run_lockstep(driver: Any, driver_bus: Any, followers: Sequence[tuple[Any, Callable[[Any, Any], None]]],
@@ -37,11 +47,13 @@ def run_lockstep(driver: Any, driver_bus: Any, followers: Sequence[tuple[Any, Ca
     LockstepStall
         A step whose answer never comes: every bus is empty and nobody has anything left to do
         (in threads the driver would wait for it until its time-out).
+    FollowerFailed
+        A follower's ``take`` raised (the exception is its ``__cause__``).
     """
     pumps = tuple(after_step)
     # the followers' frames taken a queue at a time where the bus can (LocalVirtualBus.take_all: the
     # same frames in the same order as recv(0.0) until None, without a call per frame)
-    follow = [(_taker(bus), bus, take) for bus, take in followers]
+    follow = [(_taker(bus), bus, take, i) for i, (bus, take) in enumerate(followers)]
     recv, begin, take_frame, end = driver_bus.recv, driver.begin_step, driver.take_frame, driver.end_step
     steps = 0
     while not driver.done and not stop:
@@ -49,11 +61,14 @@ def run_lockstep(driver: Any, driver_bus: Any, followers: Sequence[tuple[Any, Ca
         answered = False
         while not answered:
             moved = False
-            for take_all, bus, take in follow:
+            for take_all, bus, take, i in follow:
                 while batch := take_all():
                     moved = True
-                    for msg in batch:
-                        take(bus, msg)
+                    try:
+                        for msg in batch:
+                            take(bus, msg)
+                    except Exception as exc:  # named here, so that a follower needs no wrapper per frame
+                        raise FollowerFailed(i) from exc
             while (msg := recv(0.0)) is not None:
                 moved = True
                 if take_frame(msg):

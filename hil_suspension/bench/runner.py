@@ -39,7 +39,7 @@ from hil_suspension.plant.node import PlantNode
 from hil_suspension.runtime import BusConfig, StopFlag, socketcan_available
 from hil_suspension.runtime.bus import LOCAL_INTERFACE
 from hil_suspension.runtime.canbits import bus_load_report
-from hil_suspension.runtime.coop import run_lockstep
+from hil_suspension.runtime.coop import FollowerFailed, run_lockstep
 from hil_suspension.runtime.cli import write_node_file
 from hil_suspension.runtime.process import POLL_S, NodeProcess, NodeProcessError, Stall, preload
 
@@ -136,29 +136,15 @@ def cooperative(pcfg: PlantConfig, ecfg: EcuConfig, bus: BusConfig, scheduler: s
             and not bus.emulate_bitrate)
 
 
-class _NodeFailed(Exception):
-    """A node's error inside the cooperative loop, with the node's name (the loop runs both)."""
-
-    def __init__(self, node: str, exc: BaseException) -> None:
-        super().__init__(node)
-        self.node, self.exc = node, exc
-
-
 def _run_cooperative(ecu: EcuNode, plant: PlantNode, stop: StopFlag,
                      after_step: tuple[Callable[[], object], ...]) -> None:
     """Both lock-step nodes stepped from this thread (:func:`runtime.coop.run_lockstep`)."""
-
-    def ecu_take(bus: object, msg: object) -> None:
-        try:
-            ecu.take_lockstep_frame(bus, msg)  # type: ignore[arg-type]
-        except Exception as exc:
-            raise _NodeFailed("ECU", exc) from exc
-
     try:
         with ecu, plant, ecu.serving() as ecu_bus, plant.serving() as plant_bus:
-            run_lockstep(plant, plant_bus, [(ecu_bus, ecu_take)], stop, after_step)
-    except _NodeFailed as failed:
-        raise _as_run_error(failed.node, failed.exc) from failed.exc
+            run_lockstep(plant, plant_bus, [(ecu_bus, ecu.take_lockstep_frame)], stop, after_step)
+    except FollowerFailed as failed:  # the ECU's take_lockstep_frame raised
+        cause = failed.__cause__ if failed.__cause__ is not None else failed
+        raise _as_run_error("ECU", cause) from cause
     except Exception as exc:
         raise _as_run_error("plant", exc) from exc
 

@@ -34,6 +34,7 @@ STAGES: tuple[tuple[str, str | None, str, str, str | None], ...] = (
     ("hil_suspension.plant.core", "PlantCore", "advance", "physics.advance", None),
     ("hil_suspension.plant.core", "PlantCore", "sense", "physics.sense", None),
     ("hil_suspension.plant.core", "PlantCore", "truth", "physics.truth", None),
+    ("hil_suspension.plant.faults", "FaultSchedule", "step", "faults.step", None),
     ("hil_suspension.plant.faults", "FaultSchedule", "values", "faults.values", None),
     ("hil_suspension.plant.faults", "FaultSchedule", "frames", "faults.frames", None),
     ("hil_suspension.dbc.codec", "Codec", "encode", "codec.encode", None),

@@ -35,30 +35,52 @@ from can.io.canutils import CANFD_BRS, CANFD_ESI, CanutilsLogWriter
 __all__ = ["write_candump"]
 
 
+#: the ID field of each 11-bit ID, formatted once
+_STD_IDS = tuple(f"{i:03X}" for i in range(0x800))
+#: the CAN FD flags digit by (bit-rate switch, error state indicator)
+_FD_FLAGS = {(b, e): f"{(CANFD_BRS if b else 0) | (CANFD_ESI if e else 0):X}" for b in (False, True) for e in (False, True)}
+
+
 def write_candump(writer: CanutilsLogWriter, msgs: Iterable[can.Message]) -> None:
     """Write ``msgs`` to ``writer`` (a candump ``.log`` writer) in order, as its
-    ``on_message_received`` would one by one, with one write to its file for the ordinary frames."""
+    ``on_message_received`` would one by one, with one write to its file for the ordinary frames.
+
+    A line's head, ``(stamp) channel ``, is formatted once for the frames that share it (a lock-step
+    log's frames of one step share their simulated stamp)."""
     lines: list[str] = []
     write = writer.file.write
     last = writer.last_timestamp
+    head_ts = head_channel = None
+    head = ""
+    std_ids, fd_flags = _STD_IDS, _FD_FLAGS
     for msg in msgs:
         ts, channel = msg.timestamp, msg.channel
-        if (last is None or ts is None or ts < last or msg.is_error_frame or type(channel) is not str
-                or channel.isdigit()):
-            if lines:  # the writer's own line goes after the ones before it
+        if head_ts is None or ts != head_ts or channel is not head_channel:  # a new head (checked as it is made)
+            if (last is None or ts is None or ts < last or type(channel) is not str or channel.isdigit()
+                    or msg.is_error_frame):
+                if lines:  # the writer's own line goes after the ones before it
+                    write("".join(lines))
+                    lines.clear()
+                writer.on_message_received(msg)
+                last = writer.last_timestamp
+                head_ts = head_channel = None
+                continue
+            head, head_ts, head_channel = f"({ts:f}) {channel} ", ts, channel
+        elif msg.is_error_frame:
+            if lines:
                 write("".join(lines))
                 lines.clear()
             writer.on_message_received(msg)
-            last = writer.last_timestamp
             continue
-        ident = f"{msg.arbitration_id:08X}" if msg.is_extended_id else f"{msg.arbitration_id:03X}"
+        fid = msg.arbitration_id
+        ident = f"{fid:08X}" if msg.is_extended_id else std_ids[fid] if 0 <= fid < 0x800 else f"{fid:03X}"
         eol = " R\n" if msg.is_rx else " T\n"
         if msg.is_remote_frame:
-            lines.append(f"({ts:f}) {channel} {ident}#R{eol}")
+            lines.append(f"{head}{ident}#R{eol}")
         elif msg.is_fd:
-            flags = (CANFD_BRS if msg.bitrate_switch else 0) | (CANFD_ESI if msg.error_state_indicator else 0)
-            lines.append(f"({ts:f}) {channel} {ident}##{flags:X}{msg.data.hex().upper()}{eol}")
+            lines.append(f"{head}{ident}##{fd_flags[bool(msg.bitrate_switch), bool(msg.error_state_indicator)]}"
+                         f"{msg.data.hex().upper()}{eol}")
         else:
-            lines.append(f"({ts:f}) {channel} {ident}#{msg.data.hex().upper()}{eol}")
+            lines.append(f"{head}{ident}#{msg.data.hex().upper()}{eol}")
     if lines:
         write("".join(lines))
