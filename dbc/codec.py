@@ -25,8 +25,8 @@ from typing import Any
 
 import can
 
-from .compiled import CompiledMessage, compile_checked, frozen_constructor
-from .e2e import COUNTER_MODULO, crc8h2f_with_id
+from .compiled import CompiledMessage, compile_checked, frozen_constructor, splice
+from .e2e import COUNTER_MODULO, crc8h2f_function, crc8h2f_source, crc8h2f_with_id
 from .errors import FrameError, FrameValueError, LengthError, UnknownFrameError
 from .frames import (
     Axle,
@@ -57,6 +57,11 @@ __all__ = ["Codec", "Decoded"]
 
 _new_message = can.Message.__new__
 _BUFFERS = frozenset({bytes, bytearray})  # payload types a compiled decoder reads as they are
+
+
+def _crc(data: bytes | bytearray, data_id: int, end: int) -> int:
+    """:func:`~.e2e.crc8h2f_with_id` over ``data[1:end]`` (``end`` within ``data``), unrolled where it can be."""
+    return crc8h2f_function(end)(data, data_id) if end >= 2 else crc8h2f_with_id(data, data_id, end)
 
 
 def data_frame(frame_id: int, data: bytearray, is_fd: bool) -> can.Message:
@@ -163,61 +168,117 @@ class Codec:
     @staticmethod
     def _command_encoder(b: _Binding, c: CompiledMessage) -> Callable[[CommandFrame], can.Message | None]:
         """:meth:`encode` of a command whose counters are ints in 0..15 and forces floats inside their
-        range (nothing to saturate, count or refuse); ``None`` for any other, which :meth:`encode` judges."""
+        range (nothing to saturate, count or refuse); ``None`` for any other, which :meth:`encode` judges.
+        One generated function: the checks, the compiled codec's packing (its
+        :attr:`~.compiled.CompiledMessage.pack_fragment`), the E2E CRC and the message."""
         crc, cnt, sens, front, rear = _REQUIRED_SIGNALS[b.name]
         (_, lo_f, hi_f), (_, lo_r, hi_r) = (next(t for t in b.limits if t[0] == n) for n in (front, rear))
-        encode, ids, authentic, frame_id, is_fd, trailer = c.encode, b.ids, b.authentic, b.frame_id, b.is_fd, b.trailer
-        encode_args = c.encode_args if c.args == (cnt, sens, front, rear) else None  # the others 0
+        ids, authentic, frame_id, is_fd, trailer = b.ids, b.authentic, b.frame_id, b.is_fd, b.trailer
+        frag = c.pack_fragment
+        if frag is None or c.args != (cnt, sens, front, rear):  # the others are not all 0: the values by name
+            encode = c.encode
 
-        def enc(f: CommandFrame) -> can.Message | None:
-            n, e, u0, u1 = f.counter, f.sensor_counter, f.force_front, f.force_rear
-            if (type(n) is not int or type(e) is not int or not 0 <= n < COUNTER_MODULO or not 0 <= e < COUNTER_MODULO
-                    or type(u0) is not float or type(u1) is not float
-                    or not lo_f <= u0 <= hi_f or not lo_r <= u1 <= hi_r):
-                return None
-            if encode_args is not None:
-                payload = encode_args(n, e, u0, u1)
-            else:
+            def enc(f: CommandFrame) -> can.Message | None:
+                n, e, u0, u1 = f.counter, f.sensor_counter, f.force_front, f.force_rear
+                if (type(n) is not int or type(e) is not int or type(u0) is not float or type(u1) is not float
+                        or not (0 <= n < COUNTER_MODULO and 0 <= e < COUNTER_MODULO and lo_f <= u0 <= hi_f
+                                and lo_r <= u1 <= hi_r)):
+                    return None
                 payload = encode({crc: 0, cnt: n, sens: e, front: u0, rear: u1, **trailer})
-            if payload is None:
-                return None
-            data = bytearray(payload)
-            if ids is not None:
-                data[0] = crc8h2f_with_id(data, ids[data[1] & 0x0F], authentic)
-            return data_frame(frame_id, data, is_fd)
+                if payload is None:
+                    return None
+                data = bytearray(payload)
+                if ids is not None:
+                    data[0] = crc8h2f_with_id(data, ids[data[1] & 0x0F], authentic)
+                return data_frame(frame_id, data, is_fd)
 
-        return enc
+            return enc
+        a_n, a_e, a_f, a_r = frag.inputs
+        ns = {**frag.ns, "_x_lo_f": lo_f, "_x_hi_f": hi_f, "_x_lo_r": lo_r, "_x_hi_r": hi_r, "_x_mod": COUNTER_MODULO,
+              "_x_ids": ids, "_x_new": _new_message, "_x_message": can.Message, "_x_frame_id": frame_id,
+              "_x_fd": is_fd, "_x_crc": crc8h2f_with_id}
+        if ids is None:
+            crc_line = []
+        elif authentic >= 2:
+            expr, crc_ns = crc8h2f_source(authentic, "payload", "_x_ids[payload[1] & 0x0F]")
+            ns.update(crc_ns)
+            crc_line = [f"    data[0] = {expr}"]
+        else:
+            crc_line = [f"    data[0] = _x_crc(data, _x_ids[data[1] & 0x0F], {authentic})"]
+        lines = [f"    {a_n}, {a_e}, {a_f}, {a_r} = f.counter, f.sensor_counter, f.force_front, f.force_rear",
+                 f"    if (type({a_n}) is not int or type({a_e}) is not int or type({a_f}) is not float"
+                 f" or type({a_r}) is not float or not (0 <= {a_n} < _x_mod and 0 <= {a_e} < _x_mod"
+                 f" and _x_lo_f <= {a_f} <= _x_hi_f and _x_lo_r <= {a_r} <= _x_hi_r)):",
+                 "        return None",
+                 *frag.lines,
+                 f"    payload = ({frag.results[0]}).to_bytes({c.length}, 'little')",
+                 "    data = bytearray(payload)",
+                 *crc_line,
+                 "    msg = _x_new(_x_message)  # data_frame(frame_id, data, is_fd), field by field",
+                 "    msg.timestamp = 0.0",
+                 "    msg.arbitration_id = _x_frame_id",
+                 "    msg.is_extended_id = msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False",
+                 "    msg.channel = None",
+                 f"    msg.dlc = {c.length}",
+                 "    msg.data = data",
+                 "    msg.is_fd = msg.bitrate_switch = _x_fd",
+                 "    msg.is_rx = True",
+                 "    return msg"]
+        return splice("enc", "f", lines, ns, f"command encoder of {b.name}")
 
-    def sensor_decoder(self, axle: Axle) -> Callable[[can.Message], tuple[SensorFrame, bool, bool] | None] | None:
-        """A decoder of the sensor frame of ``axle`` alone, for the ECU's hot path: ``dec(msg)`` gives
-        ``(frame, crc_ok, in_range)`` as :meth:`decode` would, or ``None`` for a frame :meth:`decode`
-        must judge (another kind, format or length: it raises what it raises); ``None`` when the
-        message is not compiled."""
+    def sensor_reader(self, axle: Axle) -> Callable[[can.Message], tuple | None] | None:
+        """A reader of the sensor frame of ``axle`` alone, for the ECU's hot path: ``read(msg)`` gives
+        ``(counter, body_accel, wheel_accel, stamp, crc_ok, in_range)``, the fields of what :meth:`decode`
+        would give (its frame's, ``crc_ok``, ``in_range``) without making the frame, or ``None`` for a
+        frame :meth:`decode` must judge (another kind, format or length: it raises what it raises);
+        ``None`` when the message is not compiled."""
         b = self._sensor[axle]
         c = self._compiled.get(b.name)
         _, cnt, body, wheel = _REQUIRED_SIGNALS[b.name]
         stamp = f"{b.name}_STAMP"
         order = [*b.counters, *(sig for sig, _, _ in b.limits)]
         stamped = order == [cnt, body, wheel, stamp]
-        if c is None or c.unpack is None or not (stamped or order == [cnt, body, wheel]):
+        if c is None or c.unpack_fragment is None or not (stamped or order == [cnt, body, wheel]):
             return None
-        unpack, ids, authentic, dlc, is_fd = c.unpack, b.ids, b.authentic, b.dlc, b.is_fd
-        sna = _stamp_modulo(self.contract)  # the stamp's SNA (no stamp) is its wrap
-        crc, sensor_frame = crc8h2f_with_id, frozen_constructor(SensorFrame)
+        ids, authentic, dlc, is_fd = b.ids, b.authentic, b.dlc, b.is_fd
+        frag = c.unpack_fragment
+        ns = {**frag.ns, "_x_fd": is_fd, "_x_buffers": _BUFFERS, "_x_dlc": dlc, "_x_ids": ids, "_x_crc": crc8h2f_with_id,
+              "_x_sna": _stamp_modulo(self.contract)}  # the stamp's SNA (no stamp) is its wrap
+        if ids is None:
+            crc_ok = "True"
+        elif authentic >= 2:
+            crc_ok, crc_ns = crc8h2f_source(authentic, "data", "_x_ids[data[1] & 0x0F]")
+            ns.update(crc_ns)
+            crc_ok = f"data[0] == {crc_ok}"
+        else:
+            crc_ok = f"data[0] == _x_crc(data, _x_ids[data[1] & 0x0F], {authentic})"
+        n, a_body, a_wheel, *rest = frag.results
+        stamp_lines = [f"    stamp = {rest[0]}", "    if type(stamp) is not int:", "        stamp = int(stamp)",
+                       "    if stamp == _x_sna:", "        stamp = None"] if stamped else ["    stamp = None"]
+        # "is not _x_fd": an is_fd that is not a bool goes to decode too, which judges it the same
+        lines = ["    data = msg.data",
+                 "    if (msg.is_fd is not _x_fd or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame",
+                 "            or type(data) not in _x_buffers or len(data) != _x_dlc or msg.dlc != _x_dlc):",
+                 "        return None",
+                 *frag.lines, *stamp_lines,
+                 f"    return {n}, {a_body}, {a_wheel}, stamp, {crc_ok}, {rest[-1]}"]
+        return splice("read", "msg", lines, ns, f"sensor reader of {b.name}")
+
+    def sensor_decoder(self, axle: Axle) -> Callable[[can.Message], tuple[SensorFrame, bool, bool] | None] | None:
+        """:meth:`sensor_reader` with the frame made: ``dec(msg)`` gives ``(frame, crc_ok, in_range)`` as
+        :meth:`decode` would, or ``None`` for a frame :meth:`decode` must judge; ``None`` when the
+        message is not compiled."""
+        read = self.sensor_reader(axle)
+        if read is None:
+            return None
+        sensor_frame = frozen_constructor(SensorFrame)
 
         def dec(msg: can.Message) -> tuple[SensorFrame, bool, bool] | None:
-            data = msg.data
-            if (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or bool(msg.is_fd) != is_fd
-                    or type(data) not in _BUFFERS or len(data) != dlc or msg.dlc != dlc):
+            got = read(msg)
+            if got is None:
                 return None
-            if stamped:
-                n, a_body, a_wheel, s, in_range = unpack(data)
-                s = int(s)
-                frame = sensor_frame(axle, n, a_body, a_wheel, None if s == sna else s)
-            else:
-                n, a_body, a_wheel, in_range = unpack(data)
-                frame = sensor_frame(axle, n, a_body, a_wheel, None)
-            return frame, ids is None or data[0] == crc(data, ids[data[1] & 0x0F], authentic), in_range
+            n, a_body, a_wheel, s, crc_ok, in_range = got
+            return sensor_frame(axle, n, a_body, a_wheel, s), crc_ok, in_range
 
         return dec
 
@@ -283,7 +344,7 @@ class Codec:
             data = b.msg.encode(values, scaling=True, padding=False, strict=False)
         data = bytearray(data)
         if b.ids is not None:
-            data[0] = crc8h2f_with_id(data, b.ids[data[1] & 0x0F], b.authentic)
+            data[0] = _crc(data, b.ids[data[1] & 0x0F], b.authentic)
         return data_frame(b.frame_id, data, b.is_fd)
 
     def decode(self, msg: can.Message) -> Decoded:
@@ -331,7 +392,7 @@ class Codec:
                     in_range = False
                     break
         ids = b.ids
-        crc_ok = ids is None or data[0] == crc8h2f_with_id(data, ids[data[1] & 0x0F], b.authentic)
+        crc_ok = ids is None or data[0] == _crc(data, ids[data[1] & 0x0F], b.authentic)
         try:
             frame = b.from_values(values)
         except ValueError as exc:

@@ -36,8 +36,8 @@ from typing import Any
 
 from cantools.database.conversion import BaseConversion, IdentityConversion, LinearConversion, LinearIntegerConversion
 
-__all__ = ["CompiledMessage", "compile_checked", "compile_message", "frozen_constructor", "self_test",
-           "unsupported_reason"]
+__all__ = ["CompiledMessage", "Fragment", "compile_checked", "compile_message", "frozen_constructor", "self_test",
+           "splice", "unsupported_reason"]
 
 _log = logging.getLogger(__name__)
 #: (DBC source, message) pairs whose fallback to cantools has been logged (once per process)
@@ -73,6 +73,31 @@ def unsupported_reason(message: Any) -> str | None:
 
 
 @dataclass(frozen=True)
+class Fragment:
+    """The body of a generated function, for a caller to splice into its own (:func:`splice`): one
+    call less on a hot path. ``lines`` (indented 4 spaces) read the names ``inputs`` and give up with
+    ``return None`` where the function would; ``results`` are the expressions it would return; ``ns``
+    holds the constants the lines read (names that start with ``_``). The lines also bind the names
+    ``f<i>``, ``r<i>``, ``p<i>``, ``d<i>``, ``q<i>``, ``m<i>``, ``n`` and ``m``: a caller keeps to others."""
+
+    inputs: tuple[str, ...]
+    lines: tuple[str, ...]
+    results: tuple[str, ...]
+    ns: dict[str, Any]
+
+    def __deepcopy__(self, memo: dict) -> Fragment:  # read-only, shared (as the functions it made)
+        return self
+
+
+def splice(name: str, args: str, lines: Sequence[str], ns: dict[str, Any], where: str) -> Callable[..., Any]:
+    """``def name(args): lines`` compiled in ``ns`` (our own generated source: names and the DBC's numbers,
+    constants in the namespace), named ``where`` in tracebacks."""
+    src = "\n".join([f"def {name}({args}):", *lines])
+    exec(compile(src, f"<{where}>", "exec"), ns)  # noqa: S102
+    return ns[name]
+
+
+@dataclass(frozen=True)
 class CompiledMessage:
     """The compiled codec of one message.
 
@@ -87,6 +112,13 @@ class CompiledMessage:
     encode_args, args
         ``encode_args(*values) -> bytes | None``: ``encode`` of the signals ``args`` given in that order
         (the message's, without ``compile_message``'s ``zeros``), the others 0.
+    encode_numbers
+        ``encode_args`` for a caller that has checked that every value is a plain ``int`` or ``float``
+        (no type test; ``None`` still when a raw value does not fit).
+    unpack_fragment, pack_fragment
+        :class:`Fragment` of ``unpack`` (input ``data``; results the values, then ``in_range``) and of
+        ``encode_numbers`` (inputs its arguments in the order of ``args``; one result, the payload as
+        an int, its bytes little-endian).
     unpack
         ``unpack(data) -> (value, ..., in_range)``: what ``decode`` gives, the ``wanted`` signals'
         values in their order as a tuple, ``in_range`` last (a receiver's hot path: no dict).
@@ -106,6 +138,12 @@ class CompiledMessage:
     unpack: Callable[[bytes], tuple[Any, ...]] | None = None
     encode_args: Callable[..., bytes | None] | None = None
     args: tuple[str, ...] = ()
+    encode_numbers: Callable[..., bytes | None] | None = None
+    unpack_fragment: Fragment | None = None
+    pack_fragment: Fragment | None = None
+
+    def __deepcopy__(self, memo: dict) -> CompiledMessage:  # read-only, shared by every codec of a contract
+        return self
 
 
 def _raw_bounds(signal: Any) -> tuple[int, int]:
@@ -179,18 +217,19 @@ def _decoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any],
             ns[f"_lo{i}"], ns[f"_hi{i}"] = checked[s.name]
             tests.append(f"_lo{i} <= p{i} <= _hi{i}")
     lines.append(f"    return {{{', '.join(values)}}}, {' and '.join(tests) or 'True'}")
-    return lines, f"    return {''.join(f'p{i}, ' for i in range(len(signals)))}{' and '.join(tests) or 'True'}"
+    return lines, (*(f"p{i}" for i in range(len(signals))), " and ".join(tests) or "True")
 
 
 def _encoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any], zeros: frozenset[int] = frozenset(),
-                   read: bool = True) -> list[str]:
-    """Body of ``encode(v)``: read (``read``; else the values are the arguments ``a<i>``), type-check,
-    scale and round, range-check, then OR the fields in; the signals ``zeros`` (indices) are 0, raw 0,
-    and left out."""
+                   read: bool = True, typed: bool = False) -> tuple[list[str], str]:
+    """Body of ``encode(v)``: read (``read``; else the values are the arguments ``a<i>``), type-check
+    (unless ``typed``: the caller did), scale and round, range-check, then OR the fields in; the signals
+    ``zeros`` (indices) are 0, raw 0, and left out. The lines without the last ``return``, and the
+    payload as an int (an expression): the function returns its ``length`` bytes, little-endian."""
     ns["_plain"] = _PLAIN
     used = [i for i in range(len(signals)) if i not in zeros]
     lines = [f"    a{i} = v[{signals[i].name!r}]" for i in used] if read else []
-    if used:
+    if used and not typed:
         lines.append(f"    if {' or '.join(f'type(a{i}) not in _plain' for i in used)}:")
         lines.append("        return None")
     fits, little, big = [], [], []
@@ -222,8 +261,12 @@ def _encoder_lines(signals: Sequence[Any], length: int, ns: dict[str, Any], zero
     out = " | ".join(little) or "0"
     if big:
         out = f"{out} | int.from_bytes(({' | '.join(big)}).to_bytes({length}, 'big'), 'little')"
-    lines.append(f"    return ({out}).to_bytes({length}, 'little')")
-    return lines
+    return lines, out
+
+
+def _returning_bytes(body: tuple[list[str], str], length: int) -> list[str]:
+    lines, out = body
+    return [*lines, f"    return ({out}).to_bytes({length}, 'little')"]
 
 
 def _raw_zero(signal: Any) -> bool:
@@ -270,23 +313,28 @@ def compile_message(message: Any, wanted: Sequence[str] | None = None,
     length = int(message.length)
     dec_ns: dict[str, Any] = {}
     enc_ns: dict[str, Any] = {}
-    body, tuple_return = _decoder_lines([by_name[n] for n in names], length, dec_ns, checked)
+    body, results = _decoder_lines([by_name[n] for n in names], length, dec_ns, checked)
     dec_src = "\n".join(["def decode(data):", *body])
-    unpack_src = "\n".join(["def unpack(data):", *body[:-1], tuple_return])
+    unpack_src = "\n".join(["def unpack(data):", *body[:-1], f"    return {', '.join(results)}"])
     signals = list(message.signals)
-    enc_src = "\n".join(["def encode(v):", *_encoder_lines(signals, length, enc_ns)])
+    enc_src = "\n".join(["def encode(v):", *_returning_bytes(_encoder_lines(signals, length, enc_ns), length)])
     fixed = frozenset(i for i, sig in enumerate(signals) if sig.name in set(zeros))
     if {signals[i].name for i in fixed} != set(zeros) or not all(_raw_zero(signals[i]) for i in fixed):
         raise ValueError(f"cannot compile {message.name}: zeros {list(zeros)} must be signals whose 0 is raw 0")
-    args = ", ".join(f"a{i}" for i in range(len(signals)) if i not in fixed)
-    enc_src = "\n\n".join([enc_src, "\n".join([f"def encode_args({args}):",
-                                                *_encoder_lines(signals, length, enc_ns, fixed, read=False)])])
+    inputs = tuple(f"a{i}" for i in range(len(signals)) if i not in fixed)
+    args = ", ".join(inputs)
+    packed = _encoder_lines(signals, length, enc_ns, fixed, read=False, typed=True)
+    enc_src = "\n\n".join([enc_src, *("\n".join([f"def {fn}({args}):", *_returning_bytes(
+        _encoder_lines(signals, length, enc_ns, fixed, read=False, typed=typed), length)])
+                                      for fn, typed in (("encode_args", False), ("encode_numbers", True)))])
     for src, ns in ((dec_src, dec_ns), (unpack_src, dec_ns), (enc_src, enc_ns)):
         # our own generated source, from the DBC's numbers only; constants live in the namespace
         exec(compile(src, f"<compiled codec of {message.name}>", "exec"), ns)  # noqa: S102
     return CompiledMessage(message.name, length, dec_ns["decode"], enc_ns["encode"],
                            f"{dec_src}\n\n{unpack_src}\n\n{enc_src}\n", dec_ns["unpack"], enc_ns["encode_args"],
-                           tuple(s.name for i, s in enumerate(signals) if i not in fixed))
+                           tuple(s.name for i, s in enumerate(signals) if i not in fixed), enc_ns["encode_numbers"],
+                           Fragment(("data",), tuple(body[:-1]), results, dec_ns),
+                           Fragment(inputs, tuple(packed[0]), (packed[1],), enc_ns))
 
 
 def frozen_constructor(cls: type) -> Callable[..., Any]:
@@ -349,8 +397,11 @@ def self_test(message: Any, compiled: CompiledMessage, frames: int = 4, seed: in
             return f"encode of {values}: {got.hex()}, cantools {expected.hex()}"
         if compiled.encode_args is not None:
             zeroed = {name: (values[name] if name in compiled.args else 0) for name in values}
-            if compiled.encode_args(*(zeroed[n] for n in compiled.args)) != compiled.encode(zeroed):
+            args = [zeroed[n] for n in compiled.args]
+            if compiled.encode_args(*args) != compiled.encode(zeroed):
                 return f"encode_args of {zeroed} differs from encode"
+            if compiled.encode_numbers is not None and compiled.encode_numbers(*args) != compiled.encode(zeroed):
+                return f"encode_numbers of {zeroed} differs from encode"
     return None
 
 

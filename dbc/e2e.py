@@ -35,6 +35,8 @@ __all__ = [
     "E2EStatus",
     "E2ESender",
     "E2EReceiver",
+    "crc8h2f_function",
+    "crc8h2f_source",
     "profile2_crc",
     "protect",
     "crc_ok",
@@ -80,6 +82,41 @@ def crc8h2f_with_id(payload: bytes | bytearray, data_id: int, end: int | None = 
         crc = table[crc ^ b]
     crc = table[crc ^ data_id]
     return crc ^ 0xFF
+
+
+#: the table with the initial value folded in (``_CRC8H2F[0xFF ^ b]``) and with the final XOR (``^ 0xFF``)
+_CRC8H2F_FIRST = tuple(_CRC8H2F[0xFF ^ b] for b in range(256))
+_CRC8H2F_LAST = tuple(c ^ 0xFF for c in _CRC8H2F)
+_CRC_FUNCTIONS: dict[int, object] = {}
+
+
+def crc8h2f_source(end: int, payload: str, data_id: str) -> tuple[str, dict[str, tuple[int, ...]]]:
+    """:func:`crc8h2f_with_id` ``(payload, data_id, end)`` as one Python expression of table lookups, for
+    generated code (the names ``payload`` and ``data_id`` are expressions of the caller's), and the
+    namespace it reads (names starting ``_crc``): no loop and no call, on every frame of the 1 kHz path."""
+    if not isinstance(end, int) or end < 2:
+        raise ValueError(f"an unrolled CRC8H2F needs an end of 2 or more; got {end!r}")
+    expr = f"_crc_first[{payload}[1]]"
+    for i in range(2, end):
+        expr = f"_crc_t[{expr} ^ {payload}[{i}]]"
+    return f"_crc_last[{expr} ^ {data_id}]", {"_crc_t": _CRC8H2F, "_crc_first": _CRC8H2F_FIRST, "_crc_last": _CRC8H2F_LAST}
+
+
+def crc8h2f_function(end: int):
+    """``crc(payload, data_id)``: :func:`crc8h2f_with_id` ``(payload, data_id, end)`` for a fixed ``end``
+    (2 or more), :func:`crc8h2f_source` compiled once per ``end`` (half the time of the loop).
+    ``payload`` must have at least ``end`` bytes.
+
+    >>> hex(crc8h2f_function(9)(bytes(1) + b"12345678", ord("9")))  # CRC8H2F(b"123456789"): AUTOSAR's check value
+    '0xdf'
+    """
+    fn = _CRC_FUNCTIONS.get(end)
+    if fn is None:
+        expr, ns = crc8h2f_source(end, "p", "data_id")
+        src = f"def crc(p, data_id):\n    return {expr}\n"
+        exec(compile(src, f"<crc8h2f over bytes 1..{end - 1}>", "exec"), ns)  # noqa: S102 - our own source
+        fn = _CRC_FUNCTIONS[end] = ns["crc"]
+    return fn
 
 
 def profile2_crc(payload: bytes | bytearray, data_id_list: Sequence[int]) -> int:
@@ -251,6 +288,16 @@ class E2EReceiver:
         crc_ok
             Whether the frame's CRC matched (``Decoded.crc_ok``).
         """
+        if counter is not None and crc_ok and not self._waiting and not self._sync:
+            c = counter & 0x0F
+            if (c - self._last) % COUNTER_MODULO == 1 and self._no_new <= self._max_no_new:
+                # the usual frame: the next counter, no resynchronisation due (what _sequence does then)
+                self._max_delta = self._max_delta_init
+                self._last = c
+                self.lost_data = 0
+                self._no_new = 0
+                self.status = E2EStatus.OK
+                return E2EStatus.OK
         if self._max_delta < _MAX_COUNTER_LIMIT:
             self._max_delta += 1
         if counter is None:

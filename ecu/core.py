@@ -185,7 +185,9 @@ class EcuCore:
         # per axle, indexed 0 = front, 1 = rear (lists: enum-keyed dicts cost on the hot path)
         self._rx = [E2EReceiver(sync_counter_init=1), E2EReceiver(sync_counter_init=1)]
         self._rx_height = E2EReceiver(sync_counter_init=1)
-        self._latest: list[SensorFrame | None] = [None, None]
+        #: per axle the latest usable sensor frame's ``(counter, body_accel, wheel_accel, stamp, ...)``
+        #: (:meth:`~hil_suspension.dbc.Codec.sensor_reader`'s fields; no frame object on the hot path)
+        self._latest: list[tuple | None] = [None, None]
         self._height: HeightFrame | None = None
         self.accepted: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
@@ -197,20 +199,22 @@ class EcuCore:
         self.fallbacks = 0
         self.cycles = 0
         self.updates = 0
-        self._u = np.zeros(2)  # the force applied since the last cycle, N (the estimator's input)
+        self._u = np.zeros(2)  # the full path's: the force of its latest cycle, N (the estimator's input)
         # late sets: the stamp's wrap (None: the contract has none), the smallest age seen, the
         # forces of the latest cycles and the samples applied, both indexed by ECU step % ring
         self._stamp_mod = stamp_modulo(codec.contract)
         self.max_lag = int(estimator.max_lag)
         self._ring = self.max_lag + 2
         self._forces = [(0.0, 0.0)] * self._ring
-        self._u_prev = (0.0, 0.0)  # self._u as floats
+        self._u_prev = (0.0, 0.0)  # the force applied since the last cycle, N, as floats (either path's)
         self._law_seen: Any = None  # the law whose float form _law_floats is (None: it has none)
         self._law_floats: Any = None
-        #: sensor frame ID -> (axle index, the codec's compiled decoder of that message alone)
-        self._fast_rx = {codec.contract.frame_id(name): (i, dec)
-                         for i, (name, axle) in enumerate((("SENS_FRONT", Axle.FRONT), ("SENS_REAR", Axle.REAR)))
-                         if (dec := codec.sensor_decoder(axle)) is not None}
+        #: sensor frame ID -> (axle index, the codec's compiled reader of that message alone)
+        self._sensor_readers = {codec.contract.frame_id(name): (i, read)
+                                for i, (name, axle) in enumerate((("SENS_FRONT", Axle.FRONT), ("SENS_REAR", Axle.REAR)))
+                                if (read := codec.sensor_reader(axle)) is not None}
+        #: sensor frame ID -> its ingress on the compiled reader (:meth:`_sensor_ingress`)
+        self._fast_rx = {k: self._sensor_ingress(i, read) for k, (i, read) in self._sensor_readers.items()}
         self._applied = [-1] * self._ring
         self._age_base: int | None = None
         self._stamp_refusals = 0  # sets in a row refused for their stamp
@@ -221,21 +225,39 @@ class EcuCore:
         self._status_counter = 0
         self.overruns = 0
 
+    def __getstate__(self) -> dict[str, Any]:  # _fast_rx is bound to this core's receivers: a copy binds its own
+        return {k: v for k, v in self.__dict__.items() if k != "_fast_rx"}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._fast_rx = {k: self._sensor_ingress(i, read) for k, (i, read) in self._sensor_readers.items()}
+
     # ------------------------------------------------------------------ ingress
+    def _sensor_ingress(self, i: int, read: Any) -> Any:
+        """:meth:`on_frame` of axle ``i``'s sensor frame through the codec's :meth:`~hil_suspension.dbc.Codec.sensor_reader`
+        ``read`` (the same checks and counts); ``None`` for a frame it leaves to :meth:`~hil_suspension.dbc.Codec.decode`."""
+        check, latest, accepted, accept = self._rx[i].check, self._latest, self.accepted, self._accept
+
+        def ingress(msg: can.Message) -> bool | None:
+            got = read(msg)  # (counter, body, wheel, stamp, crc_ok, in_range)
+            if got is None:
+                return None
+            status = check(got[0], got[4])
+            if status is _E2E_OK and got[5]:
+                accepted["sensor"] += 1
+            elif not accept(status, got[5], "sensor"):
+                return False
+            latest[i] = got
+            other = latest[1 - i]
+            return other is not None and other[0] == got[0] and other[3] == got[3]
+
+        return ingress
+
     def on_frame(self, msg: can.Message) -> bool:
         """Take one frame; returns True when it completed a fresh front+rear sensor set."""
         fast = self._fast_rx.get(msg.arbitration_id)
-        if fast is not None and (got := fast[1](msg)) is not None:  # a sensor frame, as decode gives it
-            frame, crc_ok, in_range = got
-            i = fast[0]
-            status = self._rx[i].check(frame.counter, crc_ok)
-            if status is _E2E_OK and in_range:
-                self.accepted["sensor"] += 1
-            elif not self._accept(status, in_range, "sensor"):
-                return False
-            self._latest[i] = frame
-            other = self._latest[1 - i]
-            return other is not None and other.counter == frame.counter and other.stamp == frame.stamp
+        if fast is not None and (done := fast(msg)) is not None:  # a sensor frame, as decode gives it
+            return done
         try:
             decoded = self.codec.decode(msg)
         except FrameError as exc:
@@ -249,9 +271,9 @@ class EcuCore:
             status = self._rx[i].check(frame.counter, decoded.crc_ok)
             if not self._accept(status, decoded.in_range, "sensor"):
                 return False
-            self._latest[i] = frame
+            self._latest[i] = got = (frame.counter, frame.body_accel, frame.wheel_accel, frame.stamp)
             other = self._latest[1 - i]
-            return other is not None and other.counter == frame.counter and other.stamp == frame.stamp
+            return other is not None and other[0] == got[0] and other[3] == got[3]
         if isinstance(frame, HeightFrame):
             status = self._rx_height.check(frame.counter, decoded.crc_ok)
             if self._accept(status, decoded.in_range, "height"):
@@ -285,10 +307,10 @@ class EcuCore:
         """The fresh front+rear set ``(body_f, body_r, wheel_f, wheel_r)`` and its counter, if complete
         (both frames of one sample: the same counter and stamp)."""
         front, rear = self._latest
-        if front is None or rear is None or front.counter != rear.counter or front.stamp != rear.stamp:
+        if front is None or rear is None or front[0] != rear[0] or front[3] != rear[3]:
             return None
         self._latest[0] = self._latest[1] = None
-        return (front.body_accel, rear.body_accel, front.wheel_accel, rear.wheel_accel), front.counter
+        return (front[1], rear[1], front[2], rear[2]), front[0]
 
     def _lateness(self, step: int, stamp: int | None) -> int:
         """Steps the set sampled at ``stamp`` is late at ECU step ``step`` (0: timely; 0 without a stamp).
@@ -328,15 +350,17 @@ class EcuCore:
     def _steady_cycle(self) -> CycleResult | None:
         """:meth:`cycle` when nothing but the usual is due (class docstring); None, with nothing
         changed, when something else is."""
-        front, rear = self._latest
+        latest = self._latest
+        front, rear = latest
         est = self.estimator
-        if (front is None or rear is None or front.counter != rear.counter or front.stamp != rear.stamp
+        if (front is None or rear is None or front[0] != rear[0] or front[3] != rear[3]
                 or self.mode is not _ACTIVE or self.faults is not _NO_FAULT or self._frame_faults is not _NO_FAULT
                 or self._restarting or self._cycle_inputs or (self.use_height and self._height is not None)
                 or self.timeout_cycles < 1 or not est.steady_ready()):
             return None
         step = self.cycles
-        stamp = front.stamp
+        slot = step % self._ring
+        stamp = front[3]
         if stamp is not None:
             mod = self._stamp_mod
             if mod is not None:  # _lateness: timely against the reference, which stays
@@ -345,9 +369,9 @@ class EcuCore:
                     age -= mod
                 if age != self._age_base:
                     return None
-            if self._applied[step % self._ring] == step:
+            if self._applied[slot] == step:
                 return None  # already applied
-        a = (front.body_accel, rear.body_accel, front.wheel_accel, rear.wheel_accel)
+        a = (front[1], rear[1], front[2], rear[2])
         limit = self._stuck_at
         if limit is not None:  # _stuck, committed below once the set is used
             last, same = self._last_raw, self._same
@@ -360,12 +384,12 @@ class EcuCore:
             same[0], same[1], same[2], same[3] = n0, n1, n2, n3
             self._last_raw = list(a)
         self.cycles = step + 1
-        self._latest[0] = self._latest[1] = None
+        latest[0] = latest[1] = None
         self._stamp_refusals = 0
         p0, p1 = self._u_prev
-        nis = est.steady_update(a, p0, p1)
-        self._applied[step % self._ring] = step
-        counter = front.counter
+        nis, finite, q, r0, r1 = est.steady_update(a, p0, p1)
+        self._applied[slot] = step
+        counter = front[0]
         self._echo = counter
         self.updates += 1
         implausible = _NO_FAULT
@@ -373,11 +397,11 @@ class EcuCore:
             self._high_nis = self._high_nis + 1 if not nis <= self.nis_limit else 0
             if self._high_nis >= self.nis_cycles:
                 implausible = FaultFlag.IMPLAUSIBLE
-        if implausible is not _NO_FAULT or not _isfinite(nis) or not est.steady_finite():
+        if implausible is not _NO_FAULT or not finite or not _isfinite(nis):
+            est.steady_revert()
             return self._finish(step, a, counter, implausible, not _isfinite(nis))
         self._bad_cycles = 0  # _supervise of a good cycle, active, no flag
         self._good_cycles += 1
-        q, r0, r1 = est.steady_corner()
         law = self.law
         if law is not self._law_seen:
             self._law_seen, self._law_floats = law, float_law(law)
@@ -386,22 +410,22 @@ class EcuCore:
             u0, u1 = self._demand(est.last_corner)
         else:
             u0, u1 = floats(q[0], q[1], q[2], q[3], r0, r1)
-            u0, u1 = self._limit(float(u0), float(u1))
-        u = self._u
-        u[0] = u0
-        u[1] = u1
-        self._forces[step % self._ring] = self._u_prev = (u0, u1)
+            u0, u1 = float(u0), float(u1)
+            u0, u1 = self._limit(u0, u1) if not (_isfinite(u0) and _isfinite(u1)) else (
+                self._lo_f if u0 < self._lo_f else self._hi_f if u0 > self._hi_f else u0,  # _limit, inline
+                self._lo_r if u1 < self._lo_r else self._hi_r if u1 > self._hi_r else u1)
+        self._forces[slot] = self._u_prev = (u0, u1)
         est.steady_predict(u0, u1)
-        cmd = _command(self._tx_counter, counter, u0, u1)
-        self._tx_counter = (self._tx_counter + 1) & 0xF
-        return _result(cmd, _ACTIVE, True, counter)
+        tx = self._tx_counter
+        self._tx_counter = (tx + 1) & 0xF
+        return _result(_command(tx, counter, u0, u1), _ACTIVE, True, counter)
 
     def _full_cycle(self) -> CycleResult:
         """:meth:`cycle`, every case."""
         self.cycles += 1
         step = self.cycles - 1
         front = self._latest[0]
-        stamp = None if front is None else front.stamp  # the set's, when it is complete
+        stamp = None if front is None else front[3]  # the set's, when it is complete
         taken = self._take_sensor_set()
         est = self.estimator
         implausible = FaultFlag.NONE
@@ -475,7 +499,7 @@ class EcuCore:
         it); its NIS, or None when the filter's history no longer reaches its step (after a reset)."""
         est, sample = self.estimator, step - lateness
         if lateness == 0:
-            nis = est.update(np.array(accel), self._u)
+            nis = est.update(np.array(accel), np.array(self._u_prev))
         else:
             refused = est.late_rejected
             nis = est.update_late(np.array(accel), np.array(self._forces[(sample - 1) % self._ring]), lateness)

@@ -36,6 +36,8 @@ ECU_LIMITS = {"cycles": Limit(1000, 200_000, "cycles")}
 #: targets of the steady-gain cycle (SecOC off), microseconds
 TARGET_ECU_P99_US = 50.0
 TARGET_ECU_P50_US = 20.0
+#: cycles per turn of the paths in the second comparison (each path on caches of its own)
+BLOCK = 500
 #: the parts of a cycle the profile times, in signal-path order
 PARTS = ("decode", "e2e", "estimator", "law", "encode")
 
@@ -48,32 +50,40 @@ def _path(compiled: bool, law: str, dt: float) -> tuple[EcuCore, Codec]:
 
 
 def _ecu_times(paths: list[tuple[EcuCore, Codec]], frames: list, guard: Any = None,
-               signer: Any = None) -> tuple[np.ndarray, int]:
-    """Per-cycle compute of each path over ``frames`` (pairs of sensor frames), the paths alternating
-    cycle by cycle (so a busy host slows all alike), with the SecOC layer (``guard`` verifies first,
+               signer: Any = None, block: int = 1) -> tuple[np.ndarray, int]:
+    """Per-cycle compute of each path over ``frames`` (pairs of sensor frames), the paths taking turns
+    every ``block`` cycles (1: cycle by cycle, so a busy host slows all alike and each cycle of a path
+    follows one of the other; :data:`BLOCK`: each path runs on caches of its own, as an ECU does, the
+    load still shared within a fraction of a second), with the SecOC layer (``guard`` verifies first,
     ``signer`` signs the command) when given; and in how many cycles all paths sent the same bytes."""
     import gc
 
     times = np.zeros((len(paths), len(frames)), dtype=np.int64)
     clock = time.perf_counter_ns
     verify = guard.verify if guard is not None else None
-    sign = signer if signer is not None else (lambda m: m)
     same = 0
     gc.collect()
     gc.freeze()
     try:
-        for k, (front, rear) in enumerate(frames):
+        for start in range(0, len(frames), block):
+            turn = range(start, min(start + block, len(frames)))
             sent = []
             for j, (ecu, codec) in enumerate(paths):
-                t0 = clock()
-                if verify is None or verify(front) is None:
-                    ecu.on_frame(front)
-                if verify is None or verify(rear) is None:
-                    ecu.on_frame(rear)
-                msg = sign(codec.encode(ecu.cycle().command))
-                times[j, k] = clock() - t0
-                sent.append(msg.data)
-            same += all(d == sent[0] for d in sent)
+                row, data = times[j], []
+                for k in turn:
+                    front, rear = frames[k]
+                    t0 = clock()
+                    if verify is None or verify(front) is None:
+                        ecu.on_frame(front)
+                    if verify is None or verify(rear) is None:
+                        ecu.on_frame(rear)
+                    msg = codec.encode(ecu.cycle().command)
+                    if signer is not None:
+                        msg = signer(msg)
+                    row[k] = clock() - t0
+                    data.append(msg.data)
+                sent.append(data)
+            same += sum(all(d[i] == sent[0][i] for d in sent) for i in range(len(turn)))
     finally:
         gc.unfreeze()
     return times, same
@@ -108,13 +118,13 @@ def _profile(compiled: bool, law: str, dt: float, frames: list) -> dict[str, flo
     ecu, codec = _path(compiled, law, dt)
     totals = dict.fromkeys((*PARTS, "cycle"), 0)
     codec.decode = _Timed(codec.decode, totals, "decode")  # type: ignore[method-assign]
-    ecu._fast_rx = {k: (i, _Timed(dec, totals, "decode")) for k, (i, dec) in ecu._fast_rx.items()}
     encode = _Timed(codec.encode, totals, "encode")
     ecu._rx = [_TimedReceiver(rx, totals) for rx in ecu._rx]
+    ecu._fast_rx = {k: ecu._sensor_ingress(i, _Timed(read, totals, "decode"))  # made again on the timed parts
+                    for k, (i, read) in ecu._sensor_readers.items()}
     est = ecu.estimator
     # the full path's calls, and the steady fast path's (ecu.steady)
-    for name in ("update", "predict", "corner_estimate", "finite", "steady_update", "steady_corner", "steady_predict",
-                 "steady_finite"):
+    for name in ("update", "predict", "corner_estimate", "finite", "steady_update", "steady_predict"):
         setattr(est, name, _Timed(getattr(est, name), totals, "estimator"))
     floats = float_law(ecu.law)
     if floats is not None:  # the fast path calls the law's float form
@@ -154,9 +164,10 @@ def _phases(us: np.ndarray, steady_at: int | None, warm: int) -> dict[str, dict[
 def bench_ecu(cycles: int = 20000, law: str = "skyhook",
               names: dict[str, str] | None = None) -> tuple[dict[str, Any], list[str]]:
     """Per-cycle ECU compute over ``cycles`` cycles of ``law``: decode two sensor frames + Kalman +
-    law + encode the command, today's path against the former one (alternating, same run, the
-    command frames compared); then today's path with SecOC (verify both sensor frames first, sign
-    the command) and a per-part profile of both paths, in the same run.
+    law + encode the command, today's path against the former one (alternating cycle by cycle, same
+    run, the command frames compared; then again taking turns every :data:`BLOCK` cycles, in
+    ``blocks``); then today's path with SecOC (verify both sensor frames first, sign the command) and
+    a per-part profile of both paths, in the same run.
 
     The frames are made beforehand by the plant core (IWM half car, paper road),
     so only the ECU's work is timed, one cycle at a time with time.perf_counter_ns.
@@ -184,6 +195,7 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
     paths = [_path(True, law, dt), _path(False, law, dt)]
     times, same = _ecu_times(paths, frames)
     ecu = paths[0][0]
+    times_b, same_b = _ecu_times([_path(True, law, dt), _path(False, law, dt)], frames, block=BLOCK)
     with tempfile.TemporaryDirectory(prefix="hil-bench-ecu-") as tmp:
         key = generate_key_file(Path(tmp) / "secoc.key")
         plant = SecOcGuard(codec.contract, "PLANT", key)
@@ -199,11 +211,22 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
     phase = "steady_gain" if new["steady_gain"].get("cycles") else "overall"
     judged, former = new[phase], old[phase]
     ok99, ok50 = judged["p99_us"] <= TARGET_ECU_P99_US, judged["p50_us"] <= TARGET_ECU_P50_US
+    new_b, old_b = _phases(times_b[0] / 1e3, steady_at, warm), _phases(times_b[1] / 1e3, steady_at, warm)
+    judged_b, former_b = new_b[phase], old_b[phase]
+    ok99_b, ok50_b = judged_b["p99_us"] <= TARGET_ECU_P99_US, judged_b["p50_us"] <= TARGET_ECU_P50_US
+    blocks = {"block_cycles": BLOCK, **new_b, "former_path": old_b,
+              "identical_command_frames": {"cycles": n, "identical": same_b},
+              "speedup": {"phase": phase, "p50": former_b["p50_us"] / judged_b["p50_us"],
+                          "p99": former_b["p99_us"] / judged_b["p99_us"]},
+              "target_p99_us": {"target": TARGET_ECU_P99_US, "measured": judged_b["p99_us"], "pass": ok99_b,
+                                "phase": phase},
+              "target_p50_us": {"target": TARGET_ECU_P50_US, "measured": judged_b["p50_us"], "pass": ok50_b,
+                                "phase": phase}}
     rep = {"law": law, "updates": ecu.updates, "steady_state_from_cycle": steady_at, **new,
            "former_path": old, "identical_command_frames": {"cycles": n, "identical": same},
            "speedup": {"phase": phase, "p50": former["p50_us"] / judged["p50_us"],
                        "p99": former["p99_us"] / judged["p99_us"]},
-           "profile_us": profile,
+           "profile_us": profile, "blocks": blocks,
            "secoc": {"overall": _stats(us_sec[warm:]), "steady_gain": steady_sec, "rejected": dict(guard.rejected)},
            "target_p99_us": {"target": TARGET_ECU_P99_US, "measured": judged["p99_us"], "pass": ok99, "phase": phase},
            "target_p50_us": {"target": TARGET_ECU_P50_US, "measured": judged["p50_us"], "pass": ok50, "phase": phase}}
@@ -232,5 +255,11 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
              + "  (verify 2 frames + sign the command; includes the freshness store's writes)",
              parts("today", profile["today"]), parts("former", profile["former"]),
              f"  target p99 <= {TARGET_ECU_P99_US:g} us: {verdict(ok99)}, p50 <= {TARGET_ECU_P50_US:g} us: "
-             f"{verdict(ok50)} ({phase.replace('_', ' ')}, SecOC off, today's path)"]
+             f"{verdict(ok50)} ({phase.replace('_', ' ')}, SecOC off, today's path, alternating cycle by cycle)",
+             f"  the same, the paths taking turns every {BLOCK} cycles (each on caches of its own, as an ECU "
+             f"process runs):",
+             line("today: steady gain", new_b[phase]), line("former: steady gain", old_b[phase]),
+             f"  {phase.replace('_', ' ')}: former / today p50 {blocks['speedup']['p50']:.2f}x, "
+             f"p99 {blocks['speedup']['p99']:.2f}x; identical command frames in {same_b} of {n} cycles; "
+             f"target p99: {verdict(ok99_b)}, p50: {verdict(ok50_b)}"]
     return rep, lines

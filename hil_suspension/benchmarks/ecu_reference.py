@@ -33,12 +33,12 @@ class NumpyEcuCore(EcuCore):
         self._np_same = np.zeros(4, dtype=int)
 
     def _take_sensor_set(self) -> tuple[Any, int] | None:
-        front, rear = self._latest
-        if front is None or rear is None or front.counter != rear.counter:
+        front, rear = self._latest  # (counter, body_accel, wheel_accel, stamp, ...) per axle
+        if front is None or rear is None or front[0] != rear[0]:
             return None
         self._latest[0] = self._latest[1] = None
-        accel = np.array([front.body_accel, rear.body_accel, front.wheel_accel, rear.wheel_accel])
-        return accel, front.counter
+        accel = np.array([front[1], rear[1], front[2], rear[2]])
+        return accel, front[0]
 
     def _demand(self, corner: Any) -> tuple[float, float]:
         u = np.asarray(self.law(corner), dtype=float)
