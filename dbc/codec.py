@@ -155,7 +155,8 @@ class Codec:
         if compiled:
             for b in bindings:
                 names = {s.name for s in b.msg.signals}  # the CRC and the SecOC trailer: 0 when encoded
-                zeros = [n for n in (f"{b.name}_CRC", *b.trailer) if n in names] if b is command else []
+                zeros = ([n for n in (f"{b.name}_CRC", *b.trailer) if n in names]
+                         if b is command or b in sens.values() else [])
                 c = compile_checked(b.msg, self.contract.source, [*b.counters, *(sig for sig, _, _ in b.limits)],
                                     {sig: (lo, hi) for sig, lo, hi in b.limits}, zeros)
                 if c is not None:
@@ -225,6 +226,74 @@ class Codec:
                  "    msg.is_rx = True",
                  "    return msg"]
         return splice("enc", "f", lines, ns, f"command encoder of {b.name}")
+
+    def sensor_encoder(self, axle: Axle) -> Callable[[SensorFrame], can.Message]:
+        """:meth:`encode` of the sensor frame of ``axle``, for the plant's hot path: a frame whose counter
+        is an int in 0..15, accelerations floats inside their DBC range and stamp an int (or None on a
+        contract without one) goes through the compiled codec's positional encoder; any other (to
+        saturate, count or refuse) through :meth:`encode` itself. The same frames as :meth:`encode`."""
+        b = self._sensor[axle]
+        c = self._compiled.get(b.name)
+        _, cnt, body, wheel = _REQUIRED_SIGNALS[b.name]
+        modulo = _stamp_modulo(self.contract)
+        stamped = modulo is not None
+        if (c is None or c.encode_numbers is None or (b.ids is not None and b.authentic < 2)
+                or c.args != ((cnt, body, wheel, f"{b.name}_STAMP") if stamped else (cnt, body, wheel))):
+            return self.encode
+        (lo_b, hi_b), (lo_w, hi_w) = (next((lo, hi) for sig, lo, hi in b.limits if sig == n) for n in (body, wheel))
+        encode_numbers, ids, frame_id, is_fd, slow = c.encode_numbers, b.ids, b.frame_id, b.is_fd, self.encode
+        crc_of = crc8h2f_function(b.authentic) if ids is not None else None
+        new, message = _new_message, can.Message
+
+        def enc(f: SensorFrame) -> can.Message:
+            n, a, w, s = f.counter, f.body_accel, f.wheel_accel, f.stamp
+            if (type(n) is not int or type(a) is not float or type(w) is not float
+                    or not (0 <= n < COUNTER_MODULO and lo_b <= a <= hi_b and lo_w <= w <= hi_w)
+                    or (stamped and type(s) is not int)):
+                return slow(f)
+            payload = encode_numbers(n, a, w, s % modulo) if stamped else encode_numbers(n, a, w)
+            if payload is None:
+                return slow(f)
+            data = bytearray(payload)
+            if crc_of is not None:
+                data[0] = crc_of(payload, ids[payload[1] & 0x0F])
+            msg = new(message)  # data_frame(frame_id, data, is_fd), inline
+            msg.timestamp = 0.0
+            msg.arbitration_id = frame_id
+            msg.is_extended_id = msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False
+            msg.channel = None
+            msg.dlc = len(data)
+            msg.data = data
+            msg.is_fd = msg.bitrate_switch = is_fd
+            msg.is_rx = True
+            return msg
+
+        return enc
+
+    def command_decoder(self) -> Callable[[can.Message], tuple[CommandFrame, bool, bool] | None] | None:
+        """A decoder of ``ACT_CMD`` alone, for the plant's hot path: ``dec(msg)`` of a frame on its ID gives
+        ``(frame, crc_ok, in_range)`` as :meth:`decode` would, or ``None`` for a frame :meth:`decode` must
+        judge (another format or length: it raises what it raises); ``None`` when it is not compiled."""
+        b = self._by_id[self.contract.frame_id("ACT_CMD")]
+        c = self._compiled.get(b.name)
+        _, cnt, sens, front, rear = _REQUIRED_SIGNALS[b.name]
+        if (c is None or c.unpack is None or [*b.counters, *(sig for sig, _, _ in b.limits)] != [cnt, sens, front, rear]
+                or (b.ids is not None and b.authentic < 2)):
+            return None
+        unpack, ids, dlc, is_fd = c.unpack, b.ids, b.dlc, b.is_fd
+        crc_of = crc8h2f_function(b.authentic) if ids is not None else None
+        command_frame = frozen_constructor(CommandFrame)
+
+        def dec(msg: can.Message) -> tuple[CommandFrame, bool, bool] | None:
+            data = msg.data
+            if (msg.is_fd is not is_fd or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame
+                    or type(data) not in _BUFFERS or len(data) != dlc or msg.dlc != dlc):
+                return None
+            n, e, u0, u1, in_range = unpack(data)
+            return (command_frame(n, e, u0, u1), crc_of is None or data[0] == crc_of(data, ids[data[1] & 0x0F]),
+                    in_range)
+
+        return dec
 
     def sensor_reader(self, axle: Axle) -> Callable[[can.Message], tuple | None] | None:
         """A reader of the sensor frame of ``axle`` alone, for the ECU's hot path: ``read(msg)`` gives

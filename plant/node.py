@@ -43,7 +43,8 @@ from typing import Any
 import can
 import numpy as np
 
-from hil_suspension.dbc import Axle, Codec, CommandFrame, Contract, E2EReceiver, FrameError, HeightFrame, TruthFrame
+from hil_suspension.dbc import (Axle, Codec, CommandFrame, Contract, E2EReceiver, FrameError, HeightFrame, SensorFrame,
+                                TruthFrame)
 from hil_suspension.dbc.frames import StepEndFrame
 from hil_suspension.dbc.guard import guard_for
 from hil_suspension.dbc.errors import HilError
@@ -96,13 +97,19 @@ class PlantNode(BusNode):
         self._sign = self.guard.sign if self.guard is not None else (lambda msg: msg)
         dt = self.contract.cycle_time_s("SENS_FRONT")
         self.dt = dt
-        self.faults = FaultSchedule(list(config.faults), dt, self.codec.encode,
-                                    config.fault_seed)
+        # the sensor frames through the codec's hot path for them (the same frames as Codec.encode)
+        sensor_encoders, encode = {a: self.codec.sensor_encoder(a) for a in Axle}, self.codec.encode
+
+        def encode_frame(frame: Any) -> can.Message:
+            return sensor_encoders[frame.axle](frame) if type(frame) is SensorFrame else encode(frame)
+
+        self.faults = FaultSchedule(list(config.faults), dt, encode_frame, config.fault_seed, contract=self.contract)
         self._rear_id = self.contract.frame_id("SENS_REAR")
         #: the 16 STEP_END markers by counter (secured contract), encoded once: most steps need none
         self._step_ends = ([self.codec.encode(StepEndFrame(c)) for c in range(16)] if self.guard is not None
                            and config.mode == "lockstep" else [])
         self._cmd_id = self.contract.frame_id("ACT_CMD")
+        self._decode_command = self.codec.command_decoder()
         self._lockstep = config.mode == "lockstep"
         c = self.contract
         self._ids = frozenset(c.frame_id(name) for name in c.message_names)
@@ -201,20 +208,25 @@ class PlantNode(BusNode):
         if standard and msg.is_remote_frame and msg.arbitration_id in self._ids:
             self._reject("remote")
             return None
-        try:
-            decoded = self.codec.decode(msg)
-        except FrameError as exc:
-            self._reject(exc.reason or "malformed")
-            return None
-        frame = decoded.frame
-        if not isinstance(frame, CommandFrame):
-            return None  # ECU status: not used by the plant's physics
+        fast = (self._decode_command(msg) if self._decode_command is not None and msg.arbitration_id == self._cmd_id
+                else None)
+        if fast is not None:  # ACT_CMD through the codec's hot path for it: what decode gives
+            frame, crc_ok, in_range = fast
+        else:
+            try:
+                decoded = self.codec.decode(msg)
+            except FrameError as exc:
+                self._reject(exc.reason or "malformed")
+                return None
+            frame, crc_ok, in_range = decoded.frame, decoded.crc_ok, decoded.in_range
+            if not isinstance(frame, CommandFrame):
+                return None  # ECU status: not used by the plant's physics
         # as the ECU: the E2E check first (a protected frame out of range still takes its counter)
-        status = self._rx.check(frame.counter, decoded.crc_ok)
+        status = self._rx.check(frame.counter, crc_ok)
         if not status.usable:
             self._reject(status.name.lower())
             return None
-        if not decoded.in_range:
+        if not in_range:
             self._reject("out_of_range")
             return None
         return frame
