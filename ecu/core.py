@@ -122,17 +122,6 @@ def stuck_counts(noise: SensorNoise, dt: float, false_alarm: float = 1e-9) -> np
     return (1 + np.ceil(np.log(false_alarm) / np.log(p))).astype(int)
 
 
-def describe_late_sets(late: dict[str, Any]) -> str:
-    """One line on the late sensor sets of :meth:`EcuCore.report` (``late_sets``), for the run report."""
-    if not late["stamped"]:
-        return ("late sensor sets: not detectable (this contract's sensor frames carry no sample stamp, as the "
-                "plain classical-CAN one): a late set is used as a fresh one")
-    return (f"late sensor sets (by their sample stamp): {late['applied']} applied at their own step (up to "
-            f"{late['max_lateness_steps']} steps late), {late['too_late']} too late (over {late['max_lag_steps']} "
-            f"steps, or older than the filter's history: not used, missing to the supervision), "
-            f"{late['duplicate']} already applied (not used again)")
-
-
 @dataclass(frozen=True, slots=True)
 class CycleResult:
     """What one control cycle did."""
@@ -282,6 +271,19 @@ class EcuCore:
         # a frame of the contract that is not for the ECU (its own, truth frames)
         self.rejected["not_for_ecu"] += 1
         return False
+
+    def skip(self, periods: int) -> None:
+        """Periods the real-time loop slept through: the step count and the prediction go on through them
+        with the force held (the actuator's), so the next stamped set is used at its own step, not the
+        wrong one (tests/test_realtime_skip.py). No command, no supervision count (their sets are
+        superseded in the queue, not missing; OVERRUN says the loop was late)."""
+        if periods < 0:
+            raise ValueError(f"periods must be >= 0, got {periods}")
+        u = np.array(self._u_prev)
+        for _ in range(periods):
+            self._forces[self.cycles % self._ring] = self._u_prev
+            self.estimator.predict(u)
+            self.cycles += 1
 
     def note_overrun(self, periods: int = 1) -> None:
         """The node's periodic loop overran its deadline or skipped ``periods`` periods since the last

@@ -14,6 +14,7 @@ had left. The mixin is :class:`~ecu.estimator.Estimator`'s; it holds no state of
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -80,3 +81,14 @@ class LateMeasurements:
                 self.predict(u)
         self.late_applied += 1
         return nis
+
+
+def describe_late_sets(late: dict[str, Any]) -> str:
+    """One line on the late sensor sets of :meth:`EcuCore.report` (``late_sets``), for the run report."""
+    if not late["stamped"]:
+        return ("late sensor sets: not detectable (this contract's sensor frames carry no sample stamp, as the "
+                "plain classical-CAN one): a late set is used as a fresh one")
+    return (f"late sensor sets (by their sample stamp): {late['applied']} applied at their own step (up to "
+            f"{late['max_lateness_steps']} steps late), {late['too_late']} too late (over {late['max_lag_steps']} "
+            f"steps, or older than the filter's history: not used, missing to the supervision), "
+            f"{late['duplicate']} already applied (not used again)")

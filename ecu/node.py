@@ -290,6 +290,8 @@ class EcuNode(BusNode):
         slack = int(loop.period_ns * DIAG_SLACK)
         while not stop.is_set():
             tick = loop.wait()
+            if tick.skipped:  # the filter and the step count go on through the periods slept through
+                self.core.skip(tick.skipped)
             t_rx, stamp = time.monotonic_ns(), 0.0
             complete = False
             until = tick.deadline_ns + window  # a set not complete at the wake-up is waited for until then

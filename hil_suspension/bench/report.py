@@ -18,7 +18,7 @@ from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import one_line
 from hil_suspension.ecu.config import EcuConfig
 from hil_suspension.ecu.diag.summary import diag_line
-from hil_suspension.ecu.core import describe_late_sets
+from hil_suspension.ecu.late import describe_late_sets
 from hil_suspension.ecu.estimator import CHI2_1_MEDIAN, QUANTITIES, verdict
 from hil_suspension.ecu.laws import make_law
 from hil_suspension.plant.actuator import Actuator
