@@ -17,7 +17,7 @@ from hil_suspension.runtime.options import option
 from hil_suspension.runtime.rt import RtConfig
 
 from .adaptive import ADAPT_BAND, ADAPT_EVERY, AdaptConfig
-from .estimator import ROAD_STD, ROAD_TAU
+from .road_models import ROAD_STD, ROAD_TAU, RoadModel
 from .laws import is_firmware, make_law
 
 MODES = ("lockstep", "realtime")
@@ -25,6 +25,7 @@ MODES = ("lockstep", "realtime")
 
 def _bad_choice(value: Any, name: str) -> None:
     raise ConfigError(f"{name} must be one of {list(MODES)}, got {value!r}")
+
 
 
 @dataclass(frozen=True)
@@ -106,7 +107,8 @@ class EcuConfig:
             make_law(self.law, **self.gains)  # an unknown law or gain is an error here, before any run
 
     def estimator_options(self) -> dict[str, Any]:
-        """The :class:`~ecu.estimator.Estimator` keyword arguments of the road model: ``road_std``,
-        ``road_tau`` and ``adapt`` (``None`` when ``road_adapt_every`` is 0: a fixed model)."""
+        """The :class:`~ecu.estimator.Estimator` keyword arguments of the road model: ``road_model``
+        (the displacement :class:`~ecu.road_models.RoadModel` of ``road_std``, ``road_tau``) and ``adapt``
+        (``None`` when ``road_adapt_every`` is 0: a fixed model)."""
         adapt = None if self.road_adapt_every == 0 else AdaptConfig(self.road_adapt_every, self.road_adapt_band)
-        return {"road_std": self.road_std, "road_tau": self.road_tau, "adapt": adapt}
+        return {"road_model": RoadModel(self.road_std, self.road_tau, "displacement"), "adapt": adapt}

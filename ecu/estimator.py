@@ -7,30 +7,28 @@ absolute velocities (observable through the tyre springs, see
 (random walk), so a 5-50 mg bias is estimated instead of integrating into a
 velocity offset, and the road height under each wheel.
 
-The road is the unknown input.  It is modelled as first-order Gauss-Markov
-displacement ``r' = -r/tau + w`` with stationary std ``road_std`` (so the road
-velocity ``zr' = -r/tau + w`` has no power at DC, like a real, bounded road).
-The defaults (10 mm, 25 ms) match the paper's held random road (10 mm held
-50 ms); an ISO 8608 road is closer to ``tau ~ 0.5 s`` (its velocity is white
-above ``n_min v``).  A white road velocity (random-walk road) overstates the road at the body modes (3x worse body velocity).
-
-Discrete model at the control step ``dt`` (exact ZOH, Van Loan for ``Q``)::
+The road is the unknown input, one first-order state per wheel (:mod:`ecu.road_models`): by default
+the road height as first-order Gauss-Markov (10 mm, 25 ms; ``road_std``/``road_tau``); issue 14's
+"after" configuration (:data:`~hil_suspension.sim.estimation.AFTER`) takes the road *velocity* as the
+state (``zr' = r``, ``r' = -r/tau + w``), started at ISO 8608 class C at 20 m/s (0.424 m/s, 2.81 ms,
+:data:`~ecu.road_models.VELOCITY_START`), learnt online, with the ride height.
+The matrices: :mod:`ecu.process`. Discrete model at the control step ``dt`` (exact ZOH, Van Loan for ``Q``)::
 
     x_{k+1} = F x_k + B u_k + w_k,       Q = E[w w']  (road + model error + bias walk)
     z_k     = H x_k + D u_{k-1} + v_k,    R = E[v v']  (sensor noise + quantisation)
 
 The accelerometers sampled at ``t_k`` see the force held over the previous step,
-``u_{k-1}``; the filter removes that known feed-through before its update.
+``u_{k-1}``; the filter removes that known feed-through before its update. The ride height's ``R``
+is the datasheet's noise plus ``lsb^2/12`` (:meth:`~ecu.sensor_model.SensorNoise.height_variances`).
 
 Road model learnt online (:mod:`ecu.adaptive`, covariance matching, Mehra 1970 / Myers & Tapley
-1976), opt-in: with ``adapt`` (an :class:`~ecu.adaptive.AdaptConfig`) the intensities of the road
+1976), opt-in (``adapt=None``, the default: the configured model stays fixed): the intensities of the road
 process (from the wheel channels' NIS) and of the body's model error (from the body channels') are
 rescaled every ``adapt.every`` updates while their NIS ratio is outside ``1 +- adapt.band``; ``Q`` is
-linear in the two, so a new model costs one DARE. ``adapt=None`` (the default) keeps the configured
-model fixed: matching the wheel channels' NIS lowers the road intensity (the ISO roads are
-band-limited, the model's road velocity is white), which makes every channel consistent but the body
-velocity worse (ISO C at 20 m/s with sky-hook: 14.8 % -> 24.9 %, ``hil estimate`` table of issue 14),
-so it is not the default.
+linear in the two, so a new model costs one DARE. The correlation time stays fixed: a 15 s sweep of
+1.4-11.2 ms (issue 14) moved the body-velocity error by less than the front/rear spread of one run,
+and the wheel innovations' autocorrelation (0.05-0.7 at lags 1-10 ms at every ``tau``) is set by
+the road's band limit, not by ``tau``, so neither tells it.
 
 Steady state: the filter starts with the full (time-varying) recursion of filterpy's
 ``KalmanFilter``; once its gain is within ``steady_tol`` of its limit for ``steady_cycles`` updates
@@ -71,13 +69,15 @@ import numpy as np
 from hil_suspension.dbc import Contract
 from hil_suspension.dbc.values import ConfigError, check_int, check_number
 
-from .adaptive import AdaptConfig, RoadAdapter
+from .adaptive import GROUPS, AdaptConfig, RoadAdapter
 from .consistency import (_Q_BLOCK, CHANNELS, CHI2_1_MEDIAN, KURTOSIS_LIMIT, ChannelNis, kurtosis_limit,
                           nis_consistency, verdict)
 from .late import LateMeasurements
 from .laws import CornerEstimate
-from .nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState, nominal_model
+from .nominal import N_STATES, N_VEHICLE, Calibration
 from .periodic import MAX_PATTERNS, PeriodicGains, dare_gain, fused_update, periodic_gains
+from .process import build_process
+from .road_models import ROAD_STD, ROAD_TAU, RoadModel, select_road_model
 from .sensor_model import SensorNoise, van_loan
 from .steady import SteadyCycle, propagate as _propagate
 
@@ -90,9 +90,10 @@ __all__ = ["CHANNELS", "CHI2_1_MEDIAN", "KURTOSIS_LIMIT", "QUANTITIES", "ROAD_ST
 QUANTITIES = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_rear",
               "tire_deflection_front", "tire_deflection_rear", "susp_deflection_front", "susp_deflection_rear")
 
-#: the road model's defaults: stationary std (m) and correlation time (s) of the road height
-ROAD_STD = 0.01
-ROAD_TAU = 0.025
+#: the white model error's intensity on the body's and wheels' accelerations, (m/s^2)^2/Hz (issue 14's
+#: "after" configuration uses 1e-7: with the learnt velocity road model 1e-6 gives the paper road
+#: 11.0 % body-velocity error with sky-hook, 1e-7 4.9 %; 1e-8 makes ISO D at 10 m/s inconsistent, NEES/8 2.5)
+ACCEL_MODEL_PSD = 1e-6
 
 
 class Estimator(LateMeasurements, SteadyCycle):
@@ -100,9 +101,10 @@ class Estimator(LateMeasurements, SteadyCycle):
 
     Call :meth:`update` with the accelerations sampled at ``t_k`` (or skip it when
     no valid frame came), read :meth:`corner_estimate`, then :meth:`predict` with
-    the force commanded for the step. ``adapt``: how the road model is learnt
-    (:class:`~ecu.adaptive.AdaptConfig`; ``None``, the default: the model given by ``road_std``,
-    ``road_tau`` and ``accel_model_psd`` stays fixed). ``max_lag``: the oldest late measurement
+    the force commanded for the step. ``road_model``: the road state's model
+    (:class:`~ecu.road_models.RoadModel` or its fields; ``None``: the default, or the displacement
+    model of ``road_std``/``road_tau`` when one is given). ``adapt``: how the road model is learnt
+    (:class:`~ecu.adaptive.AdaptConfig`; ``None``, the default: the model stays fixed). ``max_lag``: the oldest late measurement
     :meth:`update_late` applies, in cycles (0: none; keeps no history).
     """
 
@@ -111,75 +113,38 @@ class Estimator(LateMeasurements, SteadyCycle):
         cal: Calibration | None = None,
         dt: float | None = None,
         noise: SensorNoise | None = None,
-        road_std: float = ROAD_STD,
-        road_tau: float = ROAD_TAU,
-        accel_model_psd: float = 1e-6,
+        road_model: RoadModel | dict | None = None,
+        road_std: float | None = None,
+        road_tau: float | None = None,
+        accel_model_psd: float = ACCEL_MODEL_PSD,
         steady_tol: float | None = 0.1,
         steady_cycles: int = 100,
         adapt: AdaptConfig | dict | None = None,
         max_lag: int = 8,
     ) -> None:
         from filterpy.kalman import KalmanFilter
-        from scipy.linalg import expm
 
         self.cal = cal or Calibration()
         if dt is None:  # the packaged DBC's sensor cycle time
             dt = Contract.load().cycle_time_s("SENS_FRONT")
         self.dt = dt = check_number(dt, "estimator dt", unit="s", positive=True)
-        check_number(road_std, "road_std", unit="m", positive=True)
-        check_number(road_tau, "road_tau", unit="s", positive=True)
+        self.road_model = road = select_road_model(road_model, road_std, road_tau)
         check_number(accel_model_psd, "accel_model_psd", nonnegative=True)
         self.noise = noise or SensorNoise()
-        m = nominal_model(self.cal)
-        n = N_STATES
-        A = np.zeros((n, n))
-        A[:N_VEHICLE, :N_VEHICLE] = m.A
-        # road height under each wheel, first-order Gauss-Markov: r' = -r/tau + w,
-        # so zr' = -r/tau + w enters t' = zu' - zr' (G = -1 on t, +1 on r)
-        road = slice(N_VEHICLE + N_BIAS, n)
-        A[road, road] = -np.eye(2) / road_tau
-        A[:N_VEHICLE, road] = -m.G / road_tau
-        Gw = np.zeros((n, 2))
-        Gw[:N_VEHICLE] = m.G
-        Gw[road] = np.eye(2)
-        # Q = Q_road s_road + Q_body s_body + Q_rest: the parts the adaptation scales, each by Van Loan
-        # (the integral is linear in Qc), so a new road model is a sum, not a new matrix exponential
-        qc_road = 2 * road_std ** 2 / road_tau * (Gw @ Gw.T)  # stationary variance road_std^2
-        qc_body, qc_rest = np.zeros((n, n)), np.zeros((n, n))
-        qc_body[EstState.HEAVE_VEL, EstState.HEAVE_VEL] = accel_model_psd
-        qc_body[EstState.PITCH_RATE, EstState.PITCH_RATE] = accel_model_psd / (self.cal.lf * self.cal.lr)
-        for i in (EstState.WHEEL_VEL_F, EstState.WHEEL_VEL_R):
-            qc_rest[i, i] = accel_model_psd
-        for i in range(N_VEHICLE, N_VEHICLE + N_BIAS):
-            qc_rest[i, i] = self.noise.bias_walk ** 2
-        F, Q_road = van_loan(A, qc_road, dt)
-        self._Q_parts = {"road": Q_road, "body": van_loan(A, qc_body, dt)[1], "rest": van_loan(A, qc_rest, dt)[1]}
-        Q = Q_road + self._Q_parts["body"] + self._Q_parts["rest"]
-        # input matrix by ZOH of [A B; 0 0]
-        Mb = np.zeros((N_VEHICLE + 2, N_VEHICLE + 2))
-        Mb[:N_VEHICLE, :N_VEHICLE] = m.A
-        Mb[:N_VEHICLE, N_VEHICLE:] = m.B
-        Bd = np.zeros((n, 2))
-        Bd[:N_VEHICLE] = expm(Mb * dt)[:N_VEHICLE, N_VEHICLE:]
-
-        H = np.zeros((4, n))
-        H[:, :N_VEHICLE] = m.C_acc
-        H[:, N_VEHICLE:N_VEHICLE + N_BIAS] = np.eye(N_BIAS)  # measured = true + bias
+        proc = build_process(self.cal, dt, self.noise, road, accel_model_psd)
+        m, n, F, Bd, H = proc.model, N_STATES, proc.F, proc.B, proc.H
+        self._Q_parts = proc.Q_parts
         kf = KalmanFilter(dim_x=n, dim_z=4, dim_u=2)
-        kf.F, kf.B, kf.Q, kf.H = F, Bd, Q, H
+        kf.F, kf.B, kf.Q, kf.H = F, Bd, proc.Q(), H
         kf.R = np.diag(self.noise.variances(dt))
-        P0 = np.zeros(n)
-        P0[:N_VEHICLE] = [1e-4, 1e-4, 1e-6, 1e-6, 1e-2, 1e-2, 1e-2, 1e-2]
-        P0[N_VEHICLE:N_VEHICLE + N_BIAS] = self.noise.bias_std ** 2
-        P0[road] = road_std ** 2
-        kf.P = np.diag(P0)
+        kf.P = proc.P0.copy()
         self.kf = kf
         self._x0, self._P0 = kf.x.copy(), kf.P.copy()  # the prior, for reset()
         self.resets = 0
         self.model = m
         self._D = m.D_acc
         self._H_defl = np.hstack([m.C_defl, np.zeros((2, N_STATES - N_VEHICLE))])
-        self._R_defl = np.eye(2) * (1e-5 ** 2 / 12 + (50e-6) ** 2)
+        self._R_defl = np.diag(self.noise.height_variances())  # the datasheet's noise + lsb^2/12
         self._corner_rows = np.vstack([
             np.hstack([m.C_body_vel, np.zeros((2, N_STATES - N_VEHICLE))]),
             np.hstack([m.C_wheel_vel, np.zeros((2, N_STATES - N_VEHICLE))]),
@@ -223,7 +188,8 @@ class Estimator(LateMeasurements, SteadyCycle):
         elif adapt is not None and not isinstance(adapt, AdaptConfig):
             raise ConfigError(f"adapt must be an AdaptConfig, its fields as a dict, or None, got {adapt!r}")
         self.adapter = None if adapt is None else RoadAdapter(adapt)
-        self.channels = ChannelNis(CHANNELS, block=_Q_BLOCK if adapt is None else min(_Q_BLOCK, adapt.every))
+        block = _Q_BLOCK if adapt is None else min(_Q_BLOCK, adapt.every, adapt.block if adapt.attack else _Q_BLOCK)
+        self.channels = ChannelNis(CHANNELS, block=block)
         if self.adapter is not None:
             self.channels.on_fold = self.adapter.add
         # the periodic steady state with the ride height (module docstring): the gains per period of
@@ -401,12 +367,16 @@ class Estimator(LateMeasurements, SteadyCycle):
 
     def _adapt(self) -> None:
         """A full adaptation window: new scales -> new ``Q`` -> the steady gain recomputed (DARE)."""
-        scales = self.adapter.take()
+        inv_s = self._inv_s_ss if self._inv_s_ss is not None else 1.0 / np.diag(self.kf.S)
+        share = 1.0 - np.diag(self.kf.R) * inv_s  # the part of S_ii that is not sensor noise
+        # the road group's only: the body channels' S is nearly all sensor noise, and a window's NIS
+        # noise divided by that share would walk the body scale (adaptive.MIN_SHARE)
+        scales = self.adapter.take({"road": float(share[list(GROUPS["road"])].mean())})
         if scales is None:
             return
         p = self._Q_parts
         kf = self.kf
-        Q = p["road"] * scales["road"] + p["body"] * scales["body"] + p["rest"]
+        Q = p["road"] * scales["road"] + p["body"] * scales["body"] + p["rest"]  # Q = Q_road s_road + Q_body s_body + Q_rest
         old = kf.Q
         kf.Q = Q
         K_old = (self._K_ss, self._P_ss, self._SI_ss, self._inv_s_ss, self._M.copy())
@@ -585,7 +555,7 @@ class Estimator(LateMeasurements, SteadyCycle):
         if self.adapter is not None:
             a = self.adapter
             extra["road_model"] = {"adaptive": True, "scales": dict(a.scales), "windows": a.windows,
-                                   "adaptations": a.adaptations, "steady_gain_recomputations": self.gain_recomputations,
+                                   "adaptations": a.adaptations, "attacks": a.attacks, "steady_gain_recomputations": self.gain_recomputations,
                                    "last_window_nis_ratio": dict(a.last_ratios)}
         if self.late_applied or self.late_rejected:
             extra["late_measurements"] = {"applied": self.late_applied, "rejected": self.late_rejected,

@@ -40,8 +40,8 @@ import numpy as np
 
 from hil_suspension.dbc.values import ConfigError, check_number
 
-__all__ = ["KINDS", "RoadModel", "iso_displacement", "iso_velocity", "paper_displacement", "road_blocks",
-           "scalar_q"]
+__all__ = ["DEFAULT_ROAD_MODEL", "VELOCITY_START", "KINDS", "ROAD_STD", "ROAD_TAU", "RoadModel", "iso_displacement", "iso_velocity",
+           "paper_displacement", "road_blocks", "scalar_q", "select_road_model"]
 
 #: the two first-order forms (module docstring)
 KINDS = ("displacement", "velocity")
@@ -49,6 +49,12 @@ KINDS = ("displacement", "velocity")
 ISO_N0 = 0.1
 ISO_N_MIN = 0.011
 ISO_N_MAX = 2.83
+#: ISO 8608 class C's reference displacement PSD Gd(n0), m^3 (the geometric mean of the class)
+ISO_C_GD = 256e-6
+#: the displacement model given only by ``road_std`` (m) and ``road_tau`` (s) (issue 14's "today":
+#: the paper road's body band, twice its velocity intensity)
+ROAD_STD = 0.01
+ROAD_TAU = 0.025
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,3 +159,30 @@ def paper_displacement(std: float = 0.01, hold: float = 0.05) -> RoadModel:
     """
     tau = hold / math.sqrt(2.0)
     return RoadModel(std * 2 ** -0.25, tau, "displacement")
+
+
+#: issue 14's "after" road: the velocity model of ISO 8608 class C at 20 m/s (0.424 m/s, 2.81 ms) as
+#: the adaptation's start (:mod:`ecu.adaptive`; the ECU is told neither the road class nor the speed).
+#: A named configuration, not the default: it needs the ride height (without it the absolute velocity
+#: drifts, 430-780 % error) and the change of defaults broke 45 tests of other modules (report)
+VELOCITY_START = iso_velocity(ISO_C_GD, 20.0)
+#: the estimator's default road: the displacement model of :data:`ROAD_STD`, :data:`ROAD_TAU`
+DEFAULT_ROAD_MODEL = RoadModel(ROAD_STD, ROAD_TAU, "displacement")
+
+
+def select_road_model(value: "RoadModel | dict | None", std: float | None = None,
+                      tau: float | None = None) -> RoadModel:
+    """The estimator's road model: ``value`` (:meth:`RoadModel.of`); else, when ``std`` or ``tau``
+    is given, the displacement model of them (the other from :data:`ROAD_STD`, :data:`ROAD_TAU`);
+    else :data:`DEFAULT_ROAD_MODEL`. Both forms at once are one :class:`ConfigError`."""
+    if value is not None:
+        if std is not None or tau is not None:
+            raise ConfigError("road_model and road_std/road_tau: give one of them")
+        return RoadModel.of(value, 0.0, 0.0)
+    if std is None and tau is None:
+        return DEFAULT_ROAD_MODEL
+    if std is not None:
+        check_number(std, "road_std", unit="m", positive=True)
+    if tau is not None:
+        check_number(tau, "road_tau", unit="s", positive=True)
+    return RoadModel(ROAD_STD if std is None else std, ROAD_TAU if tau is None else tau, "displacement")

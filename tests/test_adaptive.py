@@ -17,9 +17,10 @@ from filterpy.kalman import KalmanFilter
 from scipy.stats import chi2
 
 from hil_suspension.dbc.values import ConfigError
-from hil_suspension.ecu.adaptive import AdaptConfig, RoadAdapter
+from hil_suspension.ecu.adaptive import MIN_SHARE, AdaptConfig, RoadAdapter
 from hil_suspension.ecu.config import EcuConfig
 from hil_suspension.ecu.estimator import CHI2_1_MEDIAN, Estimator
+from hil_suspension.ecu.road_models import RoadModel
 
 pytestmark = pytest.mark.timeout(120)
 DT = 1e-3
@@ -166,19 +167,39 @@ def test_reading_the_nis_changes_nothing_in_the_filter():
     assert a.road_scales == b.road_scales and a.adapter.windows == b.adapter.windows
 
 
-def test_the_adapter_steps_in_log_space_within_its_limits():
+def test_the_adapter_steps_toward_a_mean_ratio_of_one_within_its_limits():
     r = RoadAdapter(AdaptConfig(every=100, band=0.05, gain=0.5, lo=0.1, hi=10.0))
-    r.add(np.full(4, 100.0), np.array([100.0, 100.0, 225.0, 225.0]))  # body in band, wheels 2.25x
+    r.add(np.full(4, 100.0), np.array([100.0, 100.0, 150.0, 150.0]))  # body in band, wheels 1.5x
     assert r.due
-    assert r.take() == {"road": pytest.approx(1.5), "body": 1.0}  # 2.25 ** 0.5
-    r.add(np.full(4, 100.0), np.full(4, 1e4))  # 100x: clipped to 4 per window, then 4 ** 0.5
-    assert r.take() == {"road": pytest.approx(3.0), "body": pytest.approx(2.0)}
-    r.add(np.full(4, 100.0), np.full(4, 1e4))
-    r.take()
+    assert r.take() == {"road": pytest.approx(1.25), "body": 1.0}  # 1 + 0.5 (1.5 - 1): within 2x, gain's part
+    r.add(np.full(4, 100.0), np.full(4, 1e4))  # 100x: the whole step, clipped to 4 per window
+    assert r.take() == {"road": pytest.approx(5.0), "body": pytest.approx(4.0)}
     r.add(np.full(4, 100.0), np.full(4, 1e4))
     assert r.take()["road"] == 10.0  # the upper limit
     r.add(np.full(4, 50.0), np.full(4, 50.0))
     assert not r.due
+
+
+def test_the_step_is_divided_by_the_share_of_s_that_is_not_sensor_noise():
+    """``S = R + s Q_part``: a window ratio ``r`` of sample to predicted ``S`` is met by the scale
+    ``1 + (r - 1) / share`` with ``share = s Q_part / S`` (solved by hand for R = 3, Q_part = 1, s = 1)."""
+    r = RoadAdapter(AdaptConfig(every=100, band=0.05, gain=1.0))
+    sample = 3.0 + 0.4  # the truth's S: R + 0.4
+    ratio = sample / (3.0 + 1.0)
+    r.add(np.full(4, 100.0), np.array([100.0, 100.0, 100 * ratio, 100 * ratio]))
+    assert r.take({"road": 1.0 / 4.0, "body": 1.0})["road"] == pytest.approx(0.4)
+    r.add(np.full(4, 100.0), np.array([100.0, 100.0, 90.0, 90.0]))  # a share near 0 counts as MIN_SHARE
+    assert r.take({"road": 1e-6})["road"] == pytest.approx(0.4 * (1.0 - 0.1 / MIN_SHARE))
+
+
+def test_an_attack_raises_the_road_scale_within_a_block():
+    r = RoadAdapter(AdaptConfig(every=128, block=32, attack=4.0))
+    r.add(np.full(4, 32.0), np.array([32.0, 32.0, 32.0, 32.0]))
+    assert not r.due
+    r.add(np.full(4, 32.0), np.array([32.0, 32.0, 320.0, 320.0]))  # a block of wheel NIS 10
+    assert r.due and r.take({"road": 0.5}) == {"road": pytest.approx(19.0), "body": 1.0}  # 1 + 9 / 0.5
+    assert r.attacks == 1 and not r.due and r.windows == 0
+    assert AdaptConfig().attack == 0  # off by default
 
 
 def test_the_road_scale_steers_the_wheel_nis_to_its_target():
@@ -190,7 +211,7 @@ def test_the_road_scale_steers_the_wheel_nis_to_its_target():
 
 
 @pytest.mark.parametrize("kw", [{"every": 10}, {"gain": 1.5}, {"gain": 0}, {"lo": 2.0}, {"hi": 0.5}, {"band": -1},
-                                {"road_target": 0}])
+                                {"road_target": 0}, {"block": 4}, {"every": 100, "block": 200}, {"attack": 1.2}])
 def test_bad_adaptation_settings_are_one_config_error(kw):
     with pytest.raises(ConfigError):
         AdaptConfig(**kw)
@@ -206,7 +227,7 @@ def test_an_adapt_that_is_no_config_is_one_config_error(adapt):
 
 def test_the_ecu_config_carries_the_adaptation_and_keeps_a_fixed_road_model_by_default():
     fixed = EcuConfig().estimator_options()
-    assert fixed["adapt"] is None and fixed["road_std"] == EcuConfig().road_std
+    assert fixed["adapt"] is None and fixed["road_model"] == RoadModel(EcuConfig().road_std, EcuConfig().road_tau)
     assert Estimator(dt=DT).adapter is None  # the estimator's default is the fixed model too
     assert EcuConfig(road_adapt_every=2048, road_adapt_band=0.1).estimator_options()["adapt"] == AdaptConfig(2048, 0.1)
     with pytest.raises(ConfigError, match="road_adapt_every"):

@@ -261,6 +261,9 @@ def test_bump_is_measured_around_the_event():
     row = run_case(Case("bump", 20.0, "passive"), SETTINGS)
     assert row["window_s"] == pytest.approx([0.9, 2.0])  # event at settle = 1 s; cut at the run's end
     assert row["label"].startswith("bump 50 mm") and row["window_steps"] == 1100
+    # one deterministic event: its NIS is shown, not judged, and the row passes on its errors
+    assert all(row["nis"][c]["pass"] is None and row["nis"][c]["updates"] == 1100 for c in CHANNELS)
+    assert row["passed"] == row["error_pass"] and row["nis"]["wheel_f"]["after_mean"] is None  # no road after it
 
 
 def test_cases_product_and_determinism_over_processes():

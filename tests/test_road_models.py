@@ -15,12 +15,12 @@ from hil_suspension.dbc.values import ConfigError
 from hil_suspension.ecu.estimator import ROAD_STD, ROAD_TAU, Estimator
 from hil_suspension.ecu.nominal import N_BIAS, N_VEHICLE
 from hil_suspension.ecu.road_models import (RoadModel, iso_displacement, iso_velocity, paper_displacement,
-                                            road_blocks, scalar_q)
+                                            road_blocks, scalar_q, select_road_model)
 from hil_suspension.ecu.sensor_model import van_loan
 from hil_suspension.plant.road import make_road
 from hil_suspension.plant.road.iso import ISO_GD_N0, ISO_N0, IsoRoad
-from hil_suspension.sim.estimation import (Case, EstimationError, Settings, make_estimator, matched_road_model,
-                                           run_case, with_road_model)
+from hil_suspension.sim.estimation import (AFTER, Case, EstimationError, Settings, make_estimator,
+                                           matched_road_model, run_case)
 
 ROAD = slice(N_VEHICLE + N_BIAS, N_VEHICLE + N_BIAS + 2)
 
@@ -83,15 +83,38 @@ def test_the_road_block_discretises_to_the_scalar_closed_form(kind):
     assert np.allclose(Q, ref, rtol=1e-9, atol=1e-16 * np.abs(Q).max())
 
 
-def test_the_prototype_rebuilds_the_estimator_it_replaces():
-    est = Estimator(dt=0.001)
-    F, Q, K = est.kf.F.copy(), est.kf.Q.copy(), est._K_ss.copy()
-    with_road_model(est, RoadModel(ROAD_STD, ROAD_TAU))
-    assert np.allclose(est.kf.F, F, rtol=0, atol=1e-15) and np.allclose(est.kf.Q, Q, rtol=1e-12, atol=1e-20)
-    assert np.allclose(est._K_ss, K, rtol=1e-9, atol=1e-12)
-    other = make_estimator({"road_model": {"std": 0.0152, "tau": 0.4588}}, 0.001)
-    assert other.kf.P[ROAD, ROAD] == pytest.approx(np.eye(2) * 0.0152 ** 2)
-    assert not np.allclose(other.kf.Q, Q)
+def test_the_estimator_builds_the_road_model_it_is_given():
+    """The legacy displacement model (road_std, road_tau) against the matrices built by hand, as the
+    estimator built them before it took a RoadModel; a velocity model's road state enters as zr' = r."""
+    from hil_suspension.ecu.nominal import Calibration, nominal_model
+
+    est = Estimator(dt=0.001, road_std=ROAD_STD, road_tau=ROAD_TAU, adapt=None)
+    m, n = nominal_model(Calibration()), 14
+    A = np.zeros((n, n))
+    A[:N_VEHICLE, :N_VEHICLE] = m.A
+    A[ROAD, ROAD] = -np.eye(2) / ROAD_TAU
+    A[:N_VEHICLE, ROAD] = -m.G / ROAD_TAU
+    Gw = np.zeros((n, 2))
+    Gw[:N_VEHICLE], Gw[ROAD] = m.G, np.eye(2)
+    F, Q_road = van_loan(A, 2 * ROAD_STD ** 2 / ROAD_TAU * Gw @ Gw.T, 0.001)
+    assert np.allclose(est.kf.F, F, rtol=0, atol=1e-15)
+    assert np.allclose(est._Q_parts["road"], Q_road, rtol=1e-12, atol=1e-20)
+    assert est.kf.P[ROAD, ROAD] == pytest.approx(np.eye(2) * ROAD_STD ** 2)
+    vel = Estimator(dt=0.001, road_model={"std": 0.4, "tau": 0.003, "kind": "velocity"}, adapt=None)
+    A[ROAD, ROAD], A[:N_VEHICLE, ROAD] = -np.eye(2) / 0.003, m.G
+    assert np.allclose(vel.kf.F, expm(A * 0.001), rtol=0, atol=1e-14)
+    assert vel.kf.P[ROAD, ROAD] == pytest.approx(np.eye(2) * 0.16)
+
+
+def test_the_after_configurations_road_model_is_iso_c_at_20_m_s_as_a_velocity():
+    d = make_estimator(AFTER, 0.001).road_model
+    ref = iso_velocity(ISO_GD_N0["C"], 20.0)
+    assert d.kind == "velocity" and (d.std, d.tau) == pytest.approx((ref.std, ref.tau), rel=1e-12)
+    assert (d.std, d.tau) == pytest.approx((0.4239, 0.002812), rel=1e-3)
+    assert Estimator(dt=0.001).road_model == RoadModel(ROAD_STD, ROAD_TAU, "displacement")  # the default
+    assert select_road_model(None, 0.02) == RoadModel(0.02, ROAD_TAU, "displacement")
+    with pytest.raises(ConfigError, match="give one of them"):
+        select_road_model({"std": 0.1, "tau": 0.01}, 0.02)
 
 
 def test_matched_model_per_road():

@@ -19,20 +19,24 @@ their own step, or as the current reading) and repeats (:mod:`hil_suspension.sim
 Per case (:func:`run_case`): the relative and absolute RMS error of the body and wheel
 velocity per corner over a window (after ``settle`` s on a random road; around the event for a
 bump or a pothole, which is placed at ``settle`` s), the mean NIS per accelerometer channel over
-the same window (from :meth:`Estimator.channels.sums <ecu.estimator.ChannelNis.sums>`, one
+the same window (on a bump or a pothole shown, not judged: the innovations of one deterministic event
+are no sample of a stationary process, so their mean has no chi-square bounds; the run goes on to the
+duration and the flat road's mean after the event window is kept as ``after_mean``, not judged
+either: a road of zero intensity is overstated by any road model with a positive one) (from :meth:`Estimator.channels.sums <ecu.estimator.ChannelNis.sums>`, one
 chi-square dof each) and the whole run's verdict (:meth:`Estimator.consistency`), and the NEES
 of the truth-frame quantities (``e' (C P C')^-1 e`` with :meth:`Estimator.quantity_covariance`,
 8 dof, every :data:`NEES_STRIDE`-th step of the window).
 
-A variant is the estimator's keyword arguments and two more (:data:`CASE_KEYS`): ``road_model``
-(a :class:`~ecu.road_models.RoadModel` as a dict, or ``"matched"``: :func:`matched_road_model` of the
-case's road) and ``height`` (the ride-height frame every SENS_HEIGHT cycle,
-:meth:`Estimator.update_height`). Each row also carries the filter's own std of the velocities at
+A variant is the estimator's keyword arguments (``road_model`` as a dict of
+:class:`~ecu.road_models.RoadModel` fields, or ``"matched"``: :func:`matched_road_model` of the case's
+road) and one more (:data:`CASE_KEYS`): ``height`` (the ride-height frame every SENS_HEIGHT cycle,
+read by the plant's :class:`~hil_suspension.plant.sensors.HeightSensors`, rounded as the wire does,
+:meth:`Estimator.update_height`). :data:`AFTER` is issue 14's "after" configuration. Each row also carries the filter's own std of the velocities at
 the end (``body_pred_mm_s``, ``wheel_pred_mm_s``), the Riccati prediction to set against the error.
 
 Pass: every corner's error <= 10 % (15 % with effects) or <= 1 mm/s absolute (a tiny true RMS,
 e.g. after a bump), and every channel's window NIS mean within +-10 % (+-20 % with effects)
-of its 1 dof. :func:`run_cases` runs cases over processes; every case is seeded from its own
+of its 1 dof (a random road's; an event road passes on its errors). :func:`run_cases` runs cases over processes; every case is seeded from its own
 description, so the result does not depend on the number of processes.
 """
 
@@ -53,15 +57,14 @@ from hil_suspension.dbc import Contract
 from hil_suspension.dbc.values import ConfigError, check_int, check_number, json_safe, parse_pairs
 from hil_suspension.ecu.estimator import CHANNELS, QUANTITIES, Estimator, SensorNoise
 from hil_suspension.ecu.laws import make_law
-from hil_suspension.ecu.nominal import N_BIAS, N_STATES, N_VEHICLE, Calibration, EstState
-from hil_suspension.ecu.road_models import RoadModel, iso_displacement, paper_displacement, road_blocks
-from hil_suspension.ecu.sensor_model import van_loan
+from hil_suspension.ecu.nominal import Calibration
+from hil_suspension.ecu.road_models import VELOCITY_START, iso_displacement, paper_displacement
 from hil_suspension.plant.core import TRUTH, PlantCore, PlantDivergedError
 from hil_suspension.plant.params import HALF_CARS
 from hil_suspension.plant.road import make_road, wheel_delays
 from hil_suspension.plant.road.iso import IsoRoad
 from hil_suspension.plant.road.paper import PaperRandomRoad
-from hil_suspension.plant.sensors import SensorConfig
+from hil_suspension.plant.sensors import HeightSensors, SensorConfig
 from hil_suspension.sim.bus_effects import (EFFECT_USAGE, Delivery, Effect, EstimationError, apply_effects,
                                            deliver, delivery, parse_effects)
 from hil_suspension.sim.offline import contract_dt
@@ -79,6 +82,10 @@ REFERENCE_SPEED = 20.0
 DEFAULT_LAWS = {"passive": ("passive", {}), "skyhook": ("skyhook", {"c_sky": 2500.0}),
                 "groundhook": ("groundhook", {"c_grd": 2500.0})}
 DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {"today": {}}
+#: issue 14's "after" configuration (a variant: ``--variant after='<this as JSON>'``): the velocity road
+#: model from ISO C at 20 m/s, learnt online (covariance matching), the ride height, model error 1e-7
+AFTER: dict[str, Any] = {"road_model": {"std": VELOCITY_START.std, "tau": VELOCITY_START.tau, "kind": "velocity"},
+                         "accel_model_psd": 1e-7, "adapt": {}, "height": True}
 #: the event window of a bump or pothole: from this long before the front wheel reaches it ...
 EVENT_BEFORE = 0.1
 #: ... to this long after the rear wheel has
@@ -144,50 +151,11 @@ def parse_law(spec: str) -> tuple[str, dict[str, float]]:
     return base, gains
 
 
-#: variant settings that are not Estimator arguments: the road model (:func:`with_road_model`) and
-#: the ride-height sensor (``height``: true, its frame every SENS_HEIGHT cycle)
-CASE_KEYS = ("road_model", "height")
+#: variant settings that are not Estimator arguments: the ride-height sensor (``height``: true, its
+#: frame every SENS_HEIGHT cycle, with the datasheet's noise)
+CASE_KEYS = ("height",)
 #: Estimator keyword arguments a variant may set (``cal`` and ``noise`` as dicts of their fields), and CASE_KEYS
 VARIANT_KEYS = tuple(p for p in inspect.signature(Estimator).parameters if p != "dt") + CASE_KEYS
-_DEFAULT_PSD = inspect.signature(Estimator).parameters["accel_model_psd"].default
-
-
-def _set_process(est: Estimator, A: np.ndarray, qc_road: np.ndarray, accel_model_psd: float | None,
-                 bias_rows: Sequence[int]) -> None:
-    """``est``'s F, Q (its parts) and ``[F B]`` for the continuous ``A`` and road ``Qc``; the body's
-    model error and the bias walks (on ``bias_rows``) as the estimator builds them."""
-    n, kf = A.shape[0], est.kf
-    qc_body, qc_rest = np.zeros((n, n)), np.zeros((n, n))
-    psd = _DEFAULT_PSD if accel_model_psd is None else accel_model_psd
-    qc_body[EstState.HEAVE_VEL, EstState.HEAVE_VEL] = psd
-    qc_body[EstState.PITCH_RATE, EstState.PITCH_RATE] = psd / (est.cal.lf * est.cal.lr)
-    for i in (EstState.WHEEL_VEL_F, EstState.WHEEL_VEL_R):
-        qc_rest[i, i] = psd
-    for i in bias_rows:
-        qc_rest[i, i] = est.noise.bias_walk ** 2
-    F, q_road = van_loan(A, qc_road, est.dt)
-    est._Q_parts = {"road": q_road, "body": van_loan(A, qc_body, est.dt)[1], "rest": van_loan(A, qc_rest, est.dt)[1]}
-    kf.F, kf.Q = F, q_road + est._Q_parts["body"] + est._Q_parts["rest"]
-    est._FB = np.hstack([F, kf.B])
-
-
-def with_road_model(est: Estimator, model: RoadModel, accel_model_psd: float | None = None) -> Estimator:
-    """``est`` with its road process replaced by ``model`` (:mod:`ecu.road_models`): F, Q, the prior
-    and the steady gain rebuilt (``accel_model_psd``: the one ``est`` was built with, ``None``: the
-    default). A prototype of the change to ``Estimator.__init__`` that issue 14's report gives (the
-    same matrices, built there instead of after the fact)."""
-    m, kf, n = est.model, est.kf, N_STATES
-    road = slice(N_VEHICLE + N_BIAS, n)
-    A = np.zeros((n, n))
-    A[:N_VEHICLE, :N_VEHICLE] = m.A
-    Gw = np.zeros((n, 2))
-    A[road, road], A[:N_VEHICLE, road], Gw[:N_VEHICLE], Gw[road] = road_blocks(model, m.G)
-    _set_process(est, A, model.qc * (Gw @ Gw.T), accel_model_psd, range(N_VEHICLE, N_VEHICLE + N_BIAS))
-    P0 = est._P0.copy()
-    P0[road, road] = np.eye(2) * model.std ** 2
-    est._P0, kf.P = P0, P0.copy()
-    est._set_gain()
-    return est
 
 
 def matched_road_model(road: Any) -> dict[str, Any] | None:
@@ -204,44 +172,13 @@ def matched_road_model(road: Any) -> dict[str, Any] | None:
     return {"std": m.std, "tau": m.tau, "kind": m.kind}
 
 
-def band_prototype(est: Estimator, road: IsoRoad, cut: float = 1.0) -> Estimator:
-    """An experiment (issue 14): ``est`` with a second-order road per wheel, ``r'' + (a+b) r' + ab r = w``,
-    whose height PSD is flat below ``a``, ``f^-2`` between and ``f^-4`` above ``b = cut 2 pi n_max v``;
-    ``qc = 2 pi^2 Gd n0^2 v b^2`` (the band's velocity PSD), ``a`` from the variance. The road velocity
-    needs a state: the wheel accelerometers' bias states carry it here (the table's plant has no bias),
-    which is why this is a prototype only."""
-    from scipy.optimize import brentq
-
-    m, kf, n = est.model, est.kf, N_STATES
-    v = road.speed
-    b = cut * 2 * np.pi * road.n_max * v
-    qc = 2 * np.pi ** 2 * road.gd_n0 * 0.01 * v * b ** 2  # ISO n0 = 0.1
-    var = road.variance()
-    a = brentq(lambda a: qc / (2 * a * b * (a + b)) - var, 1e-6, b)
-    r, vel = slice(12, 14), slice(10, 12)
-    A = np.zeros((n, n))
-    A[:N_VEHICLE, :N_VEHICLE] = m.A
-    A[:N_VEHICLE, vel] = m.G  # t' = zu' - r'
-    A[r, vel] = np.eye(2)
-    A[vel, r], A[vel, vel] = -a * b * np.eye(2), -(a + b) * np.eye(2)
-    Gw = np.zeros((n, 2))
-    Gw[vel] = np.eye(2)
-    _set_process(est, A, qc * (Gw @ Gw.T), None, (EstState.BIAS_BODY_F, EstState.BIAS_BODY_R))
-    kf.H = kf.H.copy()
-    kf.H[:, vel] = 0.0
-    P0 = est._P0.copy()
-    P0[r, r] = np.eye(2) * var
-    P0[vel, vel] = np.eye(2) * qc / (2 * (a + b))
-    est._P0, kf.P = P0, P0.copy()
-    est._set_gain()
-    return est
-
-
 def make_estimator(settings: dict[str, Any], dt: float) -> Estimator:
     """The estimator of a variant: ``Estimator(dt=dt, **settings)``, ``cal`` and ``noise`` given as
-    dicts of :class:`Calibration` and :class:`SensorNoise` fields; ``road_model`` (a dict of
-    :class:`~ecu.road_models.RoadModel` fields) through :func:`with_road_model`."""
+    dicts of :class:`Calibration` and :class:`SensorNoise` fields, ``road_model`` as a dict of
+    :class:`~ecu.road_models.RoadModel` fields (``"matched"``: resolved per case, here the default)."""
     kw = {k: v for k, v in settings.items() if k not in CASE_KEYS}
+    if kw.get("road_model") == "matched":  # resolved per case (matched_road_model)
+        kw.pop("road_model")
     for key, cls in (("cal", Calibration), ("noise", SensorNoise)):
         if key in kw and isinstance(kw[key], dict):
             names = [f.name for f in dataclasses.fields(cls)]
@@ -249,17 +186,10 @@ def make_estimator(settings: dict[str, Any], dt: float) -> Estimator:
             if bad:
                 raise EstimationError(f"{key} has no field {bad[0]!r}; choose from {names}")
             kw[key] = cls(**kw[key])
-    est = Estimator(dt=dt, **kw)
-    rm = settings.get("road_model")
-    if rm == "matched" or str(rm).startswith("band"):  # resolved per case (matched_road_model); nothing to check here
-        rm = None
-    if rm is not None:
-        try:
-            model = RoadModel.of(rm, 0.0, 0.0)
-        except ConfigError as exc:
-            raise EstimationError(str(exc)) from None
-        with_road_model(est, model, kw.get("accel_model_psd"))
-    return est
+    try:
+        return Estimator(dt=dt, **kw)
+    except ConfigError as exc:
+        raise EstimationError(str(exc)) from None
 
 
 def check_variants(variants: dict[str, dict[str, Any]], dt: float | None = None) -> dict[str, dict[str, Any]]:
@@ -341,18 +271,18 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
         t1 = min(s.duration, road.start + road.duration + delays[-1] + EVENT_AFTER)
     else:
         t0, t1 = s.settle, s.duration
-    n, k0 = int(round(t1 / dt)), int(round(t0 / dt))
-    if n - k0 < 1:
+    # an event road runs on to the duration: its NIS is judged on the flat road after the event
+    n, k0, k1 = int(round((s.duration if event else t1) / dt)), int(round(t0 / dt)), int(round(t1 / dt))
+    if k1 - k0 < 1:
         raise EstimationError(f"case {case.key}: its window {t0:g}..{t1:g} s holds no step")
     zr = road.profiles(dt, n, delays)
-    plant = PlantCore(params, zr, dt, sensors=SensorConfig(seed=s.seed + 1))
+    sensors = SensorConfig(seed=s.seed + 1)
+    plant = PlantCore(params, zr, dt, sensors=sensors)
+    heights = HeightSensors(sensors)
     settings = dict(case.settings)
-    band = settings.get("road_model") if str(settings.get("road_model")).startswith("band") else None
-    if settings.get("road_model") == "matched" or band:
+    if settings.get("road_model") == "matched":
         settings["road_model"] = matched_road_model(road)
     est = make_estimator(settings, dt)
-    if band and isinstance(road, IsoRoad):
-        band_prototype(est, road, float(band[4:] or 1.0))
     base, gains = parse_law(case.law)
     law = make_law(base, **gains)
     lsb, lo, hi = _wire_limits()
@@ -361,14 +291,14 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
     defl_rows = [TRUTH.index("susp_deflection_front"), TRUTH.index("susp_deflection_rear")]
     vel = [TRUTH.index(q) for q in VELOCITIES]
     qrows = [TRUTH.index(q) for q in QUANTITIES]
-    estimate, truth = np.zeros((n - k0, 4)), np.zeros((n - k0, 4))
+    estimate, truth = np.zeros((k1 - k0, 4)), np.zeros((k1 - k0, 4))
     nees: list[float] = []
     nq: list[np.ndarray] = []
     nees_updated: list[bool] = []  # whether the sample's step had an update (else predict only)
     inv_cov = None
     readings, forces = np.zeros((n, 4)), np.zeros((n, 2))
     saturated = 0
-    sums0 = None
+    sums0 = sums1 = None
     diverged = None
     for k in range(n):
         raw = plant.sense()
@@ -376,12 +306,14 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
         readings[k] = wire(raw, lsb, lo, hi)
         if k == k0:
             sums0 = est.channels.sums()
+        if k == k1 and event:
+            sums1 = est.channels.sums()
         deliver(est, d, k, readings, forces)
         current = d.current(k)
         if height_every and k % height_every == 0:  # the ride height, as SENS_HEIGHT carries it
-            est.update_height(np.round(plant.truth()[defl_rows] / height_lsb) * height_lsb)
+            est.update_height(np.round(heights.read(plant.truth()[defl_rows]) / height_lsb) * height_lsb)
         corner = est.corner_estimate()
-        if k >= k0:
+        if k0 <= k < k1:
             t = plant.truth()
             estimate[k - k0, :2], estimate[k - k0, 2:] = corner.body_vel, corner.wheel_vel
             truth[k - k0] = t[vel]
@@ -403,29 +335,38 @@ def run_case(case: Case, settings: Settings = Settings()) -> dict[str, Any]:
             diverged = k
             break
     if diverged is not None:  # keep what was measured up to the divergence
-        done = max(0, diverged + 1 - k0)
+        done = min(max(0, diverged + 1 - k0), k1 - k0)
         estimate, truth = estimate[:done], truth[:done]
         if done == 0:
             estimate = truth = np.full((1, 4), np.nan)
     row = _errors(estimate, truth, case.effect)
     row.update(road=case.road, label=road.label, speed=case.speed, law=case.law, effects=case.effect.name,
                variant=case.variant, estimator=case.settings, window_s=[t0, t1], steps=n,
-               window_steps=n - k0, updates=int(d.use.sum()), updates_in_window=int(d.use[k0:].sum()),
+               window_steps=k1 - k0, updates=int(d.use.sum()), updates_in_window=int(d.use[k0:k1].sum()),
                saturated_readings=saturated, diverged_at_s=None if diverged is None else diverged * dt,
                late_applied=est.late_applied, late_rejected=est.late_rejected)
-    row["nis"] = _nis(est, sums0, case.effect)
+    if event:  # not judged (module docstring): the event window's mean and the flat road's after it, shown
+        row["nis"] = _nis(est, sums0, case.effect, sums1)
+        after = _nis(est, sums1, case.effect) if sums1 is not None else {}
+        for ch, c in row["nis"].items():
+            c.update({"pass": None, "after_mean": after.get(ch, {}).get("mean")})
+        row["nis_window_s"] = [t0, t1]
+    else:
+        row["nis"] = _nis(est, sums0, case.effect)
+        row["nis_window_s"] = [t0, t1]
     row["nees"] = _nees(nees, nq, nees_updated)
     cov = np.diag(np.asarray(est.quantity_covariance(0)["covariance"]))  # the filter's own error, at the end
     pred = 1e3 * np.sqrt(cov[[QUANTITIES.index(q) for q in VELOCITIES]])
     row.update(body_pred_mm_s=pred[:2].tolist(), wheel_pred_mm_s=pred[2:].tolist(), height_every=height_every)
-    row["passed"] = bool(diverged is None and row["error_pass"] and all(c["pass"] for c in row["nis"].values()))
+    row["passed"] = bool(diverged is None and row["error_pass"] and all(c["pass"] is not False for c in row["nis"].values()))
     if s.keep_arrays:
-        row["arrays"] = {"estimate": estimate, "truth": truth, "use": d.use[k0:].copy()}
+        row["arrays"] = {"estimate": estimate, "truth": truth, "use": d.use[k0:k1].copy()}
     return row
 
 
 def _height(settings: dict[str, Any], dt: float) -> tuple[int, float]:
-    """A variant's ride-height updates: every how many steps (0: none) and the signal's resolution."""
+    """A variant's ride-height updates (``height`` true): every how many steps (0: none) and the
+    signal's resolution."""
     if not settings.get("height"):
         return 0, 0.0
     c = Contract.load()
@@ -444,10 +385,11 @@ def _errors(estimate: np.ndarray, truth: np.ndarray, effect: Effect) -> dict[str
             "corner_pass": dict(zip(VELOCITIES, ok.tolist())), "error_pass": bool(ok.all())}
 
 
-def _nis(est: Estimator, sums0, effect: Effect) -> dict[str, dict[str, Any]]:
-    """Per channel: the window's mean NIS (1 dof) against ``1 +- tolerance``, and the whole run's
-    verdict of :meth:`Estimator.consistency` (its chi-square bounds, mean or median)."""
-    n1, s1, _, _ = est.channels.sums()
+def _nis(est: Estimator, sums0, effect: Effect, sums1=None) -> dict[str, dict[str, Any]]:
+    """Per channel: the window's mean NIS (1 dof, from ``sums0`` to ``sums1``, ``None``: the end)
+    against ``1 +- tolerance``, and the whole run's verdict of :meth:`Estimator.consistency` (its
+    chi-square bounds, mean or median)."""
+    n1, s1, _, _ = est.channels.sums() if sums1 is None else sums1
     n0, s0 = (sums0[0], sums0[1]) if sums0 is not None else (np.zeros(len(CHANNELS)), np.zeros(len(CHANNELS)))
     run = est.consistency().get("channels", {})
     tol = effect.nis_tolerance
@@ -511,8 +453,8 @@ def run_cases(todo: Sequence[Case], settings: Settings = Settings(), jobs: int |
     return rows  # type: ignore[return-value]
 
 
-def _mark(ok: bool) -> str:
-    return "PASS" if ok else "MISS"
+def _mark(ok: bool | None) -> str:
+    return "n/j " if ok is None else "PASS" if ok else "MISS"
 
 
 def _num(x: float | None, digits: int = 1) -> str:
@@ -537,11 +479,17 @@ def table_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
         cells.append(f"{_num(r['body_err_abs_mm_s'][0]) + '|' + (_num(pred[0]) if pred else '-'):>11s}")
         nis = " ".join(f"{_num(r['nis'][c]['mean'], 2):>7s} {_mark(r['nis'][c]['pass'])}" for c in CHANNELS)
         result = _mark(r["passed"]) + (f" (diverged at {r['diverged_at_s']:g} s)" if r.get("diverged_at_s") is not None else "")
+        if "after_mean" in r["nis"][CHANNELS[0]]:
+            result += " NIS after the event " + "/".join(_num(r["nis"][c]["after_mean"], 2) for c in CHANNELS)
         lines.append(f"{r['road']:8s} {r['speed']:4g} {r['law']:10s} {r['effects']:19s} {r['variant']:10s} "
                      f"{cells[0]} {cells[1]} {cells[2]} {nis} {_num(r['nees']['ratio'], 2):>8s} {result}")
     lines.append("errors: relative RMS of the corner velocity, % front/rear; * marks a corner above the limit "
                  "(10 %, 15 % with effects) and above 1 mm/s; body mm/s: the front body velocity's RMS error | the filter's own std of it (its covariance at the end); NIS: window mean, 1 dof, PASS within +-10 % "
-                 "(+-20 % with effects); NEES/8: mean NEES of the 8 truth quantities over its 8 dof")
+                 "(+-20 % with effects); NEES/8: mean NEES of the 8 truth quantities over its 8 dof; "
+                 "bump, pothole: errors, NIS and NEES over the event window, the NIS not judged (n/j): one "
+                 "deterministic event is no sample of a stationary road, so its NIS mean has no chi-square bounds, "
+                 "and the flat road after it (its NIS shown after the result) has zero road intensity, which "
+                 "any road model with a positive one overstates; such a row passes on its errors")
     return lines
 
 
@@ -559,10 +507,11 @@ def summary_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     for (variant, effect), rs in groups.items():
         passed = sum(r["passed"] for r in rs)
         err = sum(not r["error_pass"] for r in rs)
-        nis = sum(not all(c["pass"] for c in r["nis"].values()) for r in rs)
+        nis = sum(not all(c["pass"] is not False for c in r["nis"].values()) for r in rs)
         e_val, e_row = max(((max(r["body_err_pct"] + r["wheel_err_pct"]), r) for r in rs), key=lambda t: t[0])
         n_val, n_ch, n_row = max(((c["mean"], ch, r) for r in rs for ch, c in r["nis"].items()
-                                  if np.isfinite(c["mean"])), key=lambda t: abs(t[0] - 1.0), default=(np.nan, "-", None))
+                                  if np.isfinite(c["mean"]) and c["pass"] is not None),  # judged channels only
+                                 key=lambda t: abs(t[0] - 1.0), default=(np.nan, "-", None))
         worst_nis = "-" if n_row is None else f"{_num(n_val, 2)} {n_ch} ({_where(n_row)})"
         out.append(f"variant {variant} ({'no effects' if effect == 'none' else 'effect ' + effect}): {passed} of "
                    f"{len(rs)} cases pass ({err} miss on velocity error, {nis} on NIS); worst error "
