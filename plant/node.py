@@ -61,7 +61,7 @@ from .config import MODES, PlantConfig, vehicle_params
 from .faults import FaultSchedule, lockstep_marker
 from .metrics import metrics_settle
 from .road import make_road, wheel_delays
-from .sensors import SensorConfig
+from .sensors import HeightSensors, SensorConfig
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """The plant node's flags: the bus, real time, and every :class:`PlantConfig` option."""
@@ -125,6 +125,7 @@ class PlantNode(BusNode):
         bias = config.bias_mg * 1e-3 * GRAVITY
         sensors = SensorConfig(config.body_noise, config.wheel_noise, bias, bias, config.sensor_seed)
         self.core = PlantCore(self.params, zr, dt, config.actuator(self.contract), sensors)
+        self.heights = HeightSensors(sensors)  # the ride-height sensor, with the datasheet's noise
         self.truth_every = max(1, round(self.contract.cycle_time_s("PLANT_TRUTH_F") / dt))
         at = {name: i for i, name in enumerate(TRUTH)}
         # TruthFrame field order: body_vel, wheel_vel, susp_defl, tire_defl, per axle
@@ -183,8 +184,8 @@ class PlantNode(BusNode):
             for axle, rows in ((Axle.FRONT, self._truth_rows[0]), (Axle.REAR, self._truth_rows[1])):
                 bus.send(sign(enc(TruthFrame(axle, *(float(t[i]) for i in rows)))))
         if height_due:
-            bus.send(sign(enc(HeightFrame((k // self.height_every) & 0xF, float(t[self._susp_rows[0]]),
-                                          float(t[self._susp_rows[1]])))))
+            h0, h1 = self.heights.read((t[self._susp_rows[0]], t[self._susp_rows[1]])).tolist()
+            bus.send(sign(enc(HeightFrame((k // self.height_every) & 0xF, h0, h1))))
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1

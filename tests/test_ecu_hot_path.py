@@ -171,7 +171,7 @@ def test_a_copy_of_a_steady_core_runs_on_its_own_arrays_as_the_original_does():
     codec = Codec()
     core = EcuCore(codec, make_law("skyhook"), Estimator(dt=1e-3, steady_cycles=20, steady_tol=10.0))
     rng = np.random.default_rng(4)
-    sets = [rng.normal(0.0, [0.5, 0.5, 5.0, 5.0]) for _ in range(300)]
+    sets = [rng.normal(0.0, [0.5, 0.5, 5.0, 5.0]) for _ in range(400)]
 
     def run(c: EcuCore, k: int):
         a = sets[k]
@@ -179,15 +179,15 @@ def test_a_copy_of_a_steady_core_runs_on_its_own_arrays_as_the_original_does():
             c.on_frame(codec.encode(SensorFrame(axle, k & 0xF, float(body), float(wheel), k)))
         return c.cycle()
 
-    for k in range(200):
+    for k in range(300):  # steady from cycle 206
         run(core, k)
     assert core.estimator.steady
     twin = copy.deepcopy(core)
-    for k in range(200, 300):
+    for k in range(300, 400):
         assert run(core, k) == run(twin, k), k
         assert np.array_equal(core.estimator.x, twin.estimator.x) and core.estimator.x is not twin.estimator.x
     assert twin.estimator.kf.x.base is twin.estimator._buf  # pylint: disable=protected-access
     assert core.estimator.nis == twin.estimator.nis
     # the report but the per-channel NIS (ecu.consistency.ChannelNis: a copy's block is not its view's)
     same = [json.dumps({**c.report(), "estimator_consistency": None}, sort_keys=True, default=str) for c in (core, twin)]
-    assert same[0] == same[1] and core.accepted["sensor"] == twin.accepted["sensor"] == 600
+    assert same[0] == same[1] and core.accepted["sensor"] == twin.accepted["sensor"] == 800

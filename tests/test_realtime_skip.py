@@ -18,7 +18,7 @@ from hil_suspension.ecu.laws import make_law
 pytestmark = pytest.mark.timeout(60)
 
 N = 700
-MISSED = range(400, 404)  # the loop slept through these periods; their sets are superseded
+MISSED = range(400, 408)  # the loop slept through these 8 ms; their sets are superseded
 
 
 def _frames(codec: Codec) -> list[list]:
@@ -66,11 +66,17 @@ def _run(skip: bool) -> tuple[EcuCore, list[float], list[int]]:
     return core, nis, flags
 
 
+def _before_after(nis: list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The NIS of the 300 cycles before the gap and of the 50 after it."""
+    return np.array(nis[100:MISSED[0]]), np.array(nis[MISSED[0]:MISSED[0] + 50])
+
+
 def test_skipped_periods_keep_the_step_count_and_the_filter_on_the_plants_clock():
     core, nis, flags = _run(skip=True)
     assert core.cycles == N  # steps, skipped ones included: the stamps stay timely
-    after = np.array(nis[MISSED[0]:MISSED[0] + 200])
+    before, after = _before_after(nis)
     assert np.nanmax(after) < 40.0  # no burst: the filter predicted through the gap
+    assert np.nanmean(after) < 1.5 * np.nanmean(before)
     assert not any(f & int(FaultFlag.IMPLAUSIBLE | FaultFlag.SENSOR_TIMEOUT) for f in flags)
     assert core.late["from_future"] == 0 and core.late["too_late"] == 0
 
@@ -78,8 +84,9 @@ def test_skipped_periods_keep_the_step_count_and_the_filter_on_the_plants_clock(
 def test_without_skipping_the_sets_after_a_gap_are_used_at_the_wrong_step():
     core, nis, flags = _run(skip=False)
     assert core.cycles == N - len(MISSED)
-    after = np.array(nis[MISSED[0]:MISSED[0] + 200])
-    assert np.nanmax(after) > 100.0  # what the real-time loop showed before EcuCore.skip
+    before, after = _before_after(nis)
+    assert np.nanmax(after) > 100.0 and np.nanmean(after) > 5 * np.nanmean(before)
+    assert core.detected["implausible"] >= 1  # what the real-time loop showed before EcuCore.skip
 
 
 def test_skip_predicts_as_cycles_without_sets_would_with_the_force_held():

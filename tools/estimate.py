@@ -33,6 +33,8 @@ repeat10-applied for one of them at 10 %).
 
 Variants: NAME=JSON with the estimator's settings, e.g.
   --variant today={} --variant adaptive='{"adapt": {}}' --variant iso='{"road_tau": 0.5, "road_std": 0.02}'
+or a named one: --variant today (the defaults), --variant after (issue 14's: the velocity road model
+learnt online from the innovations, with the ride height; NIS of bumps and potholes shown, not judged)
 (settings: road_std m, road_tau s, accel_model_psd, steady_tol, steady_cycles; adapt, the learnt
 road model, as an object of its fields every, band, gain, lo, hi ({} for the defaults), or null
 for a fixed road model, the default; noise and cal as objects of their fields; road_model, the road
@@ -47,8 +49,11 @@ def parse_variant(text: str) -> tuple[str, dict]:
     """``NAME=JSON`` as ``(name, settings)``, one error naming the flag."""
     name, eq, body = text.partition("=")
     name = name.strip()
+    if not eq and name in estimation.PRESETS:  # a named configuration: today, after
+        return name, dict(estimation.PRESETS[name])
     if not eq or not name:
-        raise estimation.EstimationError(f"--variant {text!r}: expected NAME=JSON, e.g. iso='{{\"road_tau\": 0.5}}'")
+        raise estimation.EstimationError(f"--variant {text!r}: expected NAME=JSON, e.g. iso='{{\"road_tau\": 0.5}}', "
+                                         f"or a named variant: {', '.join(estimation.PRESETS)}")
     try:
         settings = json.loads(body) if body.strip() else {}
     except json.JSONDecodeError as exc:

@@ -86,6 +86,8 @@ DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {"today": {}}
 #: model from ISO C at 20 m/s, learnt online (covariance matching), the ride height, model error 1e-7
 AFTER: dict[str, Any] = {"road_model": {"std": VELOCITY_START.std, "tau": VELOCITY_START.tau, "kind": "velocity"},
                          "accel_model_psd": 1e-7, "adapt": {}, "height": True}
+#: the named variants (``hil estimate --variant NAME``)
+PRESETS: dict[str, dict[str, Any]] = {"today": {}, "after": AFTER}
 #: the event window of a bump or pothole: from this long before the front wheel reaches it ...
 EVENT_BEFORE = 0.1
 #: ... to this long after the rear wheel has
