@@ -10,6 +10,7 @@ importing the ECU stays cheap.
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Callable
 
 import numpy as np
@@ -23,6 +24,7 @@ CHI2_1_MEDIAN = 0.454936423119572
 #: has 0, Laplace 3, Student-t with 6 dof 3); the limit grows for short runs (5 standard errors)
 KURTOSIS_LIMIT = 1.0
 _Q_BLOCK = 1024  # updates per fold of the per-channel NIS block
+_PACK4 = struct.Struct("4d").pack_into  # four float64 into the block, native as numpy holds them
 _RESERVOIR = 8192  # per-channel NIS values kept for the median
 
 
@@ -63,8 +65,9 @@ class ChannelNis:
         m = len(names)
         self.names = names
         self._block = np.zeros((block, m))
-        self._flat = self._block.reshape(-1)  # a view, for add4
+        self._flat = memoryview(self._block.reshape(-1))  # the block's memory, for add4
         self._pos = 0
+        self._block_len = block
         self._base = 0  # values folded so far
         self._sums = np.zeros((3, m))  # finite count, sum q, sum q^2
         self._cap = reservoir
@@ -82,16 +85,19 @@ class ChannelNis:
         if self._pos == len(self._block):
             self._fold()
 
+    def __getstate__(self) -> dict:  # a copy's _flat is of its own block (a memoryview is not copied)
+        return {k: v for k, v in self.__dict__.items() if k != "_flat"}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._flat = memoryview(self._block.reshape(-1))
+
     def add4(self, q0: float, q1: float, q2: float, q3: float) -> None:
         """One update's ``q_i = y_i^2 / S_ii`` of four channels as floats (what :meth:`add` computes)."""
         pos = self._pos
-        flat, i = self._flat, 4 * pos
-        flat[i] = q0
-        flat[i + 1] = q1
-        flat[i + 2] = q2
-        flat[i + 3] = q3
+        _PACK4(self._flat, 32 * pos, q0, q1, q2, q3)  # block[pos] = q (four channels), one C call
         self._pos = pos = pos + 1
-        if pos == len(self._block):
+        if pos == self._block_len:
             self._fold()
 
     def _fold(self) -> None:

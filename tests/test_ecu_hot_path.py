@@ -188,6 +188,6 @@ def test_a_copy_of_a_steady_core_runs_on_its_own_arrays_as_the_original_does():
         assert np.array_equal(core.estimator.x, twin.estimator.x) and core.estimator.x is not twin.estimator.x
     assert twin.estimator.kf.x.base is twin.estimator._buf  # pylint: disable=protected-access
     assert core.estimator.nis == twin.estimator.nis
-    # the report but the per-channel NIS (ecu.consistency.ChannelNis: a copy's block is not its view's)
-    same = [json.dumps({**c.report(), "estimator_consistency": None}, sort_keys=True, default=str) for c in (core, twin)]
+    # the whole report, the per-channel NIS included (ecu.consistency.ChannelNis rebuilds its view on a copy)
+    same = [json.dumps(c.report(), sort_keys=True, default=str) for c in (core, twin)]
     assert same[0] == same[1] and core.accepted["sensor"] == twin.accepted["sensor"] == 800
