@@ -44,7 +44,7 @@ from hil_suspension.dbc.values import one_line
 from hil_suspension.dbc.guard import guard_for
 from hil_suspension.runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from hil_suspension.runtime.bus import add_bus_arguments
-from hil_suspension.runtime.node import recent_p99_us
+from hil_suspension.runtime.node import realtime_switch_interval, recent_p99_us
 from hil_suspension.runtime.options import add_options, given_options, options_of
 from hil_suspension.runtime.rt import RtConfig, add_rt_arguments
 
@@ -254,7 +254,8 @@ class EcuNode(BusNode):
         if self.config.mode == "lockstep":
             self._serve_lockstep(bus, stop)
         else:
-            self._serve_realtime(bus, stop)
+            with realtime_switch_interval():
+                self._serve_realtime(bus, stop)
 
     def _serve_lockstep(self, bus: can.BusABC, stop: StopFlag) -> None:
         while not stop.is_set():

@@ -51,7 +51,7 @@ from hil_suspension.dbc.errors import HilError
 from hil_suspension.dbc.values import ConfigError
 from hil_suspension.runtime import BusConfig, BusNode, MonotonicClock, PeriodicLoop, StopFlag, TimingRecorder
 from hil_suspension.runtime.bus import add_bus_arguments
-from hil_suspension.runtime.node import recent_p99_us
+from hil_suspension.runtime.node import realtime_switch_interval, recent_p99_us
 from hil_suspension.runtime.options import add_options, given_options, options_of
 from hil_suspension.runtime.rt import RtConfig, add_rt_arguments
 
@@ -267,7 +267,8 @@ class PlantNode(BusNode):
         if self.config.mode == "lockstep":
             self._run_lockstep(bus, stop)
         else:
-            self._run_realtime(bus, stop)
+            with realtime_switch_interval():
+                self._run_realtime(bus, stop)
 
     def _run_lockstep(self, bus: can.BusABC, stop: StopFlag) -> None:
         while not self.core.done and not stop.is_set():

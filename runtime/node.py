@@ -20,6 +20,7 @@ import gc
 import json
 import os
 import signal
+import sys
 import threading
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -263,6 +264,23 @@ def recent_p99_us(recorder: Any, window: int = STATUS_WINDOW) -> float | None:
     x = recorder._buf[max(0, n - window):n]
     k = min(len(x) - 1, int(0.99 * len(x)))
     return float(np.partition(x, k)[k]) / 1e3
+
+
+#: the GIL switch interval (s) while a node's real-time loop runs (CPython's default is 5 ms): a
+#: writer thread of the node (its status, the SecOC freshness store, the fault memory) that wants the
+#: GIL when the loop wakes holds the loop for at most about this long
+REALTIME_SWITCH_S = 1e-4
+
+
+@contextlib.contextmanager
+def realtime_switch_interval(seconds: float = REALTIME_SWITCH_S) -> Iterator[None]:
+    """Within the block the process's GIL switch interval is ``seconds`` (:data:`REALTIME_SWITCH_S`)."""
+    before = sys.getswitchinterval()
+    sys.setswitchinterval(seconds)
+    try:
+        yield
+    finally:
+        sys.setswitchinterval(before)
 
 
 def write_text_atomically(path: Path, text: str) -> None:

@@ -5,6 +5,7 @@ slack (``EcuNode._run_cycle(..., diag_until)``), at most ``DIAG_MAX_DEFER`` cycl
 from __future__ import annotations
 
 import can
+import pytest
 
 from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.ecu.config import EcuConfig
@@ -60,3 +61,14 @@ def test_with_slack_or_in_lockstep_a_request_is_answered_in_its_cycle(tmp_path):
             node._run_cycle(bus, 0, diag_until=until)
             assert [a[:4] for a in answers(node, bus)] == [bytes((0x04, 0x62, 0xFD, 0x00))], until
         assert node.diag.deferred == 0
+
+
+def test_real_time_loops_run_with_a_short_gil_switch_interval_and_restore_it():
+    import sys
+
+    from hil_suspension.runtime.node import REALTIME_SWITCH_S, realtime_switch_interval
+
+    before = sys.getswitchinterval()
+    with realtime_switch_interval():
+        assert sys.getswitchinterval() == pytest.approx(REALTIME_SWITCH_S) and REALTIME_SWITCH_S < before
+    assert sys.getswitchinterval() == before

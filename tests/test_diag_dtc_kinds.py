@@ -158,8 +158,8 @@ def test_maturation_and_aging_as_the_diagnostics_toml_documents(pattern, expecte
 
 
 def test_status_changes_are_written_when_served_cycle_ends_at_once(tmp_path):
-    """A control cycle's change marks the memory for a write (at most every SAVE_EVERY cycles), done
-    by write_pending (the diagnostics' slack); the start and end of an operation cycle and a clear are
+    """A control cycle's change marks the memory for a write (at most every SAVE_EVERY cycles), handed
+    to the writer thread by write_pending (the diagnostics' slack); the start and end of an operation cycle and a clear are
     on disk when they return; a write that failed is raised."""
     import json
 
@@ -180,6 +180,7 @@ def test_status_changes_are_written_when_served_cycle_ends_at_once(tmp_path):
     memory.report(0)  # SAVE_EVERY cycles after the cycle's start: due, not yet written
     assert memory.save_pending and on_disk() == before
     assert memory.write_pending() and not memory.save_pending
+    memory.flush()  # the writer thread's file
     assert json.loads(path.read_text())["dtcs"] == json.loads(memory._text())["dtcs"]
     assert on_disk() == 0x26
     for _ in range(3 * SAVE_EVERY):  # nothing changed since: nothing more due

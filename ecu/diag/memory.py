@@ -28,12 +28,15 @@ The memory persists in a JSON file, so maturation and aging carry across runs on
 It is written atomically at the start and end of each operation cycle and at a clear, at once; the
 status changes within a cycle are written at most every :data:`SAVE_EVERY` control cycles, and
 not by the report that finds them due: :meth:`FaultMemory.report` only sets
-:attr:`FaultMemory.save_pending`, and the diagnostics write it (:meth:`FaultMemory.write_pending`)
-when they are served, in the real-time control cycle's slack (:mod:`hil_suspension.ecu.diag.ecu`).
-A real-time run whose flags toggled wrote about one file every third 1 ms cycle, each 0.5-1 ms of
-the loop's time, when every change was written; a writer thread instead stalled the loop thread for
-1-13 ms at some of its hand-offs on a loaded 2-core host (the GIL's switch interval is 5 ms). A crash
-loses at most the last ``SAVE_EVERY`` cycles' changes (and the cycles the write waited for slack).
+:attr:`FaultMemory.save_pending`, and the diagnostics, when they are served in the real-time control
+cycle's slack (:mod:`hil_suspension.ecu.diag.ecu`), make the text and hand it to a writer thread
+(:meth:`FaultMemory.write_pending`, :class:`~hil_suspension.dbc.background.LatestWriter`): the file
+system's time is the thread's (a rename took up to 30 ms now and then on this host), and the real-time
+loops run with a short GIL switch interval (:data:`hil_suspension.runtime.node.REALTIME_SWITCH_S`), so
+the thread's Python steps hold the loop for at most that long. A real-time run whose flags toggled
+wrote about one file every third 1 ms cycle, each 0.5-1 ms of the loop's time, when every change was
+written in the loop. A crash loses at most the last ``SAVE_EVERY`` cycles' changes (and the cycles the
+write waited for slack).
 
 Snapshots (freeze frames): at a DTC's first failure since the last clear, record
 ``snapshot_record`` holds the snapshot DIDs' bytes at that cycle; at every new failure (testFailed
@@ -49,6 +52,7 @@ from pathlib import Path
 from typing import Any
 
 
+from hil_suspension.dbc.background import LatestWriter
 from hil_suspension.runtime.node import write_text_atomically
 
 from .spec import DiagError, DiagSpec, DtcSpec
@@ -121,6 +125,8 @@ class FaultMemory:
         self._last_flags = -1  # report() with the same flags again changes nothing: skipped
         #: changes waiting to be written (:meth:`write_pending`)
         self.save_pending = False
+        path = self.path
+        self._writer = LatestWriter(lambda text: write_text_atomically(path, text), "dtc-memory")
         self._reports = 0   # report() calls (control cycles) in this operation cycle
         self._saved_at = 0  # the report() count at the latest write
         if self.path is not None and self.path.exists():
@@ -144,16 +150,23 @@ class FaultMemory:
         return json.dumps(data) + "\n"  # no indent: json's C encoder, a fraction of the pure one's time
 
     def save(self) -> None:
-        """Write the memory atomically (a temporary file renamed over the old one), now."""
+        """Write the memory atomically (a temporary file renamed over the old one), now: after any
+        write the background writer still had to do."""
         self._dirty = False
         self._saved_at = self._reports
         self.save_pending = False
         if self.path is not None:
+            self._writer.flush()
             write_text_atomically(self.path, self._text())
 
+    def flush(self) -> None:
+        """Wait until the background writer has written what it was handed (its error raised here)."""
+        self._writer.flush()
+
     def close(self) -> None:
-        """Write what is pending (the memory stays usable)."""
+        """Write what is pending and end the background writer (the memory stays usable)."""
         self.write_pending()
+        self._writer.close()
 
     def save_later(self) -> None:
         """Mark the memory's state for the next :meth:`write_pending` (the control cycle's path)."""
@@ -162,10 +175,12 @@ class FaultMemory:
         self.save_pending = self.path is not None
 
     def write_pending(self) -> bool:
-        """Write the memory if :meth:`save_later` marked it; whether it wrote."""
+        """Hand the memory's text to the background writer if :meth:`save_later` marked it (the file
+        system's time, a rename now and then tens of milliseconds, is the writer thread's); whether it did."""
         if not self.save_pending:
             return False
-        self.save()
+        self.save_pending = False
+        self._writer.put(self._text())
         return True
 
     # ------------------------------------------------------------------ operation cycles
