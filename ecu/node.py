@@ -81,7 +81,7 @@ RX_WINDOW = 0.3
 #: after the cycle's command and status are out, and only while at least this fraction of a period
 #: is left before the loop's next deadline; else they wait for a later cycle, at most
 #: :data:`DIAG_MAX_DEFER` cycles (then served anyway: the answer is due within P2, 50 ms)
-DIAG_SLACK = 0.5
+DIAG_SLACK = 0.7
 DIAG_MAX_DEFER = 20
 
 #: the fault flags' bits and names, for the status

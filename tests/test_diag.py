@@ -369,3 +369,35 @@ def test_udsoncan_decodes_the_raw_dtc_responses(ecu: Ecu):
     snap = ecu.request(0x19, 0x04, 0x50, 0x01, 0x00, 0x01)
     assert snap[:7] == bytes((0x59, 0x04, 0x50, 0x01, 0x00, 0x27, 0x01))
     assert snap[7] == 6 and struct.unpack(">H", snap[8:10])[0] == 0xFD00
+
+
+def test_the_servers_request_parse_is_udsoncans():
+    """request_of (udsoncan's service class looked up once per ID) gives Request.from_payload's fields."""
+    import random
+
+    from udsoncan import Request
+
+    from hil_suspension.ecu.diag.server import request_of
+
+    rng = random.Random(1)
+    for _ in range(5000):
+        sid = rng.choice([0x10, 0x11, 0x14, 0x19, 0x22, 0x27, 0x2E, 0x31, 0x3E, 0x85, rng.randrange(256)])
+        payload = bytes([sid, *(rng.randrange(256) for _ in range(rng.randrange(0, 12)))]) if rng.random() < 0.95 else b""
+        a, b = Request.from_payload(payload), request_of(payload)
+        assert (a.service, a.subfunction, a.suppress_positive_response, a.data) == (
+            b.service, b.subfunction, b.suppress_positive_response, b.data), payload
+
+
+def test_the_servers_response_payload_is_udsoncans():
+    from udsoncan import Response
+    from udsoncan.BaseService import BaseService
+
+    from hil_suspension.ecu.diag.server import _service_of, response_payload
+
+    codes = [0x00, *range(0x10, 0x94)]
+    for sid in (0x10, 0x11, 0x14, 0x19, 0x22, 0x27, 0x2E, 0x31, 0x3E, 0x85):
+        service = _service_of(sid)
+        assert service is BaseService.from_request_id(sid)
+        for code in codes:
+            for data in (b"", b"\x01\x02\x03"):
+                assert response_payload(service, code, data) == Response(service, code=code, data=data).get_payload()

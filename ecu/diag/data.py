@@ -7,6 +7,7 @@ with them, so the law's own checks apply) and take effect at the next cycle boun
 
 from __future__ import annotations
 
+import functools
 from importlib import metadata
 from typing import Any
 
@@ -41,6 +42,12 @@ def parse_gains(text: str) -> dict[str, float]:
             raise GainError(f"gain {part!r} is not name=value") from None
     return out
 
+
+
+@functools.lru_cache(maxsize=1)
+def _software_version() -> str:
+    """Read once: ``importlib.metadata`` parses the package's METADATA file (about 1 ms a read)."""
+    return f"hil-suspension {metadata.version('hil-suspension')}"
 
 class EcuView:
     """The values behind the DIDs, and staged gain writes.
@@ -81,7 +88,7 @@ class EcuView:
     def value(self, source: str) -> Any:
         core, est = self.core, self.core.estimator
         if source == "software_version":
-            return f"hil-suspension {metadata.version('hil-suspension')}"
+            return _software_version()
         if source == "calibration_version":
             return self.spec.calibration_version
         if source == "mode":

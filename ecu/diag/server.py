@@ -34,6 +34,7 @@ service                                sessions            notes
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import os
@@ -42,6 +43,7 @@ from collections.abc import Callable
 from typing import Any
 
 from udsoncan import Request, Response, services
+from udsoncan.BaseService import BaseService
 
 from .data import EcuView, GainError
 from .memory import AVAILABILITY, FaultMemory
@@ -84,6 +86,38 @@ def compute_key(secret: str, seed: bytes, key_bytes: int) -> bytes:
     """The SecurityAccess key of a seed: the first ``key_bytes`` of HMAC-SHA256(secret, seed)."""
     return hmac.new(secret.encode(), seed, hashlib.sha256).digest()[:key_bytes]
 
+
+
+@functools.lru_cache(maxsize=None)
+def _service_of(sid: int) -> type[BaseService] | None:
+    """udsoncan's service class of ``sid``, looked up once (``BaseService.from_request_id`` walks
+    every subclass with ``inspect``: a quarter of a millisecond per request)."""
+    return BaseService.from_request_id(sid)
+
+
+def request_of(payload: bytes) -> Request:
+    """``Request.from_payload(payload)`` (udsoncan's parse, the same fields) on the cached service class."""
+    req = Request()
+    if payload:
+        req.service = service = _service_of(payload[0])
+        if service is not None:
+            offset = 1 if service.use_subfunction() else 0
+            if offset and len(payload) >= 2:
+                req.subfunction = payload[1] & 0x7F
+                req.suppress_positive_response = bool(payload[1] & 0x80)
+            if len(payload) > offset + 1:
+                req.data = payload[offset + 1:]
+    return req
+
+
+def response_payload(service: type[BaseService], code: int, data: bytes = b"") -> bytes:
+    """``Response(service, code, data).get_payload()``: udsoncan's Response, its code set after
+    construction as ``__init__`` sets it, without ``__init__``'s look-up of the code's name (through
+    ``inspect.getmembers``: a quarter of a millisecond a response)."""
+    resp = Response(service, data=data)
+    resp.code, resp.positive = code, not Response.Code.is_negative(code)
+    resp.valid, resp.invalid_reason = True, ""
+    return resp.get_payload()
 
 class UdsServer:
     """The state machine: sessions, security, the services, the self-test.
@@ -140,11 +174,11 @@ class UdsServer:
                 return None
             if service is None:
                 return bytes((0x7F, sid, nrc.code))
-            return Response(service, code=nrc.code).get_payload()
+            return response_payload(service, nrc.code)
         self.requests["positive"] += 1
         if suppress:
             return None
-        return Response(service, code=C.PositiveResponse, data=data).get_payload()
+        return response_payload(service, C.PositiveResponse, data)
 
     def tick(self, now_ns: int) -> None:
         """The session timer: the extended session ends after S3 without a request."""
@@ -185,7 +219,7 @@ class UdsServer:
         sessions, subfunctions = _SERVICES[sid]
         if self.session not in sessions:
             raise _Nrc(C.ServiceNotSupportedInActiveSession)
-        req = Request.from_payload(payload)  # udsoncan splits sub-function, suppress bit and data
+        req = request_of(payload)  # udsoncan's Request: sub-function, suppress bit and data
         sub = req.subfunction
         if subfunctions is not None:
             if sub is None:
