@@ -186,7 +186,7 @@ class EcuCore:
         self._bad_cycles = 0
         self._good_cycles = 0
         self.fallbacks = 0
-        self.cycles = 0
+        self.cycles = self.skipped = 0  # steps (cycles run + periods skipped, :meth:`skip`), periods skipped
         self.updates = 0
         self._u = np.zeros(2)  # the full path's: the force of its latest cycle, N (the estimator's input)
         # late sets: the stamp's wrap (None: the contract has none), the smallest age seen, the
@@ -279,7 +279,7 @@ class EcuCore:
         superseded in the queue, not missing; OVERRUN says the loop was late)."""
         if periods < 0:
             raise ValueError(f"periods must be >= 0, got {periods}")
-        u = np.array(self._u_prev)
+        u, self.skipped = np.array(self._u_prev), self.skipped + periods
         for _ in range(periods):
             self._forces[self.cycles % self._ring] = self._u_prev
             self.estimator.predict(u)
@@ -586,7 +586,7 @@ class EcuCore:
 
     def report(self) -> dict[str, Any]:
         return {
-            "cycles": self.cycles, "updates": self.updates, "mode": self.mode.name,
+            "cycles": self.cycles - self.skipped, "skipped_periods": self.skipped, "updates": self.updates, "mode": self.mode.name,
             "fallbacks": self.fallbacks, "fallback_reasons": dict(self.fallback_reasons),
             "detected": dict(self.detected), "accepted": dict(self.accepted),
             "rejected": dict(self.rejected), "overruns": self.overruns,

@@ -74,6 +74,8 @@ def _before_after(nis: list[float]) -> tuple[np.ndarray, np.ndarray]:
 def test_skipped_periods_keep_the_step_count_and_the_filter_on_the_plants_clock():
     core, nis, flags = _run(skip=True)
     assert core.cycles == N  # steps, skipped ones included: the stamps stay timely
+    rep = core.report()  # the cycles run and the periods skipped, apart
+    assert (rep["cycles"], rep["skipped_periods"]) == (N - len(MISSED), len(MISSED))
     before, after = _before_after(nis)
     assert np.nanmax(after) < 40.0  # no burst: the filter predicted through the gap
     assert np.nanmean(after) < 1.5 * np.nanmean(before)

@@ -267,6 +267,7 @@ def build_report(plant_config: PlantConfig, ecu_config: EcuConfig, out: Path, bu
         "ecu": {**{k: erep[k] for k in ("cycles", "updates", "mode", "fallbacks", "accepted", "rejected",
                                         "overruns", "saturated", "loop", "detected", "fallback_reasons")},
                 "records": erep.get("records"), "late_sets": erep.get("late_sets"),
+                "skipped_periods": erep.get("skipped_periods", 0),
                 "while_plant_ran": realtime_section(plant, ecu, dt) if pc.mode == "realtime" else None},
         "faults": fault_section(prep, plant, ecu, dt),
         "log": str(out / "run.log"),
@@ -347,7 +348,8 @@ def format_report(rep: dict[str, Any]) -> str:
     for summary in rep["timing"].values():
         lines.append("    " + format_summary(summary))
     e, p = rep["ecu"], rep["plant"]
-    lines.append(f"  ECU: {e['cycles']} cycles, {e['updates']} updates, {e['fallbacks']} fallbacks, mode {e['mode']}, "
+    skipped = f" (and {e['skipped_periods']} periods its loop slept through)" if e.get("skipped_periods") else ""
+    lines.append(f"  ECU: {e['cycles']} cycles{skipped}, {e['updates']} updates, {e['fallbacks']} fallbacks, mode {e['mode']}, "
                  f"rejected {e['rejected'] or 0}")
     run = e.get("while_plant_ran")
     if run and run["cycles_while_plant_ran"]:
