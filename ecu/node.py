@@ -80,9 +80,8 @@ RX_WINDOW = 0.3
 #: on this project's 2-core host) are a lower-priority task in the control cycle's slack: served
 #: after the cycle's command and status are out, and only while at least this fraction of a period
 #: is left before the loop's next deadline; else they wait for a later cycle, at most
-#: :data:`DIAG_MAX_DEFER` cycles (then served anyway: the answer is due within P2, 50 ms)
+#: :data:`~hil_suspension.ecu.diag.ecu.MAX_DEFER` cycles (then served anyway: the answer is due within P2, 50 ms)
 DIAG_SLACK = 0.7
-DIAG_MAX_DEFER = 20
 
 #: the fault flags' bits and names, for the status
 _FLAG_NAMES = tuple((int(f), f.name) for f in FaultFlag if f)
@@ -166,7 +165,6 @@ class EcuNode(BusNode):
                             nis_limit=config.nis_limit, nis_cycles=config.nis_cycles)
         #: UDS over ISO-TP (:mod:`hil_suspension.ecu.diag`): gets the diagnostic request frames, runs once per cycle
         self.diag = EcuDiagnostics.for_node(self)
-        self._diag_waited = 0  # consecutive cycles the diagnostics were deferred (real time)
         self._rear_id = self.contract.frame_id("SENS_REAR")
         self._step_end_id = self.contract.frame_id("STEP_END") if "STEP_END" in self.contract.message_names else -1
         self._capacity = n = config.capacity
@@ -235,11 +233,8 @@ class EcuNode(BusNode):
         self._record(res, t1)
         if self.core.cycles % self.status_every == 0:
             bus.send(self._sign(self.codec.encode(self.core.status_frame())))
-        serve = diag_until is None or time.monotonic_ns() <= diag_until or self._diag_waited >= DIAG_MAX_DEFER
-        deferred = self.diag.deferred
-        for frame in self.diag.cycle(serve=serve):
+        for frame in self.diag.cycle(serve=diag_until is None or time.monotonic_ns() <= diag_until):
             bus.send(frame)
-        self._diag_waited = self._diag_waited + 1 if self.diag.deferred != deferred else 0
         self.tick_status()
 
     def _forged(self, msg: can.Message) -> bool:

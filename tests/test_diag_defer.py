@@ -1,5 +1,5 @@
 """The ECU's diagnostics as a lower-priority task: in real time they wait for the control cycle's
-slack (``EcuNode._run_cycle(..., diag_until)``), at most ``DIAG_MAX_DEFER`` cycles; in lock-step
+slack (``EcuNode._run_cycle(..., diag_until)``), at most ``MAX_DEFER`` cycles; in lock-step
 (no ``diag_until``) they are served in the cycle the request completes, as before."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ import pytest
 
 from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.ecu.config import EcuConfig
-from hil_suspension.ecu.node import DIAG_MAX_DEFER, EcuNode
+from hil_suspension.ecu.diag.ecu import MAX_DEFER as DIAG_MAX_DEFER
+from hil_suspension.ecu.node import EcuNode
 from hil_suspension.runtime import BusConfig
 
 PLAIN = str(packaged_dbc(PLAIN_DBC))

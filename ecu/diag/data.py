@@ -43,11 +43,11 @@ def parse_gains(text: str) -> dict[str, float]:
     return out
 
 
-
 @functools.lru_cache(maxsize=1)
 def _software_version() -> str:
     """Read once: ``importlib.metadata`` parses the package's METADATA file (about 1 ms a read)."""
     return f"hil-suspension {metadata.version('hil-suspension')}"
+
 
 class EcuView:
     """The values behind the DIDs, and staged gain writes.

@@ -33,7 +33,11 @@ from .server import UdsServer
 from .spec import DiagSpec
 from .transport import ClockedTransport, isotp_params
 
-__all__ = ["EcuDiagnostics", "memory_path_for"]
+__all__ = ["EcuDiagnostics", "memory_path_for", "MAX_DEFER"]
+
+#: cycles in a row the diagnostics may wait for slack (``cycle(serve=False)``) before they are served
+#: anyway: at 1 kHz 20 ms, well within the answer's P2 of 50 ms
+MAX_DEFER = 20
 
 
 def memory_path_for(result: str | Path | None) -> Path | None:
@@ -86,6 +90,7 @@ class EcuDiagnostics:
         self.dropped_functional = 0
         #: cycles whose serving was deferred while ISO-TP had work (``cycle(serve=False)``)
         self.deferred = 0
+        self._waited = 0  # cycles in a row something waited
         # both links idle and no frame since: a cycle skips their checks (links change only in
         # on_frame and in cycle)
         self._quiet = True
@@ -128,12 +133,12 @@ class EcuDiagnostics:
     def cycle(self, now_ns: int | None = None, serve: bool = True) -> list[can.Message]:
         """One control cycle's diagnostics at ``now_ns`` (default: :attr:`clock`); the frames to send.
 
-        ``serve``: whether ISO-TP, the requests and the fault memory's file are served in this
-        cycle. False does only the cycle's bookkeeping (the tests' results, staged gains, session
+        ``serve``: whether this cycle has slack for ISO-TP, the requests and the fault memory's
+        file. False does only the cycle's bookkeeping (the tests' results, staged gains, session
         timer): the frames received and the memory's pending write wait for a later cycle, as a
         lower-priority task waits for the control task's slack (the real-time node,
-        :data:`~hil_suspension.ecu.node.DIAG_SLACK`); :attr:`deferred` counts such cycles while
-        something was waiting."""
+        :data:`~hil_suspension.ecu.node.DIAG_SLACK`), at most :data:`MAX_DEFER` cycles in a row
+        (then they are served anyway); :attr:`deferred` counts the cycles something waited."""
         self._now = now_ns = self.clock() if now_ns is None else now_ns
         server = self.server
         if server.reset_pending is not None and not self.physical.sending():
@@ -143,13 +148,16 @@ class EcuDiagnostics:
         server.cycle()
         server.tick(now_ns)
         memory = self.memory
-        if memory.save_pending and serve:
-            memory.write_pending()  # the fault memory's file, written with the requests' slack
         if not self._quiet and self.physical.idle() and self.functional.idle():
             self._quiet = True  # nothing on ISO-TP: later cycles skip the links' checks
-        if not serve and (memory.save_pending or not self._quiet):
-            self.deferred += 1
-        if self._quiet or not serve:
+        if memory.save_pending or not self._quiet:  # something to serve
+            if not serve and self._waited < MAX_DEFER:
+                self.deferred += 1
+                self._waited += 1
+                return []
+            self._waited = 0
+            memory.write_pending()  # the fault memory's file, written with the requests' slack
+        if self._quiet:
             return []
         for link, functional in ((self.physical, False), (self.functional, True)):
             link.process(do_tx=False)

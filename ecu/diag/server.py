@@ -87,7 +87,6 @@ def compute_key(secret: str, seed: bytes, key_bytes: int) -> bytes:
     return hmac.new(secret.encode(), seed, hashlib.sha256).digest()[:key_bytes]
 
 
-
 @functools.lru_cache(maxsize=None)
 def _service_of(sid: int) -> type[BaseService] | None:
     """udsoncan's service class of ``sid``, looked up once (``BaseService.from_request_id`` walks
@@ -118,6 +117,7 @@ def response_payload(service: type[BaseService], code: int, data: bytes = b"") -
     resp.code, resp.positive = code, not Response.Code.is_negative(code)
     resp.valid, resp.invalid_reason = True, ""
     return resp.get_payload()
+
 
 class UdsServer:
     """The state machine: sessions, security, the services, the self-test.
