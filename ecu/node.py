@@ -352,7 +352,9 @@ class EcuNode(BusNode):
             return np.concatenate([a[start:], a[:start]]) if start else a[:n]
 
         log = np.array(self.changes, dtype=np.int64).reshape(-1, 4)
-        np.savez(path, report=json.dumps(self.report()), first_cycle=n - min(n, cap),
+        # a real-time loop's wake-up lateness, one sample per cycle run, beside time_ns (when none was overwritten)
+        lateness = {"lateness_ns": self.lateness.samples()} if len(self.lateness) and n <= cap else {}
+        np.savez(path, report=json.dumps(self.report()), first_cycle=n - min(n, cap), **lateness,
                  time_ns=ordered(self.rec_time), counter=ordered(self.rec_counter), estimate=ordered(self.rec_est),
                  deflection=ordered(self.rec_defl),
                  force=ordered(self.rec_force), flags=ordered(self.rec_flags), mode=ordered(self.rec_mode),

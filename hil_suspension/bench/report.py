@@ -206,7 +206,28 @@ def realtime_section(plant: Any, ecu: Any, dt: float) -> dict[str, Any] | None:
     fresh = int((counter[during] >= 0).sum())
     return {"cycles_while_plant_ran": cycles, "fresh_cycles": fresh,
             "fresh_fraction": fresh / cycles if cycles else None,
-            "fallbacks_while_plant_ran": int((when <= end).sum()), "fallbacks_after_plant_end": int((when > end).sum())}
+            "fallbacks_while_plant_ran": int((when <= end).sum()), "fallbacks_after_plant_end": int((when > end).sum()),
+            "lateness": lateness_while(ecu, during)}
+
+
+def lateness_while(ecu: Any, during: np.ndarray) -> dict[str, Any] | None:
+    """The ECU loop's wake-up lateness over the cycles ``during`` selects (a mask over its records):
+    ``count``, ``p50_us``, ``p99_us``, ``p99_9_us``, ``max_us``. The ECU's start before the plant's and
+    its sensor time-out after the plant's end are not the control loop at work, and dominate a whole
+    run's tail (a 10 s run on this host: p99 139 us over the run, 34 us while the plant ran). ``None``
+    without per-cycle samples (lock-step, or a run longer than the records kept)."""
+    files = getattr(ecu, "files", ecu)
+    if "lateness_ns" not in files:
+        return None
+    lat = np.asarray(ecu["lateness_ns"], dtype=np.int64)
+    if lat.size == during.size + 1:  # stopped between its wake-up and the cycle's record
+        lat = lat[:-1]
+    if lat.size != during.size or not during.any():
+        return None
+    x = lat[during]
+    p50, p99, p999 = np.percentile(x, [50.0, 99.0, 99.9]) / 1e3
+    return {"count": int(x.size), "p50_us": float(p50), "p99_us": float(p99), "p99_9_us": float(p999),
+            "max_us": float(x.max()) / 1e3}
 
 
 def fault_section(prep: dict[str, Any], plant: Any, ecu: Any, dt: float) -> list[dict[str, Any]]:
@@ -356,6 +377,10 @@ def format_report(rep: dict[str, Any]) -> str:
         lines.append(f"  ECU while the plant ran: {run['fresh_cycles']} of {run['cycles_while_plant_ran']} cycles with a "
                      f"fresh sensor set ({100 * run['fresh_fraction']:.2f} %), {run['fallbacks_while_plant_ran']} "
                      f"fallbacks; {run['fallbacks_after_plant_end']} after its end (sensor time-out once it stopped)")
+        if run.get("lateness"):
+            lat = run["lateness"]
+            lines.append(f"  ECU wake-up lateness while the plant ran: p50 {lat['p50_us']:.1f}, p99 {lat['p99_us']:.1f}, "
+                         f"p99.9 {lat['p99_9_us']:.1f}, max {lat['max_us']:.1f} us over {lat['count']} cycles")
     if e.get("late_sets"):
         lines.append("  " + describe_late_sets(e["late_sets"]))
     if rep.get("diag"):

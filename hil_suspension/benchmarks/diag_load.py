@@ -10,9 +10,13 @@ on can-isotp's stack, sending a steady load from the plant's start until half a 
 end: TesterPresent every ``tester_present_s`` and, at ``rate`` requests a second, in turn,
 ReadDTCInformation (reportDTCByStatusMask, reportSupportedDTC: multi-frame,
 reportNumberOfDTCByStatusMask) and ReadDataByIdentifier (the software version and the estimated
-velocities: multi-frame; the mode). Per round: the ECU's wake-up lateness p50/p99 (its
-``ecu_lateness`` :class:`~runtime.timing.TimingRecorder`, the run report's timing section; the
-whole ECU run, its start before the plant's included, in A as in B) and the requests answered.
+velocities: multi-frame; the mode). Per round: the ECU's wake-up lateness p50/p99 over the cycles
+while the plant ran, the same window in A as in B (the report's ``while_plant_ran`` lateness, from
+the ECU's per-cycle samples; the tester's traffic falls inside it), and the requests answered. The
+whole ECU run's figures (its ``ecu_lateness`` :class:`~runtime.timing.TimingRecorder`, its start
+before the plant's and its sensor time-out after the plant's end included) are kept beside them:
+those phases are no control loop at work, and their few hundred samples set a whole run's p99 (a
+10 s A round, loaded host: p99 139 us over the run, 34 us while the plant ran).
 Target: pooled p99(B)/p99(A) <= :data:`TARGET_RATIO`, pooled as the mean of the rounds' p99 (each
 round weighs the same); the ratio of each pair (A_i, B_i) and the spread are reported, because a
 shared host's noise is of that order.
@@ -298,13 +302,18 @@ def run_once(scenario: Scenario, bus: _Bus, out: Path, traffic: dict[str, float]
 
 
 def _lateness(report: Any) -> dict[str, Any]:
-    """The ECU's wake-up lateness (its summary), its cycles and its loop's missed periods and overruns."""
+    """The ECU's wake-up lateness while the plant ran (the control loop at work, the window the tester's
+    traffic falls in: :func:`~hil_suspension.bench.report.lateness_while`), else over its whole run
+    (``window`` says which; ``whole_run`` is always the whole run's), its cycles and its loop's missed
+    periods and overruns."""
     s = report.timing.get("ecu_lateness") or {}
     if not s.get("count"):
         raise DiagLoadBenchError("the ECU recorded no wake-up lateness (is it in real-time mode?)")
     ecu = report.to_dict()["ecu"]
     loop = ecu.get("loop") or {}
-    return {**{k: s[k] for k in ("count", "dropped", "p50_us", "p99_us", "p99_9_us", "max_us")},
+    whole = {k: s[k] for k in ("count", "dropped", "p50_us", "p99_us", "p99_9_us", "max_us")}
+    during = (ecu.get("while_plant_ran") or {}).get("lateness")
+    return {**(during or whole), "window": "while the plant ran" if during else "the whole run", "whole_run": whole,
             "cycles": ecu.get("cycles"), "missed": loop.get("missed"), "overruns": loop.get("overruns")}
 
 
@@ -406,7 +415,7 @@ def _lockstep(base: Scenario, duration: float, folder: Path, traffic: dict[str, 
 def format_diag_load(r: dict[str, Any]) -> list[str]:
     t = r["timing"]
     lines = [f"hil bench diag-load ({r['where']}, {r['bus']}): ECU wake-up lateness, {r['rounds_of_each']} rounds "
-             f"of each, A B A B ..., {r['duration_s']:g} s each; B with a tester at {r['rate_per_s']:g} req/s "
+             f"of each, A B A B ..., {r['duration_s']:g} s each, over {r['rounds'][0]['lateness'].get('window', 'the whole run')}; B with a tester at {r['rate_per_s']:g} req/s "
              f"+ TesterPresent every {r['tester_present_s']:g} s; nodes' scheduling: "
              + ", ".join(sorted({f"{k} {v}" for x in r["rounds"] for k, v in (x.get("rt") or {}).items()})),
              f"  {'round':6s} {'p50':>8s} {'p99':>8s} {'max':>8s} (us) {'cycles':>7s} {'missed':>7s}  answered/sent"
