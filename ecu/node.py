@@ -172,8 +172,10 @@ class EcuNode(BusNode):
         # cannot have sent the next step yet, so matching cycles to steps by time is exact
         self.rec_time = np.zeros(n, dtype=np.int64)
         self.rec_counter = np.zeros(n, dtype=np.int8)  # sensor counter used (-1: none)
-        self.rec_est = np.zeros((n, 4))  # body_vel f/r, wheel_vel f/r
-        self.rec_defl = np.zeros((n, 4))  # tire_deflection f/r, susp_deflection f/r (m), for the NEES
+        # the estimator's 8 quantities per cycle in one row (one store a cycle), seen as two arrays
+        self._rec_q = np.zeros((n, 8))
+        self.rec_est = self._rec_q[:, :4]  # body_vel f/r, wheel_vel f/r
+        self.rec_defl = self._rec_q[:, 4:]  # tire_deflection f/r, susp_deflection f/r (m), for the NEES
         self.rec_force = np.zeros((n, 2))
         self.rec_flags = np.zeros(n, dtype=np.uint16)  # fault flags after the cycle
         self.rec_mode = np.zeros(n, dtype=np.uint8)
@@ -194,12 +196,13 @@ class EcuNode(BusNode):
         i = c % self._capacity
         self.rec_time[i] = t_ready
         self.rec_counter[i] = -1 if res.sensor_counter is None else res.sensor_counter
-        q = self.core.estimator.quantity_list()  # body_vel f/r, wheel_vel f/r, tire_defl f/r, susp_defl f/r
-        self.rec_est[i] = q[0:4]
-        self.rec_defl[i] = q[4:8]
-        self.rec_force[i, 0] = res.command.force_front
-        self.rec_force[i, 1] = res.command.force_rear
-        state = int(self.core.faults), int(res.mode)
+        core = self.core
+        # body_vel f/r, wheel_vel f/r, tire_defl f/r, susp_defl f/r: rec_est and rec_defl at once
+        self._rec_q[i] = core.estimator.quantity_list()
+        command, force = res.command, self.rec_force
+        force[i, 0] = command.force_front
+        force[i, 1] = command.force_rear
+        state = int(core.faults), int(res.mode)
         self.rec_flags[i], self.rec_mode[i] = state
         if state != self._flags_mode:
             self.changes.append((c, t_ready, *state))
@@ -262,17 +265,21 @@ class EcuNode(BusNode):
         """One frame received in lock-step: SecOC first, then the core; a frame that ends a step is
         answered at once with a cycle and its command on ``bus``. The threaded loop calls it for
         every frame it receives, a cooperative scheduler (:mod:`runtime.coop`) likewise."""
-        if self._forged(msg):
+        guard = self.guard  # _forged, inline (twice a step)
+        if guard is not None and (reason := guard.verify(msg)) is not None:
+            self.core.rejected[reason] += 1
             return  # a forged frame neither feeds the ECU nor ends a step
-        if self.diag.wants(msg):
-            self.diag.on_frame(msg)
+        fid = msg.arbitration_id
+        if msg.is_extended_id or (fid != self._rear_id and fid != self._step_end_id):
+            if self.diag.wants(msg):
+                self.diag.on_frame(msg)
+            else:
+                self.core.on_frame(msg)
             return
-        if msg.is_extended_id or msg.arbitration_id not in (self._rear_id, self._step_end_id):
-            self.core.on_frame(msg)
-            return
+        # (the diagnostics' requests are other DBC messages: their IDs are neither of these)
         # SENS_REAR (valid or not, as E2E judges it) ends a step; so does the end-of-step marker
         # (STEP_END on a secured contract, a remote SENS_REAR on the plain one), with no fresh data
-        if msg.arbitration_id == self._rear_id and not msg.is_remote_frame:
+        if fid == self._rear_id and not msg.is_remote_frame:
             self.core.on_frame(msg)
         self._run_cycle(bus, time.monotonic_ns(), msg.timestamp)
 

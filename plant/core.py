@@ -101,6 +101,9 @@ class PlantCore:
         self._u_prev = self._z[self._u_at[0]:self._u_at[1]]
         # the two corners' command saturated with floats (clip_float: np.clip's result, bit for bit)
         self._bounds = self.actuator.corner_bounds(2) if self._u_at[1] - self._u_at[0] == 2 else None
+        # the per-step products as the matrices' own dot (np.dot's product without its dispatch layer)
+        self._sense_dots = (self._Cs.dot, self._Dus.dot)
+        self._step_dot = self._M.dot
 
     @property
     def records(self) -> np.ndarray:
@@ -122,7 +125,8 @@ class PlantCore:
 
     def sense(self) -> np.ndarray:
         """Accelerometer readings at ``t_k`` (m/s^2, before the wire's range and resolution)."""
-        return self.sensors.read(_dot(self._Cs, self.x) + _dot(self._Dus, self._u_prev))  # true_accel(), inline
+        cs, dus = self._sense_dots
+        return self.sensors.read(cs(self.x) + dus(self._u_prev))  # true_accel(), inline
 
     def truth(self) -> np.ndarray:
         """True corner velocities, suspension and tyre deflections at ``t_k`` (layout ``TRUTH``)."""
@@ -142,11 +146,11 @@ class PlantCore:
             z[a:b] = self.actuator.clip(np.asarray(u_cmd, dtype=float))
         z[b:] = self._w_rows[k]
         row = self._history[k]
-        _dot(self._M, z, row)
+        self._step_dot(z, row)
         self.x = x = row[f:]
         z[:a] = x
         self.k = k + 1
-        if not _isfinite(_dot(x, x)) and not np.isfinite(x).all():  # x.x finite: every entry finite
+        if not _isfinite(x.dot(x)) and not np.isfinite(x).all():  # x.x finite: every entry finite
             raise PlantDivergedError(f"plant state became non-finite at step {k} (t = {k * self.dt:.3f} s)")
 
     def outputs(self) -> dict[str, np.ndarray]:

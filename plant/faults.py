@@ -328,6 +328,13 @@ class FaultSchedule:
     seed : seeds the drop and noise draws (one generator per fault)
     contract : the contract ``encode`` encodes against, for the ``range`` faults (default: that of
         the codec whose bound method ``encode`` is)
+    sensor_encoders : optional ``(front, rear)``: what ``encode`` does to the sensor frame of each axle
+        (the codec's hot path for them), used by a step with no fault to do (default: ``encode``)
+
+    Attributes
+    ----------
+    plain : whether the last :meth:`step` had no fault to do: its frames are the two sensor frames as
+        encoded (so a lock-step step's ``SENS_REAR`` is there, :func:`lockstep_marker` adds nothing)
 
     Raises
     ------
@@ -336,8 +343,12 @@ class FaultSchedule:
     """
 
     def __init__(self, faults: Sequence[Fault], dt: float, encode: Callable[[SensorFrame], can.Message],
-                 seed: int = 0, contract: Contract | None = None) -> None:
+                 seed: int = 0, contract: Contract | None = None,
+                 sensor_encoders: tuple[Callable[[SensorFrame], can.Message], Callable[[SensorFrame], can.Message]]
+                 | None = None) -> None:
         self.faults = list(faults)
+        self._sensor_encoders = (encode, encode) if sensor_encoders is None else tuple(sensor_encoders)
+        self.plain = False
         if contract is None:
             contract = getattr(getattr(encode, "__self__", None), "contract", None)
         if contract is None and any(f.kind == "range" for f in self.faults):
@@ -351,6 +362,8 @@ class FaultSchedule:
         self._stuck: dict[int, np.ndarray] = {}
         self._frozen: dict[tuple[int, Axle], int] = {}
         self._prev: dict[Axle, can.Message] = {}
+        #: the frames of the last step without a fault, (front, rear), not yet in _prev (None: none)
+        self._prev_plain: tuple[can.Message, can.Message] | None = None
         self._queues: dict[int, dict[Axle, deque[can.Message]]] = {}
 
     def active(self, k: int) -> list[int]:
@@ -396,6 +409,9 @@ class FaultSchedule:
         active = self.active(k)
         kinds = {self.faults[i].kind for i in active}
         out: list[can.Message] = []
+        if self._prev_plain is not None:  # what the steps without a fault sent last (step() leaves it here)
+            self._prev[Axle.FRONT], self._prev[Axle.REAR] = self._prev_plain
+            self._prev_plain = None
         for axle, body, wheel in ((Axle.FRONT, accel[0], accel[2]), (Axle.REAR, accel[1], accel[3])):
             counter = k & 0xF
             for i in active:
@@ -453,14 +469,17 @@ class FaultSchedule:
         A step with no fault active and nothing left over from one (a stuck value, a frozen counter,
         a delay's queue: the first step after a fault clears those the long way) only encodes the
         two frames: the same readings and frames as the long way, at a fraction of its cost."""
-        if self._stuck or self._frozen or self._queues or self.active(k):
+        if self.faults and (self._stuck or self._frozen or self._queues or self.active(k)):
+            self.plain = False
             return self.frames(k, self.values(k, accel))
+        self.plain = True
         out = np.array(accel, dtype=float)
         self._last_sent = out
         body_f, body_r, wheel_f, wheel_r = out.tolist()
-        encode, counter, prev = self.encode, k & 0xF, self._prev
-        front = prev[Axle.FRONT] = encode(SensorFrame(Axle.FRONT, counter, body_f, wheel_f, k))
-        rear = prev[Axle.REAR] = encode(SensorFrame(Axle.REAR, counter, body_r, wheel_r, k))
+        (enc_front, enc_rear), counter = self._sensor_encoders, k & 0xF
+        front = enc_front(SensorFrame(Axle.FRONT, counter, body_f, wheel_f, k))
+        rear = enc_rear(SensorFrame(Axle.REAR, counter, body_r, wheel_r, k))
+        self._prev_plain = (front, rear)  # the previous frames of a repeat fault, put in _prev when one needs them
         return [front, rear]
 
     def describe(self) -> list[dict[str, Any]]:

@@ -103,7 +103,8 @@ class PlantNode(BusNode):
         def encode_frame(frame: Any) -> can.Message:
             return sensor_encoders[frame.axle](frame) if type(frame) is SensorFrame else encode(frame)
 
-        self.faults = FaultSchedule(list(config.faults), dt, encode_frame, config.fault_seed, contract=self.contract)
+        self.faults = FaultSchedule(list(config.faults), dt, encode_frame, config.fault_seed, contract=self.contract,
+                                    sensor_encoders=(sensor_encoders[Axle.FRONT], sensor_encoders[Axle.REAR]))
         self._rear_id = self.contract.frame_id("SENS_REAR")
         #: the 16 STEP_END markers by counter (secured contract), encoded once: most steps need none
         self._step_ends = ([self.codec.encode(StepEndFrame(c)) for c in range(16)] if self.guard is not None
@@ -133,6 +134,7 @@ class PlantNode(BusNode):
                             for c in ("front", "rear")]
         self._susp_rows = (at["susp_deflection_front"], at["susp_deflection_rear"])
         self.height_every = max(1, round(self.contract.cycle_time_s("SENS_HEIGHT") / dt))
+        self._height = config.height  # whether the ride-height frame is sent (asked once a step)
         self._rx = E2EReceiver(sync_counter_init=1)
         self.send_time = np.zeros(n, dtype=np.int64)
         #: per step: whether a valid command arrived for it (read in that step's period); their
@@ -163,9 +165,11 @@ class PlantNode(BusNode):
 
     # ------------------------------------------------------------------ frames
     def _send_step(self, bus: can.BusABC, k: int) -> None:
-        core, sign, send, guard = self.core, self._sign, bus.send, self.guard
-        frames = self.faults.step(k, core.sense())
-        if self._lockstep:
+        core, sign, send, guard, faults = self.core, self._sign, bus.send, self.guard, self.faults
+        frames = faults.step(k, core.sense())
+        # a step with no fault to do sends its SENS_REAR as the codec encodes it (the DBC's length and
+        # FD: signable): that ends the step, no marker needed (lockstep_marker would add none)
+        if self._lockstep and not faults.plain:
             frames = (lockstep_marker(frames, self._rear_id) if guard is None
                       else lockstep_marker(frames, self._rear_id, self._step_ends[k & 0xF], guard.carries))
         # stamped before sending: a command answering this step (the ECU may run before this thread
@@ -174,7 +178,7 @@ class PlantNode(BusNode):
         self.send_time_real[k] = time.time_ns()
         for msg in frames:
             send(sign(msg))  # signed last: after the faults the plant's software injects
-        if k % self.truth_every and (not self.config.height or k % self.height_every):
+        if k % self.truth_every and (not self._height or k % self.height_every):
             return  # most steps: neither the truth nor the ride height is due
         enc = self.codec.encode
         truth_due = k % self.truth_every == 0
@@ -247,9 +251,13 @@ class PlantNode(BusNode):
             self._since_command = 0
             self._u = (cmd.force_front, cmd.force_rear)  # a pair: PlantCore.advance needs no array of it
             # latency: the step whose counter the command echoes (the latest such step)
-            # (in lock-step only an answer to this very step: after a fault the echo can be stale)
-            j = self._answered_step(k, cmd.sensor_counter, t_rx)
-            if 0 <= j <= k and (j == k or not self._lockstep):
+            # (in lock-step only an answer to this very step: after a fault the echo can be stale;
+            # an echo of k's counter is k, sent before the command was read, so it needs no search)
+            if self._lockstep:
+                j = k if cmd.sensor_counter == k & 0xF else -1
+            else:
+                j = self._answered_step(k, cmd.sensor_counter, t_rx)
+            if 0 <= j <= k:
                 self.latency.record(t_rx - self.send_time[j])
                 if self._kernel_ts and rx_stamp:
                     arrived = int(rx_stamp * 1e9)
@@ -309,7 +317,9 @@ class PlantNode(BusNode):
         """Take one frame received during the step; True when it is the step's answer (any frame on
         ``ACT_CMD``'s 11-bit ID that passes SecOC; its command kept when usable)."""
         if msg.arbitration_id == self._cmd_id and not msg.is_extended_id:
-            if self._forged(msg):
+            guard = self.guard  # _forged, inline (once a step)
+            if guard is not None and (reason := guard.verify(msg)) is not None:
+                self._reject(reason)
                 return False  # not the ECU's: never this step's answer
             self._answer = self._command(msg, verified=True)  # None when not usable
             self._answer_stamp = msg.timestamp
