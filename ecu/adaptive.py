@@ -5,7 +5,7 @@ model error) is learnt from the filter's own innovations. The method is covarian
 innovation sequence (Mehra 1970, "On the identification of variances and adaptive Kalman
 filtering", IEEE TAC 15(2); Myers & Tapley 1976, "Adaptive sequential estimation with unknown noise
 statistics", IEEE TAC 21(4); in the scaling form of Mohamed & Schwarz 1999, "Adaptive Kalman
-filtering for INS/GPS", J. Geodesy 73): for a filter whose model is right, the sample covariance of
+filtering for INS/GPS", J. Geodesy 73), on by default in the ECU (:class:`~ecu.config.EcuConfig`): for a filter whose model is right, the sample covariance of
 the innovations equals the innovation covariance ``S`` the filter predicts, so the ratio
 ``mean(y_i^2) / S_ii`` (the per-channel NIS) is 1; a ratio off 1 scales the process noise that
 drives that channel.
@@ -31,7 +31,7 @@ by more than 2x takes the whole step, one within it ``gain`` of it (averaging th
 It runs on a slow time scale (every
 ``every`` updates, from the blocks :class:`~ecu.consistency.ChannelNis` folds anyway) and only when a
 group's ratio leaves ``1 +- band``, so on a stationary road the model settles and the steady gain is
-recomputed (a DARE) only when the road changes. The class is pure bookkeeping: the estimator owns the
+recomputed (a DARE, in steps over the following cycles: :mod:`ecu.model_switch`) only when the road changes. The class is pure bookkeeping: the estimator owns the
 filter and recomputes its gain when :meth:`RoadAdapter.take` returns new scales.
 
 Fast attack (the maneuver detection of target tracking with an adjustable process-noise level,
@@ -54,7 +54,8 @@ after a bump stays at a wheel NIS of 0.4-0.8. The fast attack, tried on a bump a
 sky-hook: it raised the road scale 90x one block after the impact and the front body velocity error
 went from 21 % to 227 % (an offset of body and wheel velocity with the road velocity, which a large
 road intensity no longer pulls back); capped at the start model it was still 217 %: the raise comes
-after the impact has moved the state, so it is off by default.
+after the impact has moved the state, so it is off by default. A single event is the event step's
+(:mod:`ecu.fading`): a jump of the tyre deflection within the update that sees it.
 """
 
 from __future__ import annotations
@@ -64,7 +65,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hil_suspension.dbc.values import check_int, check_number
+from hil_suspension.dbc.values import ConfigError, check_int, check_number
 
 #: largest factor a scale may change by in one adaptation (the innovations of a 1-2 s window are noisy)
 MAX_STEP = 4.0
@@ -76,6 +77,9 @@ MAX_ATTACK = 1e3
 #: the defaults: updates per adaptation window, and the NIS band inside which nothing changes
 ADAPT_EVERY = 1024
 ADAPT_BAND = 0.05
+#: a shorter first window (``first``; the windows double from it up to ``every``), tried with 128 on the
+#: paper road from ISO C's start (16x too low): the scale overshot to 121x, body-velocity error 43 % over
+#: 1-3 s against 9.6 % with windows of 1024 from the start; so off by default (``first`` = ``every``)
 #: the defaults: updates per attack block, and the road group's block NIS mean that triggers an attack
 #: (0: off, the default: measured worse, module docstring; 4 on 64 chi-square(1) values is p < 1e-40
 #: for a consistent filter)
@@ -94,7 +98,10 @@ class AdaptConfig:
     (below 1 it averages the window noise over several windows); ``lo``/``hi``: the scales' range
     relative to the configured model; ``road_target``: the wheel channels' NIS the road scale steers to
     (1: a road model whose one-step innovation is right; a one-state model of a band-limited ISO road
-    overstates that innovation by a nearly class-independent factor, module docstring).
+    overstates that innovation by a nearly class-independent factor, module docstring); ``first``: the
+    first window's updates (``None``: ``every``, all windows alike), each next window twice the previous
+    up to ``every``; ``groups``: the scales that adapt (:data:`GROUPS`; the ECU's default: the road's only,
+    module docstring).
     """
 
     every: int = ADAPT_EVERY
@@ -105,6 +112,8 @@ class AdaptConfig:
     road_target: float = 1.0
     block: int = ADAPT_BLOCK
     attack: float = ADAPT_ATTACK
+    first: int | None = None
+    groups: tuple[str, ...] = ("road", "body")
 
     def __post_init__(self) -> None:
         check_int(self.every, "adapt every", low=64)
@@ -114,6 +123,13 @@ class AdaptConfig:
         check_number(self.hi, "adapt hi", low=1.0)
         check_number(self.road_target, "adapt road_target", positive=True)
         check_int(self.block, "adapt block", low=8, high=self.every)
+        if self.first is None:
+            object.__setattr__(self, "first", self.every)
+        check_int(self.first, "adapt first", low=8, high=self.every)
+        object.__setattr__(self, "groups", tuple(self.groups))
+        bad = sorted(set(self.groups) - set(GROUPS))
+        if bad:
+            raise ConfigError(f"adapt groups must be among {sorted(GROUPS)}, got {bad}")
         if self.attack != 0:
             check_number(self.attack, "adapt attack", low=1.5)  # nearer 1 the chi-square spread triggers it
 
@@ -136,13 +152,14 @@ class RoadAdapter:
         self.last_ratios: dict[str, float] = {}
         self._count = np.zeros(4)
         self._sum = np.zeros(4)
+        self.window = config.first  # the current window's updates (doubling up to config.every)
         self.due = False
 
     def add(self, counts: np.ndarray, sums: np.ndarray) -> None:
         """One folded block of the per-channel NIS."""
         self._count += counts
         self._sum += sums
-        if self._count.min() >= self.config.every:
+        if self._count.min() >= self.window:
             self.due = True
         ch = list(GROUPS["road"])
         n = counts[ch].sum()
@@ -177,11 +194,12 @@ class RoadAdapter:
         ratios = {g: float(self._sum[list(ch)].sum() / self._count[list(ch)].sum()) for g, ch in GROUPS.items()}
         ratios["road"] /= c.road_target
         self.restart()
+        self.window = min(2 * self.window, c.every)
         self.windows += 1
         self.last_ratios = ratios
         changed = False
         for group, ratio in ratios.items():
-            if not (math.isfinite(ratio) and ratio > 0) or abs(ratio - 1.0) <= c.band:
+            if group not in c.groups or not (math.isfinite(ratio) and ratio > 0) or abs(ratio - 1.0) <= c.band:
                 continue
             share = min(max(shares.get(group, 1.0), MIN_SHARE), 1.0)
             gain = 1.0 if abs(math.log(ratio)) > math.log(2.0) else c.gain  # far off: the whole step

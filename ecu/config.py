@@ -1,5 +1,15 @@
 """The ECU node's configuration: one typed, checked dataclass, the only home of its defaults.
 
+The estimator's defaults are issue 14's "after" configuration: the *velocity* road model started at
+ISO 8608 class C, 20 m/s (:data:`~ecu.road_models.VELOCITY_START`), its intensity learnt online
+(:mod:`ecu.adaptive`, windows of 1024 updates), model error 1e-7 (m/s^2)^2/Hz, the ride height used
+as it comes, the event step of :mod:`ecu.fading` for bumps and held steps, and the fall-back to the
+displacement model of 10 mm, 25 ms (:data:`~ecu.model_switch.FALLBACK`) when no ride height comes
+within ``height_timeout`` (:mod:`ecu.model_switch`). The former defaults ("today": the
+displacement model of 10 mm, 25 ms, fixed, model error 1e-6) are
+``--road-model displacement --road-adapt-every 0 --model-psd 1e-6 --fade 0``. The event step
+(:mod:`ecu.fading`, ``fade``) is on by default.
+
 Its flags (``hil ecu``), the ``[law]`` and ``[ecu]`` keys of a scenario file and the file an
 ECU process is given are all generated from these fields
 (:mod:`hil_suspension.runtime.options`). The cycle time and the signal scaling are the DBC's.
@@ -17,14 +27,25 @@ from hil_suspension.runtime.options import option
 from hil_suspension.runtime.rt import RtConfig
 
 from .adaptive import ADAPT_BAND, ADAPT_EVERY, AdaptConfig
-from .road_models import ROAD_STD, ROAD_TAU, RoadModel
+from .model_switch import HEIGHT_TIMEOUT
+from .road_models import KINDS, ROAD_STD, ROAD_TAU, VELOCITY_START, RoadModel
 from .laws import is_firmware, make_law
 
 MODES = ("lockstep", "realtime")
+#: the white model error on the accelerations the ECU assumes by default, (m/s^2)^2/Hz (the "after"
+#: configuration's; the estimator's own default, 1e-6, is the former one: ecu.estimator.ACCEL_MODEL_PSD)
+MODEL_PSD = 1e-7
+#: the channel groups the ECU's adaptation scales: the road's only (the body's model error scaled up to
+#: its limit, 1000x, in a 12 s hil run on the paper road, body NIS 2.4-2.9 at any scale, body-velocity
+#: error 32-58 %; fixed: 3.5 %)
+ADAPT_GROUPS = ("road",)
+#: the wheel channels' y^2/S above which an update is made again with a tyre-deflection jump (ecu.fading;
+#: 25 made the body scale run away on the paper road, 300x, body-velocity error 14.4 %; 100: 3.2-7.5 %)
+FADE = 100.0
 
 
-def _bad_choice(value: Any, name: str) -> None:
-    raise ConfigError(f"{name} must be one of {list(MODES)}, got {value!r}")
+def _bad_choice(value: Any, name: str, choices: tuple[str, ...] = MODES) -> None:
+    raise ConfigError(f"{name} must be one of {list(choices)}, got {value!r}")
 
 
 
@@ -50,17 +71,29 @@ class EcuConfig:
                                  help="assumed body accelerometer noise")
     wheel_density: float = option(WHEEL_NOISE_DENSITY, flag="--wheel-noise", unit="g/sqrt(Hz)", metavar="NOISE",
                                   help="assumed wheel accelerometer noise")
-    road_std: float = option(ROAD_STD, flag="--road-std", unit="m", help="assumed road height std")
+    road_model: str = option("velocity", flag="--road-model", kind="str", choices=KINDS,
+                             help="the estimator's road state: velocity (started at ISO C, 20 m/s; needs the "
+                                  "ride height, falls back to displacement without it) or displacement "
+                                  "(the road height, std and tau below); the fall-back is the displacement model of 10 mm, 25 ms")
+    road_std: float = option(ROAD_STD, flag="--road-std", unit="m",
+                             help="assumed road height std (the displacement model)")
     road_tau: float = option(ROAD_TAU, flag="--road-tau", unit="s",
-                             help="assumed road correlation time (0.025 suits the paper road; ~0.5 ISO roads)")
-    road_adapt_every: int = option(0, flag="--road-adapt-every", kind="int", metavar="UPDATES",
+                             help="assumed road correlation time of the displacement model "
+                                  "(0.025 suits the paper road; ~0.5 ISO roads)")
+    road_adapt_every: int = option(ADAPT_EVERY, flag="--road-adapt-every", kind="int", metavar="UPDATES",
                                    help="learn the road's intensity from the innovations (covariance matching) "
-                                        f"over windows of this many updates (e.g. {ADAPT_EVERY}), from --road-std "
-                                        "as the start; 0: keep the road model fixed (its NIS matches, its body "
-                                        "velocity is worse on ISO roads)")
+                                        "over windows of this many updates; 0: keep the road model fixed")
     road_adapt_band: float = option(ADAPT_BAND, flag="--road-adapt-band", metavar="FRACTION",
                                     help="the road model changes only while a channel group's NIS ratio is "
                                          "farther than this from 1")
+    model_psd: float = option(MODEL_PSD, flag="--model-psd", unit="(m/s^2)^2/Hz", metavar="PSD",
+                              help="assumed white model error on the body's and wheels' accelerations")
+    height_timeout: float = option(HEIGHT_TIMEOUT, flag="--height-timeout", unit="s",
+                                   help="with the velocity road model: no ride height for this long and the "
+                                        "estimator falls back to the displacement model (0: never)")
+    fade: float = option(FADE, flag="--fade", metavar="Q",
+                         help="a wheel innovation's y^2/S above this redoes the update with a jump of that "
+                              "tyre deflection (a road event; 0: off)")
     capacity: int = option(1_200_000, flag="--capacity", kind="int", help="ECU cycles kept in the records, the last ones "
                                   "(a ring; the report says which; fault detections are logged for the whole run)")
     dbc: str | None = option(None, flag="--dbc", kind="path", metavar="FILE", help="DBC file (default: the packaged suspension.dbc)")
@@ -78,6 +111,10 @@ class EcuConfig:
     #: (:data:`LABELS` here; hil ecu's flag or a scenario's key where those set it)
     CHECKS: ClassVar[dict[str, Callable[[Any, str], Any]]] = {
         "mode": lambda v, n: v in MODES or _bad_choice(v, n),
+        "road_model": lambda v, n: v in KINDS or _bad_choice(v, n, KINDS),
+        "model_psd": lambda v, n: check_number(v, n, nonnegative=True),
+        "height_timeout": lambda v, n: check_number(v, n, unit="s", nonnegative=True),
+        "fade": lambda v, n: check_number(v, n, nonnegative=True),
         "timeout_cycles": lambda v, n: check_int(v, n, low=1),
         "recover_cycles": lambda v, n: check_int(v, n, low=1),
         "stuck_count": lambda v, n: v is None or check_int(v, n, low=0),
@@ -95,7 +132,9 @@ class EcuConfig:
     LABELS: ClassVar[dict[str, str]] = {"body_density": "ECU body_noise", "wheel_density": "ECU wheel_noise",
                                         "road_std": "ECU road_std", "road_tau": "ECU road_tau",
                                         "road_adapt_every": "ECU road_adapt_every",
-                                        "road_adapt_band": "ECU road_adapt_band"}
+                                        "road_adapt_band": "ECU road_adapt_band", "road_model": "ECU road_model",
+                                        "model_psd": "ECU model_psd", "height_timeout": "ECU height_timeout",
+                                        "fade": "ECU fade"}
 
     def __post_init__(self) -> None:
         for name, check in self.CHECKS.items():
@@ -108,7 +147,12 @@ class EcuConfig:
 
     def estimator_options(self) -> dict[str, Any]:
         """The :class:`~ecu.estimator.Estimator` keyword arguments of the road model: ``road_model``
-        (the displacement :class:`~ecu.road_models.RoadModel` of ``road_std``, ``road_tau``) and ``adapt``
-        (``None`` when ``road_adapt_every`` is 0: a fixed model)."""
-        adapt = None if self.road_adapt_every == 0 else AdaptConfig(self.road_adapt_every, self.road_adapt_band)
-        return {"road_model": RoadModel(self.road_std, self.road_tau, "displacement"), "adapt": adapt}
+        (:data:`~ecu.road_models.VELOCITY_START`, or the displacement :class:`~ecu.road_models.RoadModel` of
+        ``road_std``, ``road_tau``), ``accel_model_psd``, ``adapt`` (``None`` when ``road_adapt_every`` is 0:
+        a fixed model), ``height_timeout`` (the velocity model's fall-back; ``None`` when 0) and ``fade`` (the
+        event step of :mod:`ecu.fading`; ``None`` when 0)."""
+        adapt = None if self.road_adapt_every == 0 else AdaptConfig(self.road_adapt_every, self.road_adapt_band,
+                                                                     groups=ADAPT_GROUPS)
+        road = VELOCITY_START if self.road_model == "velocity" else RoadModel(self.road_std, self.road_tau)
+        return {"road_model": road, "accel_model_psd": self.model_psd, "adapt": adapt,
+                "height_timeout": self.height_timeout or None, "fade": self.fade or None}

@@ -8,10 +8,12 @@ absolute velocities (observable through the tyre springs, see
 velocity offset, and the road height under each wheel.
 
 The road is the unknown input, one first-order state per wheel (:mod:`ecu.road_models`): by default
-the road height as first-order Gauss-Markov (10 mm, 25 ms; ``road_std``/``road_tau``); issue 14's
-"after" configuration (:data:`~hil_suspension.sim.estimation.AFTER`) takes the road *velocity* as the
+of this class the road height as first-order Gauss-Markov (10 mm, 25 ms; ``road_std``/``road_tau``); the
+ECU's default (:class:`~ecu.config.EcuConfig`, issue 14's "after" configuration,
+:data:`~hil_suspension.sim.estimation.AFTER`) takes the road *velocity* as the
 state (``zr' = r``, ``r' = -r/tau + w``), started at ISO 8608 class C at 20 m/s (0.424 m/s, 2.81 ms,
-:data:`~ecu.road_models.VELOCITY_START`), learnt online, with the ride height.
+:data:`~ecu.road_models.VELOCITY_START`), learnt online, with the ride height, and falls back to
+the height model when no ride height comes within ``height_timeout`` (:mod:`ecu.model_switch`).
 The matrices: :mod:`ecu.process`. Discrete model at the control step ``dt`` (exact ZOH, Van Loan for ``Q``)::
 
     x_{k+1} = F x_k + B u_k + w_k,       Q = E[w w']  (road + model error + bias walk)
@@ -22,10 +24,13 @@ The accelerometers sampled at ``t_k`` see the force held over the previous step,
 is the datasheet's noise plus ``lsb^2/12`` (:meth:`~ecu.sensor_model.SensorNoise.height_variances`).
 
 Road model learnt online (:mod:`ecu.adaptive`, covariance matching, Mehra 1970 / Myers & Tapley
-1976), opt-in (``adapt=None``, the default: the configured model stays fixed): the intensities of the road
+1976), opt-in here (``adapt=None``, this class's default: the configured model stays fixed; the ECU's
+default adapts): the intensities of the road
 process (from the wheel channels' NIS) and of the body's model error (from the body channels') are
 rescaled every ``adapt.every`` updates while their NIS ratio is outside ``1 +- adapt.band``; ``Q`` is
-linear in the two, so a new model costs one DARE. The correlation time stays fixed: a 15 s sweep of
+linear in the two, so a new model costs one DARE, computed in steps over the next cycles
+(:mod:`ecu.riccati`, :mod:`ecu.model_switch`: tens of us in any cycle). The correlation time stays
+fixed: a 15 s sweep of
 1.4-11.2 ms (issue 14) moved the body-velocity error by less than the front/rear spread of one run,
 and the wheel innovations' autocorrelation (0.05-0.7 at lags 1-10 ms at every ``tau``) is set by
 the road's band limit, not by ``tau``, so neither tells it.
@@ -44,8 +49,13 @@ one period): the filter switches once the pattern has held and every phase's gai
 its limit for ``steady_cycles`` updates, and leaves (back to the full recursion from the periodic
 covariance of that point of the cycle) at a drop, a missing or an extra update. Late
 measurements: :meth:`Estimator.update_late` (:mod:`ecu.late`). When the adaptation changes the road
-model in the steady state, the steady gains are recomputed and the steady path goes on with them;
-before the switch, the new model becomes the time-varying filter's ``Q`` and the switch's target.
+model in the steady state, the steady gains are recomputed (in steps; the previous ones serve until
+then) and the steady path goes on with them; before the switch, the new model becomes the
+time-varying filter's ``Q`` at once and the switch's target once computed. A new height pattern's
+periodic gains come in steps too.
+
+Road events (``fade``, opt-in here, on in the ECU's default): an update whose wheel innovation is far
+outside its predicted spread is made again with a jump of that tyre deflection (:mod:`ecu.fading`).
 
 Consistency: each update's normalised innovation squared ``y' S^-1 y`` is kept (its mean against the
 chi-square bounds ``chi2.ppf([a/2, 1-a/2], N m) / N``, ``m`` = 4), and per channel ``q_i = y_i^2 / S_ii``
@@ -69,13 +79,15 @@ import numpy as np
 from hil_suspension.dbc import Contract
 from hil_suspension.dbc.values import ConfigError, check_int, check_number
 
-from .adaptive import GROUPS, AdaptConfig, RoadAdapter
+from .adaptive import AdaptConfig, RoadAdapter
 from .consistency import (_Q_BLOCK, CHANNELS, CHI2_1_MEDIAN, KURTOSIS_LIMIT, ChannelNis, kurtosis_limit,
                           nis_consistency, verdict)
+from .fading import Fading
 from .late import LateMeasurements
 from .laws import CornerEstimate
+from .model_switch import ModelSwitch
 from .nominal import N_STATES, N_VEHICLE, Calibration
-from .periodic import MAX_PATTERNS, PeriodicGains, dare_gain, fused_update, periodic_gains
+from .periodic import PeriodicGains, dare_gain, fused_update
 from .process import build_process
 from .road_models import ROAD_STD, ROAD_TAU, RoadModel, select_road_model
 from .sensor_model import SensorNoise, van_loan
@@ -96,7 +108,7 @@ QUANTITIES = ("body_vel_front", "body_vel_rear", "wheel_vel_front", "wheel_vel_r
 ACCEL_MODEL_PSD = 1e-6
 
 
-class Estimator(LateMeasurements, SteadyCycle):
+class Estimator(ModelSwitch, Fading, LateMeasurements, SteadyCycle):
     """Kalman filter of the half car from four accelerometers (and optional ride height).
 
     Call :meth:`update` with the accelerations sampled at ``t_k`` (or skip it when
@@ -105,7 +117,10 @@ class Estimator(LateMeasurements, SteadyCycle):
     (:class:`~ecu.road_models.RoadModel` or its fields; ``None``: the default, or the displacement
     model of ``road_std``/``road_tau`` when one is given). ``adapt``: how the road model is learnt
     (:class:`~ecu.adaptive.AdaptConfig`; ``None``, the default: the model stays fixed). ``max_lag``: the oldest late measurement
-    :meth:`update_late` applies, in cycles (0: none; keeps no history).
+    :meth:`update_late` applies, in cycles (0: none; keeps no history). ``height_timeout`` (s; ``None``:
+    never): with the velocity road model, the fall-back to the height model when no ride height came
+    for that long (:mod:`ecu.model_switch`, :attr:`fallback`). ``fade`` (``None``: off): the wheel
+    channels' ``q`` above which an update is made again with a faded prior (:mod:`ecu.fading`).
     """
 
     def __init__(
@@ -121,6 +136,8 @@ class Estimator(LateMeasurements, SteadyCycle):
         steady_cycles: int = 100,
         adapt: AdaptConfig | dict | None = None,
         max_lag: int = 8,
+        height_timeout: float | None = None,
+        fade: float | None = None,
     ) -> None:
         from filterpy.kalman import KalmanFilter
 
@@ -188,7 +205,7 @@ class Estimator(LateMeasurements, SteadyCycle):
         elif adapt is not None and not isinstance(adapt, AdaptConfig):
             raise ConfigError(f"adapt must be an AdaptConfig, its fields as a dict, or None, got {adapt!r}")
         self.adapter = None if adapt is None else RoadAdapter(adapt)
-        block = _Q_BLOCK if adapt is None else min(_Q_BLOCK, adapt.every, adapt.block if adapt.attack else _Q_BLOCK)
+        block = _Q_BLOCK if adapt is None else min(_Q_BLOCK, adapt.first, adapt.block if adapt.attack else _Q_BLOCK)
         self.channels = ChannelNis(CHANNELS, block=block)
         if self.adapter is not None:
             self.channels.on_fold = self.adapter.add
@@ -203,7 +220,11 @@ class Estimator(LateMeasurements, SteadyCycle):
         self._hphase: int | None = None
         self._period: int | None = None
         self._Mcur, self._inv_s_cur = self._M, None  # the fused update of the current phase
+        self._init_switch(None if height_timeout is None else check_number(height_timeout, "height_timeout",
+                                                                             unit="s", positive=True))
         self._set_gain()  # sets _inv_s_cur
+        self.fade = None if fade is None else check_number(fade, "fade", positive=True)
+        self.fades = 0  # updates made again with a faded prior (ecu.fading)
         self.gain_recomputations = 0  # steady gains recomputed after the road model changed
         # late measurements: per cycle (the latest max_lag and the current one) what a roll-back needs
         self.max_lag = check_int(max_lag, "max_lag", low=0)
@@ -211,10 +232,11 @@ class Estimator(LateMeasurements, SteadyCycle):
         self._history: deque[list] = deque(maxlen=self.max_lag + 1)
         self._open_cycle()
 
-    def _set_gain(self) -> None:
-        """The DARE gain of the current ``Q``, ``1 / diag(S)`` and the fused step's matrix."""
+    def _set_gain(self, dare: tuple | None = None) -> None:
+        """The DARE gain of the current ``Q`` (``dare``: computed already, :mod:`ecu.model_switch`),
+        ``1 / diag(S)`` and the fused step's matrix."""
         kf = self.kf
-        self._K_ss, self._P_ss, self._SI_ss = dare_gain(kf.F, kf.H, kf.Q, kf.R)
+        self._K_ss, self._P_ss, self._SI_ss = dare or dare_gain(kf.F, kf.H, kf.Q, kf.R)
         # per-channel NIS q_i = y_i^2 / S_ii (module docstring), with 1 / diag(S) of the steady state
         self._inv_s_ss = None if self._SI_ss is None else 1.0 / np.diag(np.linalg.inv(self._SI_ss))
         self._periodic.clear()  # of the previous Q
@@ -223,20 +245,6 @@ class Estimator(LateMeasurements, SteadyCycle):
         if self._K_ss is not None:  # in place: the steady path holds this array
             self._K_ss_scale = float(np.abs(self._K_ss).max())
             self._M[:] = fused_update(self._K_ss, self._SI_ss, kf.H, self._D, self._corner_rows)
-
-    def _gains(self, period: int) -> PeriodicGains | None:
-        """The periodic steady state for a height update every ``period`` cycles (computed once per ``Q``)."""
-        if period not in self._periodic:
-            kf = self.kf
-            self._periodic[period] = periodic_gains(kf.F, kf.Q, kf.H, kf.R, self._H_defl, self._R_defl, self._D,
-                                                    self._corner_rows, period)
-        return self._periodic[period]
-
-    def _due_gains(self) -> PeriodicGains | None:
-        """:meth:`_gains` of the pattern seen, once it held two periods, and at most ``MAX_PATTERNS`` per
-        ``Q`` (each a lifted DARE of tens of ms: irregular input, a fuzzer, must not stall the loop)."""
-        ok = self._period in self._periodic or (self._repeats >= 2 and len(self._periodic) < MAX_PATTERNS)
-        return self._gains(self._period) if ok else None
 
     @property
     def steady(self) -> bool:
@@ -309,6 +317,11 @@ class Estimator(LateMeasurements, SteadyCycle):
         model stay (the current adaptation window is dropped).
         """
         self.steady = False
+        self._restart()
+        self.resets += 1
+
+    def _restart(self) -> None:
+        """:meth:`reset`'s work (the fall-back's too)."""
         kf = self.kf
         kf.x, kf.P = self._x0.copy(), self._P0.copy()
         self._calm = 0
@@ -321,7 +334,6 @@ class Estimator(LateMeasurements, SteadyCycle):
         self._hphase = self._period = None
         self._history.clear()  # no roll-back across a restart
         self._open_cycle()
-        self.resets += 1
 
     def update(self, accel: np.ndarray, u_prev: np.ndarray) -> float:
         """Correct with ``accel = [body_f, body_r, wheel_f, wheel_r]`` (m/s^2) sampled
@@ -338,10 +350,13 @@ class Estimator(LateMeasurements, SteadyCycle):
         if self._steady and self._cyc_acc and self._sched is not None:
             self._leave_steady()  # a second accelerometer update in one cycle: not the pattern
         self._cyc_acc += 1
+        fade = self.fade is not None
         if self._steady:  # the fused step (module docstring)
             buf, out = self._buf, self._out
             buf[0:4] = accel
             buf[4:6] = u_prev
+            if fade:
+                x_prior = buf[6:20].copy()
             np.dot(self._Mcur, buf[:20], out=out)
             buf[6:20] = out[8:22]
             nis = float(out[0:4].dot(out[4:8]))
@@ -349,58 +364,30 @@ class Estimator(LateMeasurements, SteadyCycle):
             if count:
                 self.nis.append(nis)
                 self.channels.add(out[0:4], self._inv_s_cur)
+            if fade:
+                z = self._z
+                z[:, 0] = accel - self._D @ u_prev
+                self._fade(out[0:4], self._inv_s_cur, x_prior, None, z)
         else:
             z = self._z
             z[:, 0] = accel - self._D @ u_prev
             kf = self.kf
+            if fade:
+                x_prior, P_prior = kf.x[:, 0].copy(), kf.P
             kf.update(z)
             self._fresh = False
             y = kf.y
             nis = float((y.T @ kf.SI @ y)[0, 0])
+            inv_s = 1.0 / np.diag(kf.S)
             if count:
                 self.nis.append(nis)
-                self.channels.add(y[:, 0], 1.0 / np.diag(kf.S))
+                self.channels.add(y[:, 0], inv_s)
+            if fade:
+                self._fade(y[:, 0], inv_s, x_prior, P_prior, z)
             self._check_steady()
         if count and self.adapter is not None and self.adapter.due:
             self._adapt()
         return nis
-
-    def _adapt(self) -> None:
-        """A full adaptation window: new scales -> new ``Q`` -> the steady gain recomputed (DARE)."""
-        inv_s = self._inv_s_ss if self._inv_s_ss is not None else 1.0 / np.diag(self.kf.S)
-        share = 1.0 - np.diag(self.kf.R) * inv_s  # the part of S_ii that is not sensor noise
-        # the road group's only: the body channels' S is nearly all sensor noise, and a window's NIS
-        # noise divided by that share would walk the body scale (adaptive.MIN_SHARE)
-        scales = self.adapter.take({"road": float(share[list(GROUPS["road"])].mean())})
-        if scales is None:
-            return
-        p = self._Q_parts
-        kf = self.kf
-        Q = p["road"] * scales["road"] + p["body"] * scales["body"] + p["rest"]  # Q = Q_road s_road + Q_body s_body + Q_rest
-        old = kf.Q
-        kf.Q = Q
-        K_old = (self._K_ss, self._P_ss, self._SI_ss, self._inv_s_ss, self._M.copy())
-        self._set_gain()
-        if self._K_ss is None:  # the DARE failed: keep the previous model
-            kf.Q = old
-            self._K_ss, self._P_ss, self._SI_ss, self._inv_s_ss, self._M[:] = K_old
-            self._inv_s_cur = self._inv_s_cur if self._sched is not None else self._inv_s_ss
-            return
-        self._history.clear()  # no roll-back across a change of the model
-        self._open_cycle()
-        if self._steady and self._sched is not None:  # the periodic steady path goes on with the new gains
-            g = self._gains(self._sched.period)
-            if g is None:
-                self._leave_steady()
-            else:
-                self._sched = g
-                self._set_phase(self._sphase)
-                self.gain_recomputations += 1
-        elif self._steady:  # the steady path goes on with the new gain
-            kf.K, kf.P, kf.SI = self._K_ss.copy(), self._P_ss.copy(), self._SI_ss.copy()
-            self.gain_recomputations += 1
-        else:
-            self._calm = self._pcalm = 0  # the target gain moved: the switch waits for the gain to near it again
 
     def quantity_covariance(self, predictions: int | None = None) -> dict[str, object]:
         """The filter's covariance of the quantities the plant's truth frames carry (:data:`QUANTITIES`),
@@ -458,7 +445,7 @@ class Estimator(LateMeasurements, SteadyCycle):
         h = np.asarray(susp_defl, dtype=float).reshape(2)
         if self.max_lag:
             self._history[-1][1].append(("h", h.copy()))
-        self._calm = 0
+        self._calm = self._since_height = 0
         if self._steady:
             if self._sched is not None and self._sphase == 0 and self._cyc_acc == 1 and not self._cyc_h:
                 self._cyc_h = 1
@@ -502,15 +489,17 @@ class Estimator(LateMeasurements, SteadyCycle):
             self.kf.predict(u=self._u)
             if self.steady_tol is not None and self._heights_due():  # the periodic steady state, from the next cycle
                 g = self._due_gains() if regular and self._pcalm >= self.steady_cycles else None
-                if g is not None:
+                if g is not None and self._job is None:
                     self._enter_steady(g, (self._hphase + 1) % self._period)
                     self.steady_at = self.updates
-            elif self.steady_tol is not None and self._calm >= self.steady_cycles and self._K_ss is not None:
+            elif self.steady_tol is not None and self._calm >= self.steady_cycles and self._K_ss is not None \
+                    and self._job is None:
                 self._enter_steady(None)  # the accelerometers' steady state, from the next update
                 self.steady_at = self.updates
         if self.max_lag:
             self._history[-1][2] = np.array(u, dtype=float)
             self._open_cycle()
+        self._cycle_end()
 
     def _close_cycle(self) -> bool:
         """The end of a cycle of the full recursion: the pattern's bookkeeping; whether it was regular
@@ -557,6 +546,10 @@ class Estimator(LateMeasurements, SteadyCycle):
             extra["road_model"] = {"adaptive": True, "scales": dict(a.scales), "windows": a.windows,
                                    "adaptations": a.adaptations, "attacks": a.attacks, "steady_gain_recomputations": self.gain_recomputations,
                                    "last_window_nis_ratio": dict(a.last_ratios)}
+        if self.fade is not None:
+            extra["fading"] = {"limit": self.fade, "updates": self.fades}
+        if self.fallback is not None:
+            extra.setdefault("road_model", {})["fallback"] = dict(self.fallback)
         if self.late_applied or self.late_rejected:
             extra["late_measurements"] = {"applied": self.late_applied, "rejected": self.late_rejected,
                                           "max_lag": self.max_lag}

@@ -163,10 +163,11 @@ def paper_displacement(std: float = 0.01, hold: float = 0.05) -> RoadModel:
 
 #: issue 14's "after" road: the velocity model of ISO 8608 class C at 20 m/s (0.424 m/s, 2.81 ms) as
 #: the adaptation's start (:mod:`ecu.adaptive`; the ECU is told neither the road class nor the speed).
-#: A named configuration, not the default: it needs the ride height (without it the absolute velocity
-#: drifts, 430-780 % error) and the change of defaults broke 45 tests of other modules (report)
+#: The ECU's default (:class:`~ecu.config.EcuConfig`); it needs the ride height (without it the absolute
+#: velocity drifts, 430-780 % error), so the estimator falls back to :data:`DEFAULT_ROAD_MODEL` when none
+#: comes (:mod:`ecu.model_switch`)
 VELOCITY_START = iso_velocity(ISO_C_GD, 20.0)
-#: the estimator's default road: the displacement model of :data:`ROAD_STD`, :data:`ROAD_TAU`
+#: the Estimator class's default road (and the fall-back's): the displacement model of :data:`ROAD_STD`, :data:`ROAD_TAU`
 DEFAULT_ROAD_MODEL = RoadModel(ROAD_STD, ROAD_TAU, "displacement")
 
 

@@ -173,9 +173,11 @@ def add_options(parser: argparse.ArgumentParser | Any, cls: type, *, names: Iter
         help_text = meta["help"] + unit
         if kind != "bool" and "(default" not in help_text:
             help_text += f" (default {_shown(default)})"
+        elif kind == "bool" and default is True and "(default" not in help_text:
+            help_text += " (default on)"
         kw: dict[str, Any] = {"dest": dest, "default": argparse.SUPPRESS, "help": help_text}
-        if kind == "bool":
-            kw["action"] = "store_true"
+        if kind == "bool":  # on by default: --flag / --no-flag; off by default: --flag alone
+            kw["action"] = argparse.BooleanOptionalAction if default is True else "store_true"
         elif kind in ("pairs", "list"):
             kw.update(action="append", metavar=meta["metavar"] or "NAME=VALUE")
         else:

@@ -100,7 +100,7 @@ def test_the_fused_steady_step_equals_filterpys_steady_state_recursion():
 def test_covariance_matching_learns_a_road_eight_times_weaker_than_configured():
     # the finding of issue 14: the wheel channels need 1/8 of the configured road intensity
     est = steady_from_the_start(AdaptConfig(every=512))
-    for z in model_stream(est, road=0.125, body=1.0, n=8192):
+    for z in model_stream(est, road=0.125, body=1.0, n=8192 + 200):  # +200: the last window's gains come in steps
         est.update(z, np.zeros(2))
         est.predict(np.zeros(2))
     s = est.road_scales
@@ -180,6 +180,14 @@ def test_the_adapter_steps_toward_a_mean_ratio_of_one_within_its_limits():
     assert not r.due
 
 
+def test_only_the_groups_asked_for_adapt():
+    r = RoadAdapter(AdaptConfig(every=100, groups=("road",)))
+    r.add(np.full(4, 100.0), np.full(4, 300.0))  # both groups 3x off
+    assert r.take() == {"road": pytest.approx(3.0), "body": 1.0}  # the body's model error stays as configured
+    with pytest.raises(ConfigError, match="adapt groups"):
+        AdaptConfig(groups=("road", "wheels"))
+
+
 def test_the_step_is_divided_by_the_share_of_s_that_is_not_sensor_noise():
     """``S = R + s Q_part``: a window ratio ``r`` of sample to predicted ``S`` is met by the scale
     ``1 + (r - 1) / share`` with ``share = s Q_part / S`` (solved by hand for R = 3, Q_part = 1, s = 1)."""
@@ -225,11 +233,14 @@ def test_an_adapt_that_is_no_config_is_one_config_error(adapt):
         Estimator(dt=DT, adapt=adapt)
 
 
-def test_the_ecu_config_carries_the_adaptation_and_keeps_a_fixed_road_model_by_default():
-    fixed = EcuConfig().estimator_options()
+def test_the_ecu_config_adapts_by_default_and_keeps_a_fixed_road_model_on_request():
+    # the ECU's default learns the road (issue 14's "after"); road_adapt_every 0 keeps the model fixed
+    assert EcuConfig().estimator_options()["adapt"] == AdaptConfig(1024, 0.05, groups=("road",))
+    fixed = EcuConfig(road_model="displacement", road_adapt_every=0).estimator_options()
     assert fixed["adapt"] is None and fixed["road_model"] == RoadModel(EcuConfig().road_std, EcuConfig().road_tau)
-    assert Estimator(dt=DT).adapter is None  # the estimator's default is the fixed model too
-    assert EcuConfig(road_adapt_every=2048, road_adapt_band=0.1).estimator_options()["adapt"] == AdaptConfig(2048, 0.1)
+    assert Estimator(dt=DT).adapter is None  # the Estimator class's own default is the fixed model
+    assert EcuConfig(road_adapt_every=2048, road_adapt_band=0.1).estimator_options()["adapt"] == AdaptConfig(
+        2048, 0.1, groups=("road",))
     with pytest.raises(ConfigError, match="road_adapt_every"):
         EcuConfig(road_adapt_every=10)
 

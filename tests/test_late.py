@@ -98,6 +98,7 @@ def test_late_readings_in_the_periodic_steady_state_give_the_on_time_estimate_an
     late = Estimator(dt=DT, steady_tol=1e-9, steady_cycles=30)
     twin = Estimator(dt=DT, steady_tol=1e-9, steady_cycles=30)
     P0 = late._gains(PERIOD).P_prior[0]  # both from the periodic limit: steady after ~40 cycles
+    twin._gains(PERIOD)  # the twin's periodic gains at once too (computed in steps at its switch otherwise)
     late.kf.P, twin.kf.P = P0.copy(), P0.copy()
     n = 500
     delay = _delays(n, 2, start=100)

@@ -118,14 +118,16 @@ def _run(out: Path, duration: float, *extra: str) -> tuple[dict, float]:
 
 
 def test_a_delayed_run_applies_the_late_sets_at_their_step(tmp_path: Path, capsys) -> None:
-    rep, wheel_err = _run(tmp_path / "secured", 3.0)
+    # the road model fixed: a learnt model's change (twice in 3 s) starts a new history, and the sets
+    # late across it are refused (3 each; test_model_switch.py: a late set across a new model is refused)
+    rep, wheel_err = _run(tmp_path / "secured", 3.0, "--ecu-road-adapt-every", "0")
     late = rep["late_sets"]
     # steps 1000..1002 send nothing (the queue fills: SENSOR_TIMEOUT), then each step 1003..2999 the
     # set of 3 steps before: 1997 sets, each applied once at its own step, none too late
     assert (late["applied"], late["max_lateness_steps"], late["too_late"], late["duplicate"]) == (1997, 3, 0, 0)
     assert rep["updates"] == 3000 - 3 and rep["detected"] == {"sensor_timeout": 1}
     assert json.loads(capsys.readouterr().out)["ecu"]["late_sets"] == late
-    plain, plain_err = _run(tmp_path / "plain", 1.6, "--no-secoc")  # the same road and seeds, shorter
+    plain, plain_err = _run(tmp_path / "plain", 1.6, "--no-secoc", "--ecu-road-adapt-every", "0")  # same road, shorter
     assert plain["late_sets"]["stamped"] is False and plain["updates"] == 1600 - 3
     # placed at their step, the late sets keep the wheel velocities within 10 % of the truth; used as
     # fresh (the plain contract cannot tell) the same frames give a 3-step-stale estimate

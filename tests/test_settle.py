@@ -139,7 +139,12 @@ def test_hil_plant_refuses_a_settle_not_shorter_than_its_duration(capsys):
 
 
 def _groundhook_bias_run(tmp_path, duration: float, settle: float | None):
-    data = {"law": {"name": "groundhook", "gains": {"c_grd": 5000.0}}, "sensors": {"bias_mg": 5.0},
+    # the estimator of issue 14 (its start-up is what the settle time leaves out): today's, pinned (the
+    # ECU's default, learnt from the velocity model, starts up differently: whole run -2.7 %, after 6 s
+    # -0.01 % in front suspension travel; the settle time then has less to remove)
+    today = {"road_model": "displacement", "road_adapt_every": 0, "model_psd": 1e-6, "fade": 0.0}
+    data = {"law": {"name": "groundhook", "gains": {"c_grd": 5000.0}}, "sensors": {"bias_mg": 5.0, "height": False},
+            "ecu": today,
             "run": {"duration": duration, **({"settle": settle} if settle is not None else {})}}
     scenario = Scenario.from_dict(data).with_values(in_process=True, out=str(tmp_path / "run"))
     return execute(scenario)

@@ -123,10 +123,14 @@ KEYS: tuple[Key, ...] = (
     _k("sensors", "height", "plant.height", "height"),
     _k("ecu", "body_noise", "ecu.body_density", "ecu_body_noise", "--ecu-body-noise"),
     _k("ecu", "wheel_noise", "ecu.wheel_density", "ecu_wheel_noise", "--ecu-wheel-noise"),
+    _k("ecu", "road_model", "ecu.road_model", "ecu_road_model", "--ecu-road-model"),
     _k("ecu", "road_std", "ecu.road_std", "ecu_road_std", "--ecu-road-std"),
     _k("ecu", "road_tau", "ecu.road_tau", "ecu_road_tau", "--ecu-road-tau"),
     _k("ecu", "road_adapt_every", "ecu.road_adapt_every", "ecu_road_adapt_every", "--ecu-road-adapt-every"),
     _k("ecu", "road_adapt_band", "ecu.road_adapt_band", "ecu_road_adapt_band", "--ecu-road-adapt-band"),
+    _k("ecu", "model_psd", "ecu.model_psd", "ecu_model_psd", "--ecu-model-psd"),
+    _k("ecu", "height_timeout", "ecu.height_timeout", "ecu_height_timeout", "--ecu-height-timeout"),
+    _k("ecu", "fade", "ecu.fade", "ecu_fade", "--ecu-fade"),
     _k("ecu", "timeout_cycles", "ecu.timeout_cycles", "ecu_timeout_cycles", "--ecu-timeout-cycles"),
     _k("ecu", "recover_cycles", "ecu.recover_cycles", "ecu_recover_cycles", "--ecu-recover-cycles"),
     _k("ecu", "stuck_count", "ecu.stuck_count", "ecu_stuck_count", "--ecu-stuck-count"),
@@ -512,10 +516,20 @@ def given_values(args: argparse.Namespace) -> dict[str, Any]:
     """The scenario values of ``hil run``'s flags that were given, typed (as keys of a file)."""
     values = vars(args)
     out: dict[str, Any] = {}
-    for k in KEYS:
-        if k.dest in values and values[k.dest] is not None and values[k.dest] is not False:
+    for k in KEYS:  # a False is given only by an on-by-default flag's --no- form (store_true: not given)
+        if k.dest in values and values[k.dest] is not None and (values[k.dest] is not False or _on_by_default(k)):
             out[k.dest] = _convert(k, values[k.dest], run_flags()[k.dest])
     return out
+
+
+def _on_by_default(k: Key) -> bool:
+    """Whether the field ``k`` sets is a bool that is on by default (its flag has a ``--no-`` form)."""
+    for target in k.targets:
+        part, _, name = target.partition(".")
+        f = options_of(_PARTS[part]).get(name) if part in _PARTS else None
+        if f is not None and f.metadata["kind"] == "bool" and f.default is True:
+            return True
+    return False
 
 
 def command_line(scenario: str | None, args: argparse.Namespace) -> Scenario:
