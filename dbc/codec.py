@@ -25,7 +25,7 @@ from typing import Any
 
 import can
 
-from .compiled import CompiledMessage, compile_checked, frozen_constructor, splice
+from .compiled import CompiledMessage, Fragment, compile_checked, frozen_constructor, splice
 from .e2e import COUNTER_MODULO, crc8h2f_function, crc8h2f_source, crc8h2f_with_id
 from .errors import FrameError, FrameValueError, LengthError, UnknownFrameError
 from .frames import (
@@ -52,37 +52,16 @@ from .bindings import (
 )
 from .contract import Contract
 from .values import one_line as _one_line
+from .wire import MESSAGE_NS, data_frame, message_lines
 
-__all__ = ["Codec", "Decoded"]
+__all__ = ["Codec", "Decoded", "data_frame"]
 
-_new_message = can.Message.__new__
 _BUFFERS = frozenset({bytes, bytearray})  # payload types a compiled decoder reads as they are
 
 
 def _crc(data: bytes | bytearray, data_id: int, end: int) -> int:
     """:func:`~.e2e.crc8h2f_with_id` over ``data[1:end]`` (``end`` within ``data``), unrolled where it can be."""
     return crc8h2f_function(end)(data, data_id) if end >= 2 else crc8h2f_with_id(data, data_id, end)
-
-
-def data_frame(frame_id: int, data: bytearray, is_fd: bool) -> can.Message:
-    """An 11-bit data frame carrying ``data`` (kept, not copied; DLC its length), CAN FD with bit-rate
-    switch when ``is_fd``: what ``can.Message(arbitration_id=..., is_extended_id=False, data=data,
-    is_fd=is_fd, bitrate_switch=is_fd)`` makes, set field by field (its keyword handling is a good
-    part of a frame's cost at 1 kHz)."""
-    msg = _new_message(can.Message)
-    msg.timestamp = 0.0
-    msg.arbitration_id = frame_id
-    msg.is_extended_id = False
-    msg.is_remote_frame = False
-    msg.is_error_frame = False
-    msg.channel = None
-    msg.dlc = len(data)
-    msg.data = data
-    msg.is_fd = is_fd
-    msg.is_rx = True
-    msg.bitrate_switch = is_fd
-    msg.error_state_indicator = False
-    return msg
 
 
 @dataclass(frozen=True, slots=True)
@@ -196,8 +175,7 @@ class Codec:
             return enc
         a_n, a_e, a_f, a_r = frag.inputs
         ns = {**frag.ns, "_x_lo_f": lo_f, "_x_hi_f": hi_f, "_x_lo_r": lo_r, "_x_hi_r": hi_r, "_x_mod": COUNTER_MODULO,
-              "_x_ids": ids, "_x_new": _new_message, "_x_message": can.Message, "_x_frame_id": frame_id,
-              "_x_fd": is_fd, "_x_crc": crc8h2f_with_id}
+              "_x_ids": ids, "_x_frame_id": frame_id, "_x_fd": is_fd, "_x_crc": crc8h2f_with_id, **MESSAGE_NS}
         if ids is None:
             crc_line = []
         elif authentic >= 2:
@@ -211,19 +189,13 @@ class Codec:
                  f" or type({a_r}) is not float or not (0 <= {a_n} < _x_mod and 0 <= {a_e} < _x_mod"
                  f" and _x_lo_f <= {a_f} <= _x_hi_f and _x_lo_r <= {a_r} <= _x_hi_r)):",
                  "        return None",
-                 *frag.lines,
+                 # the counters are ints here: the identity conversion's round() gives them back as they are
+                 f"    r{a_n[1:]}, r{a_e[1:]} = {a_n}, {a_e}",
+                 *(line for line in frag.lines if line not in (f"    r{a_n[1:]} = round({a_n})", f"    r{a_e[1:]} = round({a_e})")),
                  f"    payload = ({frag.results[0]}).to_bytes({c.length}, 'little')",
                  "    data = bytearray(payload)",
                  *crc_line,
-                 "    msg = _x_new(_x_message)  # data_frame(frame_id, data, is_fd), field by field",
-                 "    msg.timestamp = 0.0",
-                 "    msg.arbitration_id = _x_frame_id",
-                 "    msg.is_extended_id = msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False",
-                 "    msg.channel = None",
-                 f"    msg.dlc = {c.length}",
-                 "    msg.data = data",
-                 "    msg.is_fd = msg.bitrate_switch = _x_fd",
-                 "    msg.is_rx = True",
+                 *message_lines("_x_frame_id", "data", "_x_fd", str(c.length), "_x_fd"),  # data_frame, inline
                  "    return msg"]
         return splice("enc", "f", lines, ns, f"command encoder of {b.name}")
 
@@ -243,7 +215,6 @@ class Codec:
         (lo_b, hi_b), (lo_w, hi_w) = (next((lo, hi) for sig, lo, hi in b.limits if sig == n) for n in (body, wheel))
         encode_numbers, ids, frame_id, is_fd, slow = c.encode_numbers, b.ids, b.frame_id, b.is_fd, self.encode
         crc_of = crc8h2f_function(b.authentic) if ids is not None else None
-        new, message = _new_message, can.Message
 
         def enc(f: SensorFrame) -> can.Message:
             n, a, w, s = f.counter, f.body_accel, f.wheel_accel, f.stamp
@@ -257,16 +228,7 @@ class Codec:
             data = bytearray(payload)
             if crc_of is not None:
                 data[0] = crc_of(payload, ids[payload[1] & 0x0F])
-            msg = new(message)  # data_frame(frame_id, data, is_fd), inline
-            msg.timestamp = 0.0
-            msg.arbitration_id = frame_id
-            msg.is_extended_id = msg.is_remote_frame = msg.is_error_frame = msg.error_state_indicator = False
-            msg.channel = None
-            msg.dlc = len(data)
-            msg.data = data
-            msg.is_fd = msg.bitrate_switch = is_fd
-            msg.is_rx = True
-            return msg
+            return data_frame(frame_id, data, is_fd)
 
         return enc
 
@@ -301,6 +263,16 @@ class Codec:
         would give (its frame's, ``crc_ok``, ``in_range``) without making the frame, or ``None`` for a
         frame :meth:`decode` must judge (another kind, format or length: it raises what it raises);
         ``None`` when the message is not compiled."""
+        frag = self.sensor_fragment(axle)
+        if frag is None:
+            return None
+        return splice("read", "msg", [*frag.lines, f"    return {', '.join(frag.results)}"], dict(frag.ns),
+                      f"sensor reader of {self._sensor[axle].name}")
+
+    def sensor_fragment(self, axle: Axle) -> Fragment | None:
+        """:meth:`sensor_reader`'s body as a :class:`~.compiled.Fragment` (input ``msg``, its six results),
+        for a receiver that splices what it does with them into the same function (one call less); ``None``
+        when the message is not compiled."""
         b = self._sensor[axle]
         c = self._compiled.get(b.name)
         _, cnt, body, wheel = _REQUIRED_SIGNALS[b.name]
@@ -329,9 +301,8 @@ class Codec:
                  "    if (msg.is_fd is not _x_fd or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame",
                  "            or type(data) not in _x_buffers or len(data) != _x_dlc or msg.dlc != _x_dlc):",
                  "        return None",
-                 *frag.lines, *stamp_lines,
-                 f"    return {n}, {a_body}, {a_wheel}, stamp, {crc_ok}, {rest[-1]}"]
-        return splice("read", "msg", lines, ns, f"sensor reader of {b.name}")
+                 *frag.lines, *stamp_lines]
+        return Fragment(("msg",), tuple(lines), (n, a_body, a_wheel, "stamp", crc_ok, rest[-1]), ns)
 
     def sensor_decoder(self, axle: Axle) -> Callable[[can.Message], tuple[SensorFrame, bool, bool] | None] | None:
         """:meth:`sensor_reader` with the frame made: ``dec(msg)`` gives ``(frame, crc_ok, in_range)`` as

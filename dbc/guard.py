@@ -18,12 +18,11 @@ from pathlib import Path
 
 import can
 
-_new_message = can.Message.__new__
-
 from .contract import Contract
 from .trailer import SecOcLayout
 from .freshness import FreshnessStore
 from .secoc import KeyFileError, SecOcKey, SecOcReceiver, SecOcSender, SecOcStatus, load_key
+from .wire import data_frame
 
 __all__ = ["SecOcGuard", "REJECT_REASONS", "guard_for", "check_frame", "receiver_for"]
 
@@ -93,7 +92,7 @@ class SecOcGuard:
         # frame length, the authentic PDU's end, the secured PDU's end, and the sender's trailer or
         # the receiver's verify
         self._signers = {i: (lay.length, lay.authentic, lay.secured_end, tx.trailer) for i, (lay, tx) in self._tx.items()}
-        self._checkers = {i: (lay.length, lay.secured_end, rx.verify) for i, (lay, rx) in self._rx.items()}
+        self._checkers = {i: (lay.length, lay.secured_end, rx.accept, rx.verify) for i, (lay, rx) in self._rx.items()}
         #: refused frames by reason (``secoc_bad_mac``, ``secoc_replayed``, ...)
         self.rejected: Counter[str] = Counter()
 
@@ -107,16 +106,8 @@ class SecOcGuard:
         if len(data) != length or not msg.is_fd or msg.is_remote_frame:
             return msg  # a frame the contract cannot carry (a wrong-DLC fault): sent as it is, refused
         payload = bytes(data[:authentic])
-        signed = _new_message(can.Message)  # codec.data_frame's fields, the sender's DLC and bit-rate switch
-        signed.timestamp = 0.0
-        signed.arbitration_id = msg.arbitration_id
-        signed.is_extended_id = signed.is_remote_frame = signed.is_error_frame = signed.error_state_indicator = False
-        signed.channel = None
-        signed.dlc = msg.dlc
-        signed.data = bytearray(payload + trailer(payload) + data[end:] if end < length else payload + trailer(payload))
-        signed.is_fd = signed.is_rx = True
-        signed.bitrate_switch = msg.bitrate_switch
-        return signed
+        signed = bytearray(payload + trailer(payload) + data[end:] if end < length else payload + trailer(payload))
+        return data_frame(msg.arbitration_id, signed, True, msg.dlc, msg.bitrate_switch)  # the sender's DLC and BRS
 
     def carries(self, msg: can.Message) -> bool:
         """Whether ``msg`` has the shape a signed frame of its ID needs (FD, the DBC length)."""
@@ -136,12 +127,15 @@ class SecOcGuard:
         entry = self._checkers.get(msg.arbitration_id)
         if entry is None or msg.is_extended_id:
             return None
-        length, end, verify = entry
+        length, end, accept, verify = entry
         data = msg.data
         # check_frame's tests, in its order, on a well-formed frame with no padding after the MAC at once
         if (end == length and not msg.is_remote_frame and not msg.is_error_frame and msg.is_fd and data is not None
                 and len(data) == length):
-            status = verify(bytes(data))[0]
+            data = bytes(data)
+            if accept(data):  # the usual frame (SecOcReceiver.accept: what verify says OK to)
+                return None
+            status = verify(data)[0]
         else:
             status = check_frame(*self._rx[msg.arbitration_id], msg)
         if status is SecOcStatus.OK:

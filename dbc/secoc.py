@@ -30,7 +30,8 @@ the reconstructed value and the replay check have failed, the same truncated bit
 FV ranges (``fv + k * 2**fv_bits``, k = 1..N), in the spirit of AUTOSAR's
 ``SecOCAuthenticationVerifyAttempts``: an authentic frame after up to ``(N + 1) * 2**fv_bits - 1``
 lost ones is accepted again (OK, counted in :attr:`SecOcReceiver.resyncs`), as the sender's own
-counter proves it fresh. The price: a forged frame costs N + 2 MACs instead of 2, and its chance of
+counter proves it fresh. The price: a forged frame costs N + 2 MACs instead of 2 (one more after
+:meth:`SecOcReceiver.accept`, the usual frame's shortcut), and its chance of
 passing grows from ``2**-mac_bits`` to ``(N + 1) * 2**-mac_bits`` (3e-7 for N = 4 with 24 bits). Beyond
 that the message needs AUTOSAR's FV master sync, which this module does not provide.
 
@@ -54,7 +55,7 @@ import os
 import secrets
 import stat
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Callable, Protocol
 from pathlib import Path
 
 from cryptography.hazmat.primitives import cmac
@@ -358,7 +359,7 @@ class SecOcReceiver:
     """
 
     __slots__ = ("data_id", "profile", "payload_length", "_mac", "_latest", "_store", "status", "_sizes",
-                 "verify_attempts", "resyncs")
+                 "verify_attempts", "resyncs", "accept")
 
     def __init__(self, key: SecOcKey | bytes | bytearray, data_id: int, profile: SecOcProfile | None = None,
                  freshness: Freshness | int = 0, *, payload_length: int | None = None,
@@ -374,6 +375,40 @@ class SecOcReceiver:
         self._sizes = (p.trailer_bytes, p.fv_bytes, p.mac_bytes, p.fv_bits, p.window)
         self.verify_attempts = _int(verify_attempts, "SecOC verify_attempts", 0, 64) if p.fv_bits < 64 else 0
         self.resyncs = 0
+        self.accept = self._acceptor()
+
+    def _acceptor(self) -> Callable[[bytes], bool]:
+        """``accept(secured) -> bool``: the usual frame at one MAC and no other call, for a receiver's hot
+        path. True when :meth:`verify` would say OK with the reconstructed FV itself (the length of
+        ``payload_length``, the MAC right, the FV within the window), with what :meth:`verify` does then
+        done (latest FV, store, status); False, nothing changed, for anything else (:meth:`verify` then
+        judges it, a second MAC for a refused frame). A receiver without ``payload_length`` or with the
+        full 64-bit FV has none: always False."""
+        trailer, fv_bytes, mac_bytes, fv_bits, window = self._sizes
+        if self.payload_length is None or fv_bits >= 64:
+            return lambda secured: False
+        n, mask, step = self.payload_length + trailer, (1 << fv_bits) - 1, 1 << fv_bits
+        end = n - mac_bytes
+        start = end - fv_bytes
+        mac, store, data_id, rx, ok, digest_eq = self._mac, self._store, self.data_id, self, SecOcStatus.OK, hmac.compare_digest
+
+        def accept(secured: bytes) -> bool:
+            if len(secured) != n:
+                return False
+            received = int.from_bytes(secured[start:end], "big")
+            latest = rx._latest
+            low = latest & mask
+            fv = (latest - low if received > low else latest - low + step) | received  # reconstruct_fv
+            if (received > mask or fv > FV_MAX or fv - latest > window  # fv > latest: so it is built
+                    or not digest_eq(mac(secured[:start], fv), secured[end:])):
+                return False
+            rx._latest = fv
+            if store is not None:
+                store.accepted(data_id, fv)
+            rx.status = ok
+            return True
+
+        return accept
 
     @property
     def latest(self) -> int:

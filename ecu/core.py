@@ -82,7 +82,7 @@ from hil_suspension.dbc import (
 )
 
 from hil_suspension.dbc.bindings import stamp_modulo
-from hil_suspension.dbc.compiled import frozen_constructor
+from hil_suspension.dbc.compiled import Fragment, frozen_constructor, splice
 
 from .estimator import Estimator, SensorNoise
 from .laws import CycleEstimate, Law
@@ -103,6 +103,15 @@ RESYNC_SETS = 50
 _isfinite = math.isfinite
 _NO_FAULT, _ACTIVE, _E2E_OK = FaultFlag.NONE, EcuMode.ACTIVE, E2EStatus.OK
 _command = frozen_constructor(CommandFrame)  # CommandFrame(...), faster
+#: the sensor ingress after the reader (EcuCore._sensor_ingress): E2E, counts, the set complete?
+_INGRESS = ("    status = _t_check(got[0], got[4])  # got: (counter, body, wheel, stamp, crc_ok, in_range)",
+            "    if status is _t_ok and got[5]:",
+            "        _t_accepted['sensor'] += 1",
+            "    elif not _t_accept(status, got[5], 'sensor'):",
+            "        return False",
+            "    _t_latest[_t_i] = got",
+            "    other = _t_latest[_t_j]",
+            "    return other is not None and other[0] == got[0] and other[3] == got[3]")
 
 
 def stuck_counts(noise: SensorNoise, dt: float, false_alarm: float = 1e-9) -> np.ndarray:
@@ -139,7 +148,7 @@ class EcuCore:
     The steady fast path: a cycle in which nothing but the usual is due (the ECU active without a
     fault, a complete timely set that is neither a duplicate nor stuck, the estimator on its steady
     gain, no ride height to apply, a law with a float form, :meth:`~ecu.laws.ControlLaw.float_law`)
-    takes :meth:`_steady_cycle`: the same decisions and the same numbers on Python floats, with the
+    takes the fast path of :meth:`cycle`: the same decisions and the same numbers on Python floats, with the
     estimator's fused cycle (:mod:`ecu.steady`); anything else, found before anything changes, takes
     the full path, and what the update itself raises (a high or non-finite NIS, a non-finite state)
     goes on through the full path's tail. ``steady_fast_path`` False (a subclass's) keeps the full path.
@@ -202,8 +211,9 @@ class EcuCore:
         self._sensor_readers = {codec.contract.frame_id(name): (i, read)
                                 for i, (name, axle) in enumerate((("SENS_FRONT", Axle.FRONT), ("SENS_REAR", Axle.REAR)))
                                 if (read := codec.sensor_reader(axle)) is not None}
+        self._sensor_frags = [codec.sensor_fragment(axle) for axle in (Axle.FRONT, Axle.REAR)]
         #: sensor frame ID -> its ingress on the compiled reader (:meth:`_sensor_ingress`)
-        self._fast_rx = {k: self._sensor_ingress(i, read) for k, (i, read) in self._sensor_readers.items()}
+        self._fast_rx = {k: self._sensor_ingress(i, read, self._sensor_frags[i]) for k, (i, read) in self._sensor_readers.items()}
         self._applied = [-1] * self._ring
         self._age_base: int | None = None
         self._stamp_refusals = 0  # sets in a row refused for their stamp
@@ -219,28 +229,22 @@ class EcuCore:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
-        self._fast_rx = {k: self._sensor_ingress(i, read) for k, (i, read) in self._sensor_readers.items()}
+        self._fast_rx = {k: self._sensor_ingress(i, read, self._sensor_frags[i]) for k, (i, read) in self._sensor_readers.items()}
 
     # ------------------------------------------------------------------ ingress
-    def _sensor_ingress(self, i: int, read: Any) -> Any:
-        """:meth:`on_frame` of axle ``i``'s sensor frame through the codec's :meth:`~hil_suspension.dbc.Codec.sensor_reader`
-        ``read`` (the same checks and counts); ``None`` for a frame it leaves to :meth:`~hil_suspension.dbc.Codec.decode`."""
-        check, latest, accepted, accept = self._rx[i].check, self._latest, self.accepted, self._accept
-
-        def ingress(msg: can.Message) -> bool | None:
-            got = read(msg)  # (counter, body, wheel, stamp, crc_ok, in_range)
-            if got is None:
-                return None
-            status = check(got[0], got[4])
-            if status is _E2E_OK and got[5]:
-                accepted["sensor"] += 1
-            elif not accept(status, got[5], "sensor"):
-                return False
-            latest[i] = got
-            other = latest[1 - i]
-            return other is not None and other[0] == got[0] and other[3] == got[3]
-
-        return ingress
+    def _sensor_ingress(self, i: int, read: Any, frag: Fragment | None = None) -> Any:
+        """:meth:`on_frame` of axle ``i``'s sensor frame on the codec's :meth:`~hil_suspension.dbc.Codec.sensor_reader`
+        results (the same checks and counts): ``frag`` (its :meth:`~hil_suspension.dbc.Codec.sensor_fragment`)
+        spliced in, else a call of ``read``; ``None`` for a frame it leaves to :meth:`~hil_suspension.dbc.Codec.decode`."""
+        ns = {"_t_check": self._rx[i].check, "_t_ok": _E2E_OK, "_t_accepted": self.accepted, "_t_accept": self._accept,
+              "_t_latest": self._latest, "_t_i": i, "_t_j": 1 - i}
+        if frag is None:
+            ns["_t_read"] = read
+            head = ["    got = _t_read(msg)", "    if got is None:", "        return None"]
+        else:
+            ns.update(frag.ns)
+            head = [*frag.lines, f"    got = ({', '.join(frag.results)})"]
+        return splice("ingress", "msg", [*head, *_INGRESS], ns, f"sensor ingress of axle {i}")
 
     def on_frame(self, msg: can.Message) -> bool:
         """Take one frame; returns True when it completed a fresh front+rear sensor set."""
@@ -286,9 +290,8 @@ class EcuCore:
             self.cycles += 1
 
     def note_overrun(self, periods: int = 1) -> None:
-        """The node's periodic loop overran its deadline or skipped ``periods`` periods since the last
-        cycle: ``OVERRUN`` in the next cycle's flags (counted in :attr:`detected` when it rises), no
-        fallback; the control goes on with the data it has (as for a frame rejection)."""
+        """The loop overran its deadline or skipped ``periods`` periods since the last cycle: ``OVERRUN``
+        in the next cycle's flags (counted in :attr:`detected` when it rises), no fallback."""
         if periods > 0:
             self._frame_faults |= FaultFlag.OVERRUN
 
@@ -342,24 +345,17 @@ class EcuCore:
             self.late["resync"] += 1
 
     def cycle(self) -> CycleResult:
-        """One control period on whatever arrived since the previous one."""
-        if self.steady_fast_path:
-            res = self._steady_cycle()
-            if res is not None:
-                return res
-        return self._full_cycle()
-
-    def _steady_cycle(self) -> CycleResult | None:
-        """:meth:`cycle` when nothing but the usual is due (class docstring); None, with nothing
-        changed, when something else is."""
+        """One control period on whatever arrived since the previous one: the steady fast path when
+        nothing but the usual is due (class docstring), else :meth:`_full_cycle`, decided before
+        anything changes."""
         latest = self._latest
         front, rear = latest
         est = self.estimator
-        if (front is None or rear is None or front[0] != rear[0] or front[3] != rear[3]
+        if (not self.steady_fast_path or front is None or rear is None or front[0] != rear[0] or front[3] != rear[3]
                 or self.mode is not _ACTIVE or self.faults is not _NO_FAULT or self._frame_faults is not _NO_FAULT
                 or self._restarting or self._cycle_inputs or (self.use_height and self._height is not None)
                 or self.timeout_cycles < 1 or not est.steady_ready()):
-            return None
+            return self._full_cycle()
         step = self.cycles
         slot = step % self._ring
         stamp = front[3]
@@ -370,9 +366,9 @@ class EcuCore:
                 if age > mod // 2:
                     age -= mod
                 if age != self._age_base:
-                    return None
+                    return self._full_cycle()
             if self._applied[slot] == step:
-                return None  # already applied
+                return self._full_cycle()  # already applied
         a = (front[1], rear[1], front[2], rear[2])
         limit = self._stuck_at
         if limit is not None:  # _stuck, committed below once the set is used
@@ -382,14 +378,18 @@ class EcuCore:
             n2 = same[2] + 1 if a[2] == last[2] else 1
             n3 = same[3] + 1 if a[3] == last[3] else 1
             if n0 >= limit[0] or n1 >= limit[1] or n2 >= limit[2] or n3 >= limit[3]:
-                return None
+                return self._full_cycle()
+        p0, p1 = self._u_prev
+        got = est.steady_update(a, p0, p1)
+        if got is None:  # an event step (ecu.fading), nothing changed: the full path makes it
+            return self._full_cycle()
+        if limit is not None:
             same[0], same[1], same[2], same[3] = n0, n1, n2, n3
             self._last_raw = list(a)
+        nis, finite, q, r0, r1 = got
         self.cycles = step + 1
         latest[0] = latest[1] = None
         self._stamp_refusals = 0
-        p0, p1 = self._u_prev
-        nis, finite, q, r0, r1 = est.steady_update(a, p0, p1)
         self._applied[slot] = step
         counter = front[0]
         self._echo = counter

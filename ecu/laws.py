@@ -53,12 +53,20 @@ class ControlLaw:
 
     name: ClassVar[str] = "law"
     parameters: ClassVar[tuple[str, ...]] = ()
+    #: :meth:`float_law`'s ``(g_body, g_wheel, g_tire, semi_active, f_max as a float or None)``, made at
+    #: its first call after any attribute of the law was set (a gain written by UDS, a test's own)
+    _float_terms: tuple[float, float, float, bool, float | None] | None = None
 
     def __init__(self, *, semi_active: bool = False, f_max: float | None = None) -> None:
         if f_max is not None and not f_max > 0:
             raise LawError(f"f_max must be > 0 N, got {f_max!r}")
         self.semi_active = bool(semi_active)
         self.f_max = f_max
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        object.__setattr__(self, name, value)
+        if name != "_float_terms":  # what float_law read may have changed: read again at its next call
+            object.__setattr__(self, "_float_terms", None)
 
     def gains(self) -> tuple[float, float, float]:
         raise NotImplementedError
@@ -84,21 +92,33 @@ class ControlLaw:
         if type(self).__call__ is not ControlLaw.__call__:
             return None
         law = self
+        # a built-in law's gains are its attributes' (set -> _float_terms made again); another
+        # subclass's gains() may depend on anything: asked every call
+        cached = type(self).gains in _ATTRIBUTE_GAINS
 
         def forces(b0: float, b1: float, w0: float, w1: float, r0: float, r1: float) -> tuple[float, float]:
-            g_body, g_wheel, g_tire = law.gains()
+            terms = law._float_terms
+            if terms is None or not cached:
+                terms = law._terms()
+            g_body, g_wheel, g_tire, semi_active, m = terms
             f0 = g_body * b0 + g_wheel * w0 + g_tire * r0
             f1 = g_body * b1 + g_wheel * w1 + g_tire * r1
-            if law.semi_active:  # np.where(force * (zs' - zu') <= 0, force, 0); NaN gives 0, as there
+            if semi_active:  # np.where(force * (zs' - zu') <= 0, force, 0); NaN gives 0, as there
                 f0 = f0 if f0 * (b0 - w0) <= 0.0 else 0.0
                 f1 = f1 if f1 * (b1 - w1) <= 0.0 else 0.0
-            if law.f_max is not None:  # np.clip(force, -m, m); NaN stays NaN, as there
-                m = float(law.f_max)
+            if m is not None:  # np.clip(force, -m, m); NaN stays NaN, as there
                 f0 = -m if f0 < -m else m if f0 > m else f0
                 f1 = -m if f1 < -m else m if f1 > m else f1
             return f0, f1
 
         return forces
+
+    def _terms(self) -> tuple[float, float, float, bool, float | None]:
+        """What :meth:`float_law`'s forces read, now (kept in ``_float_terms`` until an attribute is set)."""
+        g_body, g_wheel, g_tire = self.gains()
+        terms = (g_body, g_wheel, g_tire, bool(self.semi_active), None if self.f_max is None else float(self.f_max))
+        object.__setattr__(self, "_float_terms", terms)
+        return terms
 
     def describe(self) -> dict[str, Any]:
         d: dict[str, Any] = {"law": self.name}
@@ -195,6 +215,8 @@ class Hybrid(ControlLaw):
 LAWS: dict[str, type[ControlLaw]] = {
     cls.name: cls for cls in (Passive, Skyhook, Groundhook, GroundhookRoad, Hybrid)
 }
+#: the built-in laws' gains(): functions of the law's attributes only (ControlLaw.float_law caches them)
+_ATTRIBUTE_GAINS = frozenset(cls.gains for cls in LAWS.values())
 
 Law = Callable[[CornerEstimate], np.ndarray]
 

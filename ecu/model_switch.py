@@ -80,9 +80,10 @@ class ModelSwitch:
             self._replaying, self._since_height = False, since
 
     def steady_ready(self) -> bool:
-        """:meth:`SteadyCycle.steady_ready`, and no gain computation running, no height awaited, no
-        event step (:mod:`ecu.fading`, which the float path does not make)."""
-        return self._job is None and self.fade is None and not self._awaiting() and SteadyCycle.steady_ready(self)
+        """:meth:`SteadyCycle.steady_ready`, and no gain computation running (the float path hands an
+        event step of :mod:`ecu.fading` back before it changes anything, and ends its cycle with
+        :meth:`_cycle_end`: the height's wait goes on there)."""
+        return self._job is None and SteadyCycle.steady_ready(self)
 
     def _awaiting(self) -> bool:
         """Whether the fall-back may still come: a model that needs the height, and a timeout."""

@@ -118,11 +118,11 @@ class CheckedLaw:
         if inner is None:
             return None
 
-        def forces(*corner: float) -> tuple[float, float]:
-            c = self.calls
+        def forces(b0: float, b1: float, w0: float, w1: float, r0: float, r1: float) -> tuple[float, float]:
+            c = self.calls  # the six floats by name: no tuple packed and unpacked per cycle
             self.calls = c + 1
             try:
-                return inner(*corner)
+                return inner(b0, b1, w0, w1, r0, r1)
             except Exception as exc:
                 raise self._failed(c, exc) from exc
 

@@ -1,7 +1,7 @@
 """The estimator's fused steady cycle on Python floats: what :class:`~ecu.core.EcuCore`'s steady fast path calls.
 
-Once the accelerometers' steady gain is in use (not the periodic one with the ride height) and no
-update came yet in this cycle, one cycle of the filter is
+Once a steady gain is in use (the accelerometers', or the periodic one with the ride height in a cycle
+of its pattern without a height update) and no update came yet in this cycle, one cycle of the filter is
 
 * :meth:`SteadyCycle.steady_update` (the accelerations and the force that acted, as floats): the
   fused update of :mod:`ecu.estimator` (one matrix product into preallocated arrays), the NIS kept as
@@ -9,7 +9,11 @@ update came yet in this cycle, one cycle of the filter is
   (the quantities of the corrected state and the tyre deflection rates) as floats, for the law;
   :meth:`SteadyCycle.steady_revert` takes that corner estimate back when the cycle goes on through
   the full path;
-* :meth:`SteadyCycle.steady_predict` (the force commanded, as floats): the fused prediction.
+* :meth:`SteadyCycle.steady_predict` (the force commanded, as floats): the fused prediction, the
+  periodic pattern's phase, and the estimator's end of cycle (``_cycle_end``: the height's wait).
+
+An update that makes an event step (:mod:`ecu.fading`) is found before anything changes and left to
+:meth:`~ecu.estimator.Estimator.update` (``steady_update`` returns None).
 
 They make the same arithmetic in the same order as ``update`` + ``corner_estimate`` + ``predict``
 (the same matrix products on the same arrays, the tyre deflection rate as the same two float
@@ -152,29 +156,40 @@ class SteadyCycle:
 
     # ---------------------------------------------------------------- the fused steady cycle
     def steady_ready(self) -> bool:
-        """Whether :meth:`steady_update` applies: the accelerometers' steady gain, no update yet this cycle."""
-        return self._steady and self._sched is None and not self._cyc_acc
+        """Whether :meth:`steady_update` applies: a steady state (the accelerometers', or the periodic one
+        in a cycle without a height update due, phase > 0), no update yet this cycle."""
+        return self._steady and not self._cyc_acc and (self._sched is None or self._sphase != 0)
 
     def steady_update(self, a: tuple[float, float, float, float], p0: float,
-                      p1: float) -> tuple[float, bool, list[float], float, float]:
+                      p1: float) -> tuple[float, bool, list[float], float, float] | None:
         """:meth:`~ecu.estimator.Estimator.update` with ``a = (body_f, body_r, wheel_f, wheel_r)`` sampled
         while ``(p0, p1)`` acted, only when :meth:`steady_ready`, then
         :meth:`~ecu.estimator.Estimator.corner_estimate` on floats; returns the NIS,
         :meth:`~ecu.estimator.Estimator.finite` of the corrected state, its quantities and the tyre
         deflection rates (front, rear): the same numbers. :attr:`last_quantities` and :attr:`last_corner`
         are made from them when read; :meth:`steady_revert` takes the corner estimate back, for a
-        cycle that goes on through the full path instead."""
+        cycle that goes on through the full path instead. None, with nothing changed, when the update
+        makes an event step (:mod:`ecu.fading`: a wheel channel's ``q`` above ``fade``): the caller
+        makes the cycle through :meth:`~ecu.estimator.Estimator.update`, which does."""
+        a0, a1, a2, a3 = a
+        _PACK6(self._mv_buf, 0, a0, a1, a2, a3, p0, p1)  # buf[0:6] = a, p
+        self._Mcur.dot(self._b_in, self._out)  # out = M buf[:6 + n] (np.dot without its dispatcher); buf's x kept
+        t = self._unpack_out(self._mv_out)
+        y0, y1, y2, y3, s0, s1, s2, s3 = t[:8]
+        inv = self._inv_s_cur
+        if inv is not self._inv_seen:  # 1 / diag(S) as floats, made again when the gain (or phase) changes
+            self._inv_seen, self._inv_f = inv, inv.tolist()
+        i0, i1, i2, i3 = self._inv_f
+        q2, q3 = y2 * y2 * i2, y3 * y3 * i3  # the wheel channels' q, as ChannelNis.add and _fade make them
+        fade = self.fade
+        if fade is not None and max(q2, q3) > fade:
+            return None  # _fade redoes this update: the full path's (buf[0:6] and out are scratch there)
         if self.max_lag:
             self._history[-1][1].append(("a", a, (p0, p1)))
         self.updates += 1
         self._predicted = 0
         self._cyc_acc = 1
-        a0, a1, a2, a3 = a
-        _PACK6(self._mv_buf, 0, a0, a1, a2, a3, p0, p1)  # buf[0:6] = a, p
-        self._M.dot(self._b_in, self._out)  # out = M buf[:6 + n] (np.dot without its dispatcher)
         self._mv_bx[:] = self._mv_ox  # buf's x = x+
-        t = self._unpack_out(self._mv_out)
-        y0, y1, y2, y3, s0, s1, s2, s3 = t[:8]
         n = self._n
         if self._float_nis:  # y.dot(S^-1 y): the same sum (_float_dot_is_numpy_s)
             nis = (((0.0 + y0 * s0) + y1 * s1) + y2 * s2) + y3 * s3
@@ -182,11 +197,7 @@ class SteadyCycle:
             nis = float(self._o_y.dot(self._o_siy))
         self._fresh = True
         self.nis.append(nis)
-        inv = self._inv_s_cur
-        if inv is not self._inv_seen:  # 1 / diag(S) as floats, made again when the gain changes
-            self._inv_seen, self._inv_f = inv, inv.tolist()
-        i0, i1, i2, i3 = self._inv_f
-        self.channels.add4(y0 * y0 * i0, y1 * y1 * i1, y2 * y2 * i2, y3 * y3 * i3)  # ChannelNis.add
+        self.channels.add4(y0 * y0 * i0, y1 * y1 * i1, q2, q3)  # ChannelNis.add
         # Estimator.finite, x.x finite: for sure when |x| < 1e154 (x.x < 1e308 whatever the order of the
         # sum), else numpy's own sum decides (|x| from 1.34e154 on overflows it)
         finite = math.hypot(*t[8:8 + n]) < 1e154 or math.isfinite(self._o_x.dot(self._o_x))
@@ -210,14 +221,23 @@ class SteadyCycle:
         self._last_tire, self._lazy = self._revert
 
     def steady_predict(self, u0: float, u1: float) -> bool:
-        """:meth:`~ecu.estimator.Estimator.predict` with ``(u0, u1)`` on the accelerometers' steady path;
-        False (nothing done) when that is not the path in use."""
-        if not self._steady or self._sched is not None:
+        """:meth:`~ecu.estimator.Estimator.predict` with ``(u0, u1)`` after :meth:`steady_update` (one
+        accelerometer update, no height: the periodic steady state's phase advances as there); False
+        (nothing done) when that is not the pattern of the cycle."""
+        if not self._steady:
             return False
+        sched = self._sched
+        if sched is not None:
+            j = self._sphase
+            if self._cyc_acc != 1 or self._cyc_h != (j == 0):
+                return False
         self._predicted += 1
         _PACK2(self._mv_buf, self._u_at, u0, u1)  # buf's u
         self._fresh = False
         self._cyc_acc = self._cyc_h = 0
+        if sched is not None:
+            self._hphase = j
+            self._set_phase(j + 1 if j + 1 < sched.period else 0)
         if self.max_lag:  # _open_cycle's record, on the steady path: x at the start of the next cycle
             pool = self._pool
             if pool is None:
@@ -228,12 +248,14 @@ class SteadyCycle:
             self._mv_bx[:] = self._pool_mv[k]
             history = self._history
             history[-1][2] = (u0, u1)
-            history.append([(x, None, True, None, self._sphase, self._hphase, self._period,
+            history.append([(x, None, True, sched, self._sphase, self._hphase, self._period,
                              self._pcalm, self._calm, self._predicted), [], None])
         else:
             self._FB.dot(self._b_xu, self._xnext)
             self._mv_bx[:] = self._mv_xn
+        self._cycle_end()
         return True
+
 
 def propagate(kf: Any, P: np.ndarray, steps: int) -> np.ndarray:
     """``P`` through ``steps`` predictions of filterpy's filter ``kf``, ``P <- F P F' + Q``."""

@@ -1,4 +1,4 @@
-"""The ECU's steady fast path (EcuCore._steady_cycle, ecu.steady) against its full path, cycle by cycle.
+"""The ECU's steady fast path (EcuCore.cycle, ecu.steady) against its full path, cycle by cycle.
 
 Two cores get the same frames, one with the fast path and one without (``steady_fast_path = False``):
 their command frames, estimator states, NIS values, counters and reports must be the same to the bit,
@@ -176,3 +176,51 @@ def test_the_sensor_decoder_gives_what_decode_gives(contract: str):
         short = codec.encode(SensorFrame(axle, 3, 0.5, -1.0, None))
         short.data = short.data[:-1]
         assert dec(short) is None  # decode judges it (a length error)
+
+
+def _node_default_cores(codec: Codec) -> list[EcuCore]:
+    """Two cores on the ECU node's default estimator (EcuConfig: the velocity road model, the ride height
+    every SENS_HEIGHT cycle, event steps), converged quickly (the periodic limit as the prior); the fast
+    one's gate as :meth:`~ecu.steady.SteadyCycle.steady_ready` with no gain computation running (what
+    the float path covers: the periodic phases, the height's wait, the hand-over of an event step)."""
+    from hil_suspension.ecu.config import EcuConfig
+    from hil_suspension.ecu.steady import SteadyCycle
+
+    cores = []
+    for fast in (True, False):
+        est = Estimator(dt=1e-3, steady_cycles=20, steady_tol=10.0, **EcuConfig().estimator_options())
+        est.kf.P = est._gains(10).P_prior[0].copy()  # pylint: disable=protected-access
+        if fast:
+            est.steady_ready = lambda est=est: est._job is None and SteadyCycle.steady_ready(est)
+        core = EcuCore(Codec(codec.contract), CheckedLaw(make_law("skyhook"), "skyhook"), est)
+        core.steady_fast_path = fast
+        cores.append(core)
+    return cores
+
+
+def test_the_fast_path_serves_the_periodic_steady_state_and_hands_event_steps_over():
+    codec = Codec()
+    period = round(codec.contract.cycle_time_s("SENS_HEIGHT") / codec.contract.cycle_time_s("SENS_FRONT"))
+    assert period == 10
+    frames = _schedule(codec, True)
+    for k in range(0, CYCLES, period):
+        if k != 100:
+            frames[k].append(codec.encode(HeightFrame((k // period) & 0xF, 0.001 * math.sin(k / 50), -0.0005)))
+    frames[400] = [frames[400][0], codec.encode(SensorFrame(Axle.REAR, 400 & 0xF, 0.0, 300.0, 400))]  # a bump
+    fast, full = _node_default_cores(codec)
+    took = 0
+    for k, msgs in enumerate(frames):
+        results = []
+        for core in (fast, full):
+            for msg in msgs:
+                core.on_frame(msg)
+            before = core.estimator.steady and core.estimator._sched is not None and core is fast
+            results.append((core.cycle(), before))
+        (a, periodic), (b, _) = results
+        took += periodic and a.updated
+        assert a == b, k
+        assert np.array_equal(fast.estimator.x, full.estimator.x), k
+        assert np.array_equal(fast.estimator.last_quantities, full.estimator.last_quantities), k
+    assert took > 50, took  # cycles of the periodic steady state on the fast path
+    assert fast.estimator.fades == full.estimator.fades >= 1
+    assert fast.estimator.nis == full.estimator.nis and fast.report() == full.report()

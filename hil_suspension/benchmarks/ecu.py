@@ -150,6 +150,42 @@ def _profile(compiled: bool, law: str, dt: float, frames: list) -> dict[str, flo
             "phase": "steady_gain" if first else "overall"}
 
 
+def _node_defaults(law: str, dt: float, codec: Codec, accel: np.ndarray, defl: np.ndarray) -> dict[str, Any]:
+    """Today's path on the ECU node's default estimator (:class:`~hil_suspension.ecu.config.EcuConfig`:
+    the ride height every ``SENS_HEIGHT`` cycle, its periodic steady state, event steps), cycle by cycle:
+    the cycles after its steady gain, and in how many the estimator let the steady fast path run."""
+    import gc
+
+    from hil_suspension.dbc import HeightFrame
+    from hil_suspension.ecu.config import EcuConfig
+
+    period = max(1, round(codec.contract.cycle_time_s("SENS_HEIGHT") / dt))
+    est = Estimator(dt=dt, **EcuConfig().estimator_options())
+    ecu = EcuCore(Codec(codec.contract), make_law(law), est)
+    n, clock, enc = len(accel), time.perf_counter_ns, ecu.codec.encode
+    frames = []
+    for k, (a, d) in enumerate(zip(accel.tolist(), defl.tolist())):
+        frames.append([*([codec.encode(HeightFrame((k // period) & 0xF, d[0], d[1]))] if k % period == 0 else []),
+                       codec.encode(SensorFrame(Axle.FRONT, k & 0xF, a[0], a[2])),
+                       codec.encode(SensorFrame(Axle.REAR, k & 0xF, a[1], a[3]))])
+    times, fast = np.zeros(n, dtype=np.int64), 0
+    gc.collect()
+    gc.freeze()
+    try:
+        for k, msgs in enumerate(frames):
+            fast += k % period != 0 and est.steady_ready()  # the gate open, no height due: the fast path's
+            t0 = clock()
+            for msg in msgs:
+                ecu.on_frame(msg)
+            enc(ecu.cycle().command)
+            times[k] = clock() - t0
+    finally:
+        gc.unfreeze()
+    start = max(est.steady_at or n, 200)
+    return {"height_every_cycles": period, "steady_state_from_cycle": est.steady_at, "event_steps": est.fades,
+            "steady_ready_cycles": int(fast), "steady_gain": _stats(times[start:] / 1e3)}
+
+
 def _stats(us: np.ndarray) -> dict[str, float]:
     return {"cycles": int(us.size), **percentiles_us(us)} if us.size else {"cycles": 0}
 
@@ -186,9 +222,10 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
     p = HALF_CARS["iwm"]
     road = make_road("paper")
     core = PlantCore(p, road.profiles(dt, n, road_delays(p, road.speed)), dt)
-    frames = []
+    frames, accel, defl = [], np.zeros((n, 4)), np.zeros((n, 2))
     for k in range(n):
         a = core.sense()
+        accel[k], defl[k] = a[:4], core.truth()[[4, 5]]  # TRUTH: the suspension deflections front, rear
         frames.append((codec.encode(SensorFrame(Axle.FRONT, k & 0xF, float(a[0]), float(a[2]))),
                        codec.encode(SensorFrame(Axle.REAR, k & 0xF, float(a[1]), float(a[3])))))
         core.advance(np.zeros(2))
@@ -203,6 +240,7 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
         guard = SecOcGuard(codec.contract, "ECU", key)
         times_secoc, _ = _ecu_times([_path(True, law, dt)], signed, guard, guard.sign)
     profile = {"today": _profile(True, law, dt, frames), "former": _profile(False, law, dt, frames)}
+    node = _node_defaults(law, dt, codec, accel, defl)
     steady_at = ecu.estimator.steady_at  # update index where the gain became the DARE gain
     warm = min(200, n)
     new, old = _phases(times[0] / 1e3, steady_at, warm), _phases(times[1] / 1e3, steady_at, warm)
@@ -226,7 +264,7 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
            "former_path": old, "identical_command_frames": {"cycles": n, "identical": same},
            "speedup": {"phase": phase, "p50": former["p50_us"] / judged["p50_us"],
                        "p99": former["p99_us"] / judged["p99_us"]},
-           "profile_us": profile, "blocks": blocks,
+           "profile_us": profile, "blocks": blocks, "node_defaults": node,
            "secoc": {"overall": _stats(us_sec[warm:]), "steady_gain": steady_sec, "rejected": dict(guard.rejected)},
            "target_p99_us": {"target": TARGET_ECU_P99_US, "measured": judged["p99_us"], "pass": ok99, "phase": phase},
            "target_p50_us": {"target": TARGET_ECU_P50_US, "measured": judged["p50_us"], "pass": ok50, "phase": phase}}
@@ -261,5 +299,9 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
              line("today: steady gain", new_b[phase]), line("former: steady gain", old_b[phase]),
              f"  {phase.replace('_', ' ')}: former / today p50 {blocks['speedup']['p50']:.2f}x, "
              f"p99 {blocks['speedup']['p99']:.2f}x; identical command frames in {same_b} of {n} cycles; "
-             f"target p99: {verdict(ok99_b)}, p50: {verdict(ok50_b)}"]
+             f"target p99: {verdict(ok99_b)}, p50: {verdict(ok50_b)}",
+             f"  the ECU node's default estimator (ride height every {node['height_every_cycles']} cycles, event "
+             f"steps: {node['event_steps']}; steady from cycle {node['steady_state_from_cycle']}), today's path; "
+             f"the fast path's gate open in {node['steady_ready_cycles']} of {n} cycles:",
+             line("node defaults: steady gain", node["steady_gain"])]
     return rep, lines
