@@ -1,14 +1,16 @@
 """The ECU node's configuration: one typed, checked dataclass, the only home of its defaults.
 
-The estimator's defaults are issue 14's "after" configuration: the *velocity* road model started at
-ISO 8608 class C, 20 m/s (:data:`~ecu.road_models.VELOCITY_START`), its intensity learnt online
-(:mod:`ecu.adaptive`, windows of 1024 updates), model error 1e-7 (m/s^2)^2/Hz, the ride height used
-as it comes, the event step of :mod:`ecu.fading` for bumps and held steps, and the fall-back to the
-displacement model of 10 mm, 25 ms (:data:`~ecu.model_switch.FALLBACK`) when no ride height comes
-within ``height_timeout`` (:mod:`ecu.model_switch`). The former defaults ("today": the
-displacement model of 10 mm, 25 ms, fixed, model error 1e-6) are
-``--road-model displacement --road-adapt-every 0 --model-psd 1e-6 --fade 0``. The event step
-(:mod:`ecu.fading`, ``fade``) is on by default.
+The estimator's defaults are the fixed displacement road model of 10 mm, 25 ms, model error 1e-6
+(m/s^2)^2/Hz, no event step ("today" in issue 14). Issue 14's "after" configuration is
+``--road-model velocity --road-adapt-every 1024 --model-psd 1e-7 --fade 100`` with the plant's
+``--height`` (:data:`~hil_suspension.sim.estimation.AFTER`): the *velocity* road model started at ISO 8608
+class C, 20 m/s (:data:`~ecu.road_models.VELOCITY_START`), its intensity learnt online
+(:mod:`ecu.adaptive`), the ride height used as it comes, the event step of :mod:`ecu.fading`, and the
+fall-back to the displacement model when no ride height comes within ``height_timeout``
+(:mod:`ecu.model_switch`). It is better in ``hil estimate`` (41 of 45 cases against 6) but not yet the
+default: over CAN in real time (``hil run --mode realtime --duration 60 --rt-priority 50``) its body
+channels' NIS climbs to a median of 10-14 after about 20 s and the ECU falls back 205-503 times
+(IMPLAUSIBLE), against 10 with these defaults.
 
 Its flags (``hil ecu``), the ``[law]`` and ``[ecu]`` keys of a scenario file and the file an
 ECU process is given are all generated from these fields
@@ -33,15 +35,20 @@ from .laws import is_firmware, make_law
 
 MODES = ("lockstep", "realtime")
 #: the white model error on the accelerations the ECU assumes by default, (m/s^2)^2/Hz (the "after"
-#: configuration's; the estimator's own default, 1e-6, is the former one: ecu.estimator.ACCEL_MODEL_PSD)
+#: the white model error on the accelerations of issue 14's "after" configuration, (m/s^2)^2/Hz (the
+#: default, ``model_psd``, is the former 1e-6: ecu.estimator.ACCEL_MODEL_PSD)
 MODEL_PSD = 1e-7
 #: the channel groups the ECU's adaptation scales: the road's only (the body's model error scaled up to
 #: its limit, 1000x, in a 12 s hil run on the paper road, body NIS 2.4-2.9 at any scale, body-velocity
 #: error 32-58 %; fixed: 3.5 %)
 ADAPT_GROUPS = ("road",)
-#: the wheel channels' y^2/S above which an update is made again with a tyre-deflection jump (ecu.fading;
+#: the "after" configuration's event step: the wheel channels' y^2/S above which an update is made again
+#: with a tyre-deflection jump (``--fade``, off by default; ecu.fading;
 #: 25 made the body scale run away on the paper road, 300x, body-velocity error 14.4 %; 100: 3.2-7.5 %)
 FADE = 100.0
+#: issue 14's "after" configuration as EcuConfig values (with the plant's ``height``): ``EcuConfig(**AFTER_ECU)``
+AFTER_ECU: dict[str, Any] = {"road_model": "velocity", "road_adapt_every": ADAPT_EVERY, "model_psd": MODEL_PSD,
+                             "fade": FADE}
 
 
 def _bad_choice(value: Any, name: str, choices: tuple[str, ...] = MODES) -> None:
@@ -71,7 +78,7 @@ class EcuConfig:
                                  help="assumed body accelerometer noise")
     wheel_density: float = option(WHEEL_NOISE_DENSITY, flag="--wheel-noise", unit="g/sqrt(Hz)", metavar="NOISE",
                                   help="assumed wheel accelerometer noise")
-    road_model: str = option("velocity", flag="--road-model", kind="str", choices=KINDS,
+    road_model: str = option("displacement", flag="--road-model", kind="str", choices=KINDS,
                              help="the estimator's road state: velocity (started at ISO C, 20 m/s; needs the "
                                   "ride height, falls back to displacement without it) or displacement "
                                   "(the road height, std and tau below); the fall-back is the displacement model of 10 mm, 25 ms")
@@ -80,18 +87,18 @@ class EcuConfig:
     road_tau: float = option(ROAD_TAU, flag="--road-tau", unit="s",
                              help="assumed road correlation time of the displacement model "
                                   "(0.025 suits the paper road; ~0.5 ISO roads)")
-    road_adapt_every: int = option(ADAPT_EVERY, flag="--road-adapt-every", kind="int", metavar="UPDATES",
+    road_adapt_every: int = option(0, flag="--road-adapt-every", kind="int", metavar="UPDATES",
                                    help="learn the road's intensity from the innovations (covariance matching) "
                                         "over windows of this many updates; 0: keep the road model fixed")
     road_adapt_band: float = option(ADAPT_BAND, flag="--road-adapt-band", metavar="FRACTION",
                                     help="the road model changes only while a channel group's NIS ratio is "
                                          "farther than this from 1")
-    model_psd: float = option(MODEL_PSD, flag="--model-psd", unit="(m/s^2)^2/Hz", metavar="PSD",
+    model_psd: float = option(1e-6, flag="--model-psd", unit="(m/s^2)^2/Hz", metavar="PSD",
                               help="assumed white model error on the body's and wheels' accelerations")
     height_timeout: float = option(HEIGHT_TIMEOUT, flag="--height-timeout", unit="s",
                                    help="with the velocity road model: no ride height for this long and the "
                                         "estimator falls back to the displacement model (0: never)")
-    fade: float = option(FADE, flag="--fade", metavar="Q",
+    fade: float = option(0.0, flag="--fade", metavar="Q",
                          help="a wheel innovation's y^2/S above this redoes the update with a jump of that "
                               "tyre deflection (a road event; 0: off)")
     capacity: int = option(1_200_000, flag="--capacity", kind="int", help="ECU cycles kept in the records, the last ones "

@@ -176,20 +176,22 @@ class PlantNode(BusNode):
         # resumes) is always later than its step's stamp, so commands match their steps by time
         self.send_time[k] = time.monotonic_ns()
         self.send_time_real[k] = time.time_ns()
-        for msg in frames:
-            send(sign(msg))  # signed last: after the faults the plant's software injects
         if k % self.truth_every and (not self._height or k % self.height_every):
+            for msg in frames:
+                send(sign(msg))  # signed last: after the faults the plant's software injects
             return  # most steps: neither the truth nor the ride height is due
         enc = self.codec.encode
         truth_due = k % self.truth_every == 0
         height_due = self.config.height and k % self.height_every == 0 and not self.faults.silent(k)
-        t = core.truth() if truth_due or height_due else None
-        if truth_due:
+        t = core.truth()
+        if height_due:  # a reading of this step: before the frame that ends the step, so the ECU has it
+            h0, h1 = self.heights.read((t[self._susp_rows[0]], t[self._susp_rows[1]])).tolist()  # in this cycle
+            frames = [*frames[:-1], enc(HeightFrame((k // self.height_every) & 0xF, h0, h1)), *frames[-1:]]
+        for msg in frames:
+            send(sign(msg))
+        if truth_due:  # for the report only: after the step's readings
             for axle, rows in ((Axle.FRONT, self._truth_rows[0]), (Axle.REAR, self._truth_rows[1])):
                 bus.send(sign(enc(TruthFrame(axle, *(float(t[i]) for i in rows)))))
-        if height_due:
-            h0, h1 = self.heights.read((t[self._susp_rows[0]], t[self._susp_rows[1]])).tolist()
-            bus.send(sign(enc(HeightFrame((k // self.height_every) & 0xF, h0, h1))))
 
     def _reject(self, reason: str) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + 1

@@ -274,13 +274,28 @@ REALTIME_SWITCH_S = 1e-4
 
 @contextlib.contextmanager
 def realtime_switch_interval(seconds: float = REALTIME_SWITCH_S) -> Iterator[None]:
-    """Within the block the process's GIL switch interval is ``seconds`` (:data:`REALTIME_SWITCH_S`)."""
-    before = sys.getswitchinterval()
-    sys.setswitchinterval(seconds)
+    """Within the block the process's GIL switch interval is ``seconds`` (:data:`REALTIME_SWITCH_S`).
+    Nodes in one process share it (counted, as :func:`_gc_freeze`): the first sets it, the last to
+    leave restores the interval from before the first, whichever order they leave in (two real-time
+    nodes in threads left it at 0.1 ms when the plant left first)."""
+    global _switch_users, _switch_before
+    with _switch_lock:
+        if _switch_users == 0:
+            _switch_before = sys.getswitchinterval()
+        _switch_users += 1
+        sys.setswitchinterval(seconds)
     try:
         yield
     finally:
-        sys.setswitchinterval(before)
+        with _switch_lock:
+            _switch_users -= 1
+            if _switch_users == 0:
+                sys.setswitchinterval(_switch_before)
+
+
+_switch_lock = threading.Lock()
+_switch_users = 0
+_switch_before = 0.005
 
 
 def write_text_atomically(path: Path, text: str) -> None:

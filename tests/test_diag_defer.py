@@ -73,3 +73,11 @@ def test_real_time_loops_run_with_a_short_gil_switch_interval_and_restore_it():
     with realtime_switch_interval():
         assert sys.getswitchinterval() == pytest.approx(REALTIME_SWITCH_S) and REALTIME_SWITCH_S < before
     assert sys.getswitchinterval() == before
+    # two nodes in one process (threads), the first to enter leaving first: the interval still comes back
+    first, second = realtime_switch_interval(), realtime_switch_interval()
+    first.__enter__()
+    second.__enter__()
+    first.__exit__(None, None, None)
+    assert sys.getswitchinterval() == pytest.approx(REALTIME_SWITCH_S)  # the second node still runs
+    second.__exit__(None, None, None)
+    assert sys.getswitchinterval() == before

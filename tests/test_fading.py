@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from hil_suspension.ecu.config import EcuConfig
+from hil_suspension.ecu.config import AFTER_ECU, EcuConfig
 from hil_suspension.ecu.estimator import Estimator
 from hil_suspension.ecu.nominal import EstState
 from hil_suspension.sim import estimation
@@ -16,7 +16,7 @@ DT = 1e-3
 
 
 def _steady(fade: float | None) -> Estimator:
-    est = Estimator(dt=DT, **{**EcuConfig().estimator_options(), "fade": fade, "adapt": None})
+    est = Estimator(dt=DT, **{**EcuConfig(**AFTER_ECU).estimator_options(), "fade": fade, "adapt": None})
     est.kf.P = est._gains(10).P_prior[0].copy()  # from the periodic limit: steady within 400 cycles
     for k in range(400):
         est.update(np.zeros(4), np.zeros(2))

@@ -10,7 +10,7 @@ import copy
 import numpy as np
 import pytest
 
-from hil_suspension.ecu.config import EcuConfig
+from hil_suspension.ecu.config import AFTER_ECU, EcuConfig
 from hil_suspension.ecu.estimator import Estimator
 from hil_suspension.ecu.periodic import dare_gain, periodic_gains
 from hil_suspension.ecu.riccati import GainJob, dare_steps, periodic_steps
@@ -21,8 +21,8 @@ PERIOD = 10  # SENS_HEIGHT every 10 ms
 
 
 def after(**kw) -> Estimator:
-    """The ECU's default estimator (issue 14's "after" configuration)."""
-    return Estimator(dt=DT, **{**EcuConfig().estimator_options(), **kw})
+    """Issue 14's "after" configuration of the ECU's estimator."""
+    return Estimator(dt=DT, **{**EcuConfig(**AFTER_ECU).estimator_options(), **kw})
 
 
 def test_the_dare_in_steps_is_scipys_solution():
@@ -156,10 +156,10 @@ def test_a_bad_height_timeout_is_one_config_error(bad):
         Estimator(dt=DT, height_timeout=bad)
 
 
-def test_the_ecu_defaults_are_the_after_configuration_and_the_former_ones_stay_reachable():
-    opts = EcuConfig().estimator_options()
+def test_the_ecu_defaults_are_the_former_configuration_and_the_after_one_is_reachable():
+    opts = EcuConfig(**AFTER_ECU).estimator_options()
     assert opts["road_model"] == VELOCITY_START and opts["adapt"].groups == ("road",)
     assert opts["accel_model_psd"] == 1e-7 and opts["height_timeout"] == 0.1 and opts["fade"] == 100.0
-    old = EcuConfig(road_model="displacement", road_adapt_every=0, model_psd=1e-6, fade=0.0).estimator_options()
+    old = EcuConfig().estimator_options()
     assert (old["road_model"].kind, old["road_model"].std, old["road_model"].tau) == ("displacement", 0.01, 0.025)
     assert old["adapt"] is None and old["accel_model_psd"] == 1e-6 and old["fade"] is None

@@ -267,10 +267,10 @@ def test_to_argv_gives_the_same_values_back():
 
 
 def test_the_nodes_get_the_scenarios_values_as_objects():
-    s = Scenario.from_dict({"sensors": {"body_noise": 2e-4, "wheel_noise": 5e-4, "seed": 9, "height": False},
+    s = Scenario.from_dict({"sensors": {"body_noise": 2e-4, "wheel_noise": 5e-4, "seed": 9, "height": True},
                             "ecu": {"body_noise": 3e-4, "wheel_noise": 6e-4, "road_std": 0.02, "road_tau": 0.5},
                             "vehicle": {"ms": 1300, "lf": 1.2}, "law": {"gains": {"c_sky": 3000}}})
-    assert (s.plant.body_noise, s.plant.wheel_noise, s.plant.sensor_seed, s.plant.height) == (2e-4, 5e-4, 9, False)
+    assert (s.plant.body_noise, s.plant.wheel_noise, s.plant.sensor_seed, s.plant.height) == (2e-4, 5e-4, 9, True)
     assert s.plant.params == {"ms": 1300.0, "lf": 1.2}
     assert (s.ecu.body_density, s.ecu.wheel_density, s.ecu.road_std, s.ecu.road_tau) == (3e-4, 6e-4, 0.02, 0.5)
     assert s.ecu.gains == {"c_sky": 3000.0} and isinstance(s.ecu.gains["c_sky"], float)
@@ -278,7 +278,7 @@ def test_the_nodes_get_the_scenarios_values_as_objects():
     plain = Scenario()
     assert (plain.ecu.body_density, plain.ecu.road_tau) == (EcuConfig().body_density, EcuConfig().road_tau)
     assert (plain.plant.body_noise, plain.plant.sensor_seed, plain.plant.height, plain.plant.params) == (
-        PlantConfig().body_noise, 1, True, {})  # the ride-height frame is sent by default
+        PlantConfig().body_noise, 1, False, {})
 
 
 def test_vehicle_params_replace_fields_of_the_variant():

@@ -179,16 +179,16 @@ def test_the_sensor_decoder_gives_what_decode_gives(contract: str):
 
 
 def _node_default_cores(codec: Codec) -> list[EcuCore]:
-    """Two cores on the ECU node's default estimator (EcuConfig: the velocity road model, the ride height
+    """Two cores on issue 14's after configuration (EcuConfig(**AFTER_ECU): the velocity road model, the ride height
     every SENS_HEIGHT cycle, event steps), converged quickly (the periodic limit as the prior); the fast
     one's gate as :meth:`~ecu.steady.SteadyCycle.steady_ready` with no gain computation running (what
     the float path covers: the periodic phases, the height's wait, the hand-over of an event step)."""
-    from hil_suspension.ecu.config import EcuConfig
+    from hil_suspension.ecu.config import AFTER_ECU, EcuConfig
     from hil_suspension.ecu.steady import SteadyCycle
 
     cores = []
     for fast in (True, False):
-        est = Estimator(dt=1e-3, steady_cycles=20, steady_tol=10.0, **EcuConfig().estimator_options())
+        est = Estimator(dt=1e-3, steady_cycles=20, steady_tol=10.0, **EcuConfig(**AFTER_ECU).estimator_options())
         est.kf.P = est._gains(10).P_prior[0].copy()  # pylint: disable=protected-access
         if fast:
             est.steady_ready = lambda est=est: est._job is None and SteadyCycle.steady_ready(est)

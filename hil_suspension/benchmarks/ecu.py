@@ -151,16 +151,16 @@ def _profile(compiled: bool, law: str, dt: float, frames: list) -> dict[str, flo
 
 
 def _node_defaults(law: str, dt: float, codec: Codec, accel: np.ndarray, defl: np.ndarray) -> dict[str, Any]:
-    """Today's path on the ECU node's default estimator (:class:`~hil_suspension.ecu.config.EcuConfig`:
+    """Today's path on issue 14's "after" estimator (``EcuConfig(**AFTER_ECU)``, not yet the node's default:
     the ride height every ``SENS_HEIGHT`` cycle, its periodic steady state, event steps), cycle by cycle:
     the cycles after its steady gain, and in how many the estimator let the steady fast path run."""
     import gc
 
     from hil_suspension.dbc import HeightFrame
-    from hil_suspension.ecu.config import EcuConfig
+    from hil_suspension.ecu.config import AFTER_ECU, EcuConfig
 
     period = max(1, round(codec.contract.cycle_time_s("SENS_HEIGHT") / dt))
-    est = Estimator(dt=dt, **EcuConfig().estimator_options())
+    est = Estimator(dt=dt, **EcuConfig(**AFTER_ECU).estimator_options())
     ecu = EcuCore(Codec(codec.contract), make_law(law), est)
     n, clock, enc = len(accel), time.perf_counter_ns, ecu.codec.encode
     frames = []
@@ -300,8 +300,8 @@ def bench_ecu(cycles: int = 20000, law: str = "skyhook",
              f"  {phase.replace('_', ' ')}: former / today p50 {blocks['speedup']['p50']:.2f}x, "
              f"p99 {blocks['speedup']['p99']:.2f}x; identical command frames in {same_b} of {n} cycles; "
              f"target p99: {verdict(ok99_b)}, p50: {verdict(ok50_b)}",
-             f"  the ECU node's default estimator (ride height every {node['height_every_cycles']} cycles, event "
+             f"  issue 14's after estimator (ride height every {node['height_every_cycles']} cycles, event "
              f"steps: {node['event_steps']}; steady from cycle {node['steady_state_from_cycle']}), today's path; "
              f"the fast path's gate open in {node['steady_ready_cycles']} of {n} cycles:",
-             line("node defaults: steady gain", node["steady_gain"])]
+             line("after estimator: steady gain", node["steady_gain"])]
     return rep, lines
