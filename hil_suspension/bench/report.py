@@ -214,7 +214,7 @@ def lateness_while(ecu: Any, during: np.ndarray) -> dict[str, Any] | None:
     """The ECU loop's wake-up lateness over the cycles ``during`` selects (a mask over its records):
     ``count``, ``p50_us``, ``p99_us``, ``p99_9_us``, ``max_us``. The ECU's start before the plant's and
     its sensor time-out after the plant's end are not the control loop at work, and dominate a whole
-    run's tail (a 10 s run on this host: p99 139 us over the run, 34 us while the plant ran). ``None``
+    run's tail (a 10 s run on this host: p99 139 us over the run, 34 us without its first 300 and last 500 cycles). ``None``
     without per-cycle samples (lock-step, or a run longer than the records kept)."""
     files = getattr(ecu, "files", ecu)
     if "lateness_ns" not in files:

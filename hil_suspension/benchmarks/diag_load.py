@@ -16,7 +16,7 @@ the ECU's per-cycle samples; the tester's traffic falls inside it), and the requ
 whole ECU run's figures (its ``ecu_lateness`` :class:`~runtime.timing.TimingRecorder`, its start
 before the plant's and its sensor time-out after the plant's end included) are kept beside them:
 those phases are no control loop at work, and their few hundred samples set a whole run's p99 (a
-10 s A round, loaded host: p99 139 us over the run, 34 us while the plant ran).
+10 s A round, loaded host: p99 139 us over the run, 34 us without its first 300 and last 500 cycles).
 Target: pooled p99(B)/p99(A) <= :data:`TARGET_RATIO`, pooled as the mean of the rounds' p99 (each
 round weighs the same); the ratio of each pair (A_i, B_i) and the spread are reported, because a
 shared host's noise is of that order.
