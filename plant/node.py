@@ -182,7 +182,7 @@ class PlantNode(BusNode):
             return  # most steps: neither the truth nor the ride height is due
         enc = self.codec.encode
         truth_due = k % self.truth_every == 0
-        height_due = self.config.height and k % self.height_every == 0 and not self.faults.silent(k)
+        height_due = self._height and k % self.height_every == 0 and not faults.silent(k)
         t = core.truth()
         if height_due:  # a reading of this step: before the frame that ends the step, so the ECU has it
             h0, h1 = self.heights.read((t[self._susp_rows[0]], t[self._susp_rows[1]])).tolist()  # in this cycle
