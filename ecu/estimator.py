@@ -139,7 +139,7 @@ class Estimator(ModelSwitch, Fading, LateMeasurements, SteadyCycle):
         height_timeout: float | None = None,
         fade: float | None = None,
     ) -> None:
-        from filterpy.kalman import KalmanFilter
+        from .kalman import KalmanFilter  # filterpy's, without scipy.stats at import (ecu.kalman)
 
         self.cal = cal or Calibration()
         if dt is None:  # the packaged DBC's sensor cycle time

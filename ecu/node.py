@@ -80,7 +80,7 @@ RX_WINDOW = 0.3
 #: on this project's 2-core host) are a lower-priority task in the control cycle's slack: served
 #: after the cycle's command and status are out, and only while at least this fraction of a period
 #: is left before the loop's next deadline; else they wait for a later cycle, at most
-#: :data:`~hil_suspension.ecu.diag.ecu.MAX_DEFER` cycles (then served anyway: the answer is due within P2, 50 ms)
+#: :data:`~hil_suspension.ecu.diag.ecu.MAX_DEFER_NS` (20 ms; then served anyway: the answer is due within P2, 50 ms)
 DIAG_SLACK = 0.7
 
 #: the fault flags' bits and names, for the status

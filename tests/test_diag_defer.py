@@ -1,5 +1,5 @@
 """The ECU's diagnostics as a lower-priority task: in real time they wait for the control cycle's
-slack (``EcuNode._run_cycle(..., diag_until)``), at most ``MAX_DEFER`` cycles; in lock-step
+slack (``EcuNode._run_cycle(..., diag_until)``), at most ``MAX_DEFER_NS`` (20 ms); in lock-step
 (no ``diag_until``) they are served in the cycle the request completes, as before."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ import pytest
 
 from hil_suspension.dbc.contract import PLAIN_DBC, packaged_dbc
 from hil_suspension.ecu.config import EcuConfig
-from hil_suspension.ecu.diag.ecu import MAX_DEFER as DIAG_MAX_DEFER
+from hil_suspension.ecu.diag.ecu import MAX_DEFER_NS
 from hil_suspension.ecu.node import EcuNode
 from hil_suspension.runtime import BusConfig
 
@@ -39,19 +39,34 @@ def answers(node: EcuNode, bus: Sent) -> list[bytes]:
 def test_a_request_waits_for_slack_and_is_served_within_the_deferral_limit(tmp_path):
     with EcuNode(EcuConfig(dbc=PLAIN, result=str(tmp_path / "ecu.npz")), BusConfig("virtual", "test-diag-defer")) as node:
         bus = Sent()
+        now = [10_000_000_000]
+        node.diag.clock = lambda: now[0]
         node.diag.on_frame(read_mode_request(node))
-        for k in range(DIAG_MAX_DEFER):
+        step = MAX_DEFER_NS // 3 + 1_000_000  # cycles that overrun (7 ms each): the limit is a time, not a count
+        for k in range(3):
             node._run_cycle(bus, 0, diag_until=0)  # the slack's end is long past: deferred
             assert answers(node, bus) == [], k
-        assert node.diag.deferred == DIAG_MAX_DEFER
-        assert node.core.cycles == DIAG_MAX_DEFER  # the control cycles ran, each with its command
-        node._run_cycle(bus, 0, diag_until=0)  # waited long enough: served anyway
+            now[0] += step
+        assert node.diag.deferred == 3
+        assert node.core.cycles == 3  # the control cycles ran, each with its command
+        node._run_cycle(bus, 0, diag_until=0)  # 21 ms waited: served anyway
         (answer,) = answers(node, bus)
         assert answer[:4] == bytes((0x04, 0x62, 0xFD, 0x00))  # positive response, DID echoed, one data byte
-        assert node.diag.report()["deferred_cycles"] == DIAG_MAX_DEFER
+        assert node.diag.report()["deferred_cycles"] == 3
         # nothing waiting: cycles without slack defer nothing and count nothing
         node._run_cycle(bus, 0, diag_until=0)
-        assert node.diag.deferred == DIAG_MAX_DEFER
+        assert node.diag.deferred == 3
+        # the next request waits afresh (its wait starts when it came, not at the first one's)
+        node.diag.on_frame(read_mode_request(node))
+        now[0] += 10 * MAX_DEFER_NS
+        node._run_cycle(bus, 0, diag_until=0)
+        assert len(answers(node, bus)) == 1 and node.diag.deferred == 4
+        now[0] += MAX_DEFER_NS - 1
+        node._run_cycle(bus, 0, diag_until=0)
+        assert len(answers(node, bus)) == 1 and node.diag.deferred == 5
+        now[0] += 1
+        node._run_cycle(bus, 0, diag_until=0)
+        assert len(answers(node, bus)) == 2
 
 
 def test_with_slack_or_in_lockstep_a_request_is_answered_in_its_cycle(tmp_path):

@@ -264,7 +264,12 @@ def test_live_run_shows_live_lines_and_writes_the_picture(tmp_path):
     assert proc.returncode == 0, proc.stderr
     live = [line for line in proc.stderr.splitlines() if line.startswith("t ")]
     assert live and live[-1].startswith("t   1.00/1 s  ACTIVE  faults -  F "), proc.stderr
-    assert all(" N  " in line and line.endswith(" us") for line in live)
+    assert all(line.endswith(" us") for line in live)
+    # before the ECU's first cycle its status has no mode yet ("ECU -", a slow host's first lines);
+    # from its first line with a mode on, every line has the forces
+    first = next(i for i, line in enumerate(live) if " N  " in line)
+    assert all("  ECU -  " in line for line in live[:first]), proc.stderr
+    assert all(" N  " in line for line in live[first:]), proc.stderr
     assert any("est-truth body " in line and " m/s" in line for line in live)
     assert f"  response plot: {out / 'response.png'}" in proc.stdout.splitlines()
     assert (out / "response.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -13,7 +13,7 @@ the work a busy machine got done.
 
 from __future__ import annotations
 
-from vcan_support import CHANNEL, STALL_S, Candump, assert_lossless, by_sender, frames, node  # noqa: I001
+from vcan_support import CHANNEL, STALL_S, Candump, assert_lossless, by_sender, frames, node, slow_dbc  # noqa: I001
 
 import json
 import re
@@ -51,7 +51,7 @@ def _vcan_up():
 
 
 def _run(out: Path, *extra: str) -> dict:
-    rc = hil(["run", "--duration", DURATION, "--out", str(out), "--json", *extra])
+    rc = hil(["run", "--duration", DURATION, "--out", str(out), "--json", "--no-png", *extra])  # the picture: the unit suite
     assert rc == 0
     return json.loads((out / "report.json").read_text())
 
@@ -70,7 +70,7 @@ def socketcan_run(tmp_path_factory):
     with ``candump -L`` recording beside it."""
     out = tmp_path_factory.mktemp("socketcan")
     with Candump(out / "candump.log") as dump:
-        rep = hil(["run", "--duration", DURATION, "--out", str(out), "--json"])
+        rep = hil(["run", "--duration", DURATION, "--out", str(out), "--json", "--no-png"])
     assert rep == 0
     return out, json.loads((out / "report.json").read_text()), dump
 
@@ -123,22 +123,13 @@ def test_candump_log_decodes_with_cantools_and_matches_our_log(socketcan_run):
             assert shown == cmd.force_front
 
 
-def _slow_dbc(path: Path) -> Path:
-    text = DBC.read_text()
-    for fid, ms in ((256, 20), (257, 20), (512, 20), (272, 100), (768, 100), (2032, 100), (2033, 100)):
-        text, n = re.subn(rf'BA_ "GenMsgCycleTime" BO_ {fid} \d+;', f'BA_ "GenMsgCycleTime" BO_ {fid} {ms};', text)
-        assert n == 1
-    path.write_text(text)
-    return path
-
-
 def test_realtime_mode_reports_truthfully_and_degrades_safely(tmp_path):
     """Real time on a machine of unknown speed: whatever share of the work got done, the counts
     agree with each other and with an independent record (the log), and every missing input
     leads to the safe action: zero force at the plant after its command timeout, passive
     fallback (zero force) in the ECU when the sensors go silent."""
     rep = _run(tmp_path / "rt", "-i", "socketcan", "-c", CHANNEL, "--mode", "realtime",
-               "--dbc", str(_slow_dbc(tmp_path / "slow.dbc")), "--duration", "3", "--fault", "silent@1+0.5")
+               "--dbc", str(slow_dbc(DBC, tmp_path / "slow.dbc")), "--duration", "3", "--fault", "silent@1+0.5")
     out = tmp_path / "rt"
     plant, ecu = np.load(out / "plant.npz"), np.load(out / "ecu.npz")
     p, e, t = rep["plant"], rep["ecu"], rep["timing"]

@@ -2,13 +2,14 @@
 udsoncan's own client on can-isotp's stack, and can-utils' isotpsend/isotprecv on the kernel's
 ISO-TP (CAN_ISOTP, ``modprobe can-isotp``).
 
-The ECU runs alone in real time on the plain contract (no plant: it never had a sensor set, so its
-control loop runs in its start-up mode), and keeps cycling while the testers talk to it.
+The ECU runs alone in real time on the plain contract with 20 ms control frames (no plant: it never had
+a sensor set, so its control loop runs in its start-up mode), and keeps cycling while the testers talk
+to it. At the contract's 1 kHz the emulated VM falls behind (a cycle there took about 25 ms).
 """
 
 from __future__ import annotations
 
-from vcan_support import CHANNEL, node  # noqa: I001
+from vcan_support import CHANNEL, node, slow_dbc  # noqa: I001
 
 import shutil
 import subprocess
@@ -28,7 +29,7 @@ pytestmark = [pytest.mark.vcan, pytest.mark.timeout(600)]
 def ecu(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("ecu")
     proc = node("hil_suspension.ecu.__main__", ["-i", "socketcan", "-c", CHANNEL, "--mode", "realtime",
-                                                "--dbc", str(packaged_dbc(PLAIN_DBC)),  # no SecOC key needed
+                                                "--dbc", str(slow_dbc(packaged_dbc(PLAIN_DBC), tmp / "slow.dbc")),  # no SecOC key
                                                 "--result", str(tmp / "ecu.npz")], tmp, "ecu")
     yield proc
     proc.stop()

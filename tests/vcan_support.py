@@ -26,7 +26,7 @@ from pathlib import Path
 
 #: what the fork server imports once, for every process the vcan tests start from Python
 PRELOAD = ["hil_suspension.plant.__main__", "hil_suspension.ecu.__main__", "hil_suspension.cli", "hil_suspension.bench.runner", "hil_suspension.canlog.record", "hil_suspension.canlog.replay", "hil_suspension.cli.log", "hil_suspension.cli.replay",
-           "_cantools_decode"]
+           "_cantools_decode", "hil_suspension.ecu.kalman"]  # filterpy, as the ECU imports it
 
 # started before anything heavy is imported here (even `runtime` imports python-can), so the server's
 # imports run beside this process's own on the guest's second CPU; runtime.process uses this server
@@ -165,3 +165,15 @@ def node(module: str, argv: list[str], tmp: Path, name: str) -> NodeProcess:
     proc = NodeProcess(module, [*argv, "--ready-file", str(ready)], ready_file=ready, name=name).start()
     proc.wait_ready(stall_s=STALL_S)
     return proc
+
+
+def slow_dbc(source: Path, path: Path) -> Path:
+    """``source``'s contract with the control frames every 20 ms (status, height, time sync 100 ms):
+    real time that the emulated VM keeps up with (at 1 kHz one ECU cycle there took 25 ms, and the
+    periods it slept through grew the catch-up work), written to ``path``."""
+    text = Path(source).read_text()
+    for fid, ms in ((256, 20), (257, 20), (512, 20), (272, 100), (768, 100), (2032, 100), (2033, 100)):
+        text, n = re.subn(rf'BA_ "GenMsgCycleTime" BO_ {fid} \d+;', f'BA_ "GenMsgCycleTime" BO_ {fid} {ms};', text)
+        assert n == 1, (source, fid)
+    path.write_text(text)
+    return path

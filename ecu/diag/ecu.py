@@ -33,11 +33,13 @@ from .server import UdsServer
 from .spec import DiagSpec
 from .transport import ClockedTransport, isotp_params
 
-__all__ = ["EcuDiagnostics", "memory_path_for", "MAX_DEFER"]
+__all__ = ["EcuDiagnostics", "memory_path_for", "MAX_DEFER_NS"]
 
-#: cycles in a row the diagnostics may wait for slack (``cycle(serve=False)``) before they are served
-#: anyway: at 1 kHz 20 ms, well within the answer's P2 of 50 ms
-MAX_DEFER = 20
+#: how long the diagnostics may wait for slack (``cycle(serve=False)``) before they are served anyway,
+#: ns: 20 ms, well within the answer's P2 of 50 ms. A time, not a count of cycles: cycles that overrun
+#: (a slow host, an emulated VM where one takes 25 ms) must not stretch it (20 cycles were 0.5-12 s there,
+#: past the tester's 1 s consecutive-frame time-out)
+MAX_DEFER_NS = 20_000_000
 
 
 def memory_path_for(result: str | Path | None) -> Path | None:
@@ -90,7 +92,7 @@ class EcuDiagnostics:
         self.dropped_functional = 0
         #: cycles whose serving was deferred while ISO-TP had work (``cycle(serve=False)``)
         self.deferred = 0
-        self._waited = 0  # cycles in a row something waited
+        self._waiting_since: int | None = None  # when something began to wait for slack (ns)
         # both links idle and no frame since: a cycle skips their checks (links change only in
         # on_frame and in cycle)
         self._quiet = True
@@ -137,7 +139,7 @@ class EcuDiagnostics:
         file. False does only the cycle's bookkeeping (the tests' results, staged gains, session
         timer): the frames received and the memory's pending write wait for a later cycle, as a
         lower-priority task waits for the control task's slack (the real-time node,
-        :data:`~hil_suspension.ecu.node.DIAG_SLACK`), at most :data:`MAX_DEFER` cycles in a row
+        :data:`~hil_suspension.ecu.node.DIAG_SLACK`), at most :data:`MAX_DEFER_NS` on the clock
         (then they are served anyway); :attr:`deferred` counts the cycles something waited."""
         self._now = now_ns = self.clock() if now_ns is None else now_ns
         server = self.server
@@ -151,11 +153,13 @@ class EcuDiagnostics:
         if not self._quiet and self.physical.idle() and self.functional.idle():
             self._quiet = True  # nothing on ISO-TP: later cycles skip the links' checks
         if memory.save_pending or not self._quiet:  # something to serve
-            if not serve and self._waited < MAX_DEFER:
-                self.deferred += 1
-                self._waited += 1
-                return []
-            self._waited = 0
+            if not serve:
+                if self._waiting_since is None:
+                    self._waiting_since = now_ns
+                if now_ns - self._waiting_since < MAX_DEFER_NS:
+                    self.deferred += 1
+                    return []
+            self._waiting_since = None
             memory.write_pending()  # the fault memory's file, written with the requests' slack
         if self._quiet:
             return []

@@ -57,7 +57,7 @@ POLL_RT_S = 0.0005
 # import only when built (filterpy, for the ECU's estimator) and the hil-local bus: in real time the ECU
 # sends from its start, and each frame it sends before the plant listens moves its SecOC freshness on
 # (8 bits on the wire: the plant follows at most 255 lost frames), so the plant must start quickly
-preload("hil_suspension.plant.__main__", "hil_suspension.ecu.__main__", "filterpy.kalman",
+preload("hil_suspension.plant.__main__", "hil_suspension.ecu.__main__", "hil_suspension.ecu.kalman",
         "hil_suspension.runtime.localbus")
 
 
