@@ -265,9 +265,7 @@ class EcuNode(BusNode):
         """One frame received in lock-step: SecOC first, then the core; a frame that ends a step is
         answered at once with a cycle and its command on ``bus``. The threaded loop calls it for
         every frame it receives, a cooperative scheduler (:mod:`runtime.coop`) likewise."""
-        guard = self.guard  # _forged, inline (twice a step)
-        if guard is not None and (reason := guard.verify(msg)) is not None:
-            self.core.rejected[reason] += 1
+        if self._forged(msg):
             return  # a forged frame neither feeds the ECU nor ends a step
         fid = msg.arbitration_id
         if msg.is_extended_id or (fid != self._rear_id and fid != self._step_end_id):

@@ -176,19 +176,16 @@ class PlantNode(BusNode):
         # resumes) is always later than its step's stamp, so commands match their steps by time
         self.send_time[k] = time.monotonic_ns()
         self.send_time_real[k] = time.time_ns()
-        if k % self.truth_every and (not self._height or k % self.height_every):
-            for msg in frames:
-                send(sign(msg))  # signed last: after the faults the plant's software injects
-            return  # most steps: neither the truth nor the ride height is due
-        enc = self.codec.encode
+        # most steps: neither the truth nor the ride height is due
         truth_due = k % self.truth_every == 0
         height_due = self._height and k % self.height_every == 0 and not faults.silent(k)
-        t = core.truth()
+        if truth_due or height_due:
+            enc, t = self.codec.encode, core.truth()
         if height_due:  # a reading of this step: before the frame that ends the step, so the ECU has it
             h0, h1 = self.heights.read((t[self._susp_rows[0]], t[self._susp_rows[1]])).tolist()  # in this cycle
             frames = [*frames[:-1], enc(HeightFrame((k // self.height_every) & 0xF, h0, h1)), *frames[-1:]]
         for msg in frames:
-            send(sign(msg))
+            send(sign(msg))  # signed last: after the faults the plant's software injects
         if truth_due:  # for the report only: after the step's readings
             for axle, rows in ((Axle.FRONT, self._truth_rows[0]), (Axle.REAR, self._truth_rows[1])):
                 bus.send(sign(enc(TruthFrame(axle, *(float(t[i]) for i in rows)))))
@@ -319,9 +316,7 @@ class PlantNode(BusNode):
         """Take one frame received during the step; True when it is the step's answer (any frame on
         ``ACT_CMD``'s 11-bit ID that passes SecOC; its command kept when usable)."""
         if msg.arbitration_id == self._cmd_id and not msg.is_extended_id:
-            guard = self.guard  # _forged, inline (once a step)
-            if guard is not None and (reason := guard.verify(msg)) is not None:
-                self._reject(reason)
+            if self._forged(msg):
                 return False  # not the ECU's: never this step's answer
             self._answer = self._command(msg, verified=True)  # None when not usable
             self._answer_stamp = msg.timestamp
