@@ -295,8 +295,10 @@ def test_cansend_faults_are_rejected_by_reason_and_the_ecu_keeps_controlling(tmp
 
 def test_cangen_flood_of_foreign_ids_does_not_disturb_the_loop(socketcan_run, tmp_path):
     _, clean, _ = socketcan_run
-    # full speed (-g 0), niced so the emulated VM's two CPUs still run our processes
-    flood = subprocess.Popen(["nice", "-n", "19", "cangen", CHANNEL, "-g", "0", "-I", "7A0", "-L", "8", "-D", "r"],
+    # a foreign frame every 0.5 ms (2 kHz, beside the loop's 3 frames a millisecond), niced. Full speed
+    # (-g 0) kept both of the emulated VM's CPUs busy for the whole run, with the recorder taking every
+    # frame it could: 97 s of the suite's 427 s in pytest, the CI budget's largest single item
+    flood = subprocess.Popen(["nice", "-n", "19", "cangen", CHANNEL, "-g", "0.5", "-I", "7A0", "-L", "8", "-D", "r"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         rep = _run(tmp_path, "-i", "socketcan", "-c", CHANNEL)
