@@ -76,12 +76,13 @@ install_prerequisites() {
 
 vcan_suite() {
     local start status=0
+    # (no vcan test uses hypothesis: its pytest plugin alone took 0.5 s of imports on the host, 15-30 s in the VM)
     start=$(date +%s)
     if [ "$where" = native ]; then
-        HIL_VCAN_SUITE=1 .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider tests/test_vcan*.py "$@" || status=$?
+        HIL_VCAN_SUITE=1 .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider -p no:hypothesispytest tests/test_vcan*.py "$@" || status=$?
     else
         # stdout and stderr through a pipe: the VM's console handling truncates a log file they point to
-        .venv/bin/hil vm -- env HIL_VCAN_SUITE=1 .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider tests/test_vcan*.py "$@" </dev/null 2>&1 | cat || status=$?
+        .venv/bin/hil vm -- env HIL_VCAN_SUITE=1 .venv/bin/python -m pytest -q -m vcan -p no:cacheprovider -p no:hypothesispytest tests/test_vcan*.py "$@" </dev/null 2>&1 | cat || status=$?
     fi
     echo "tests/run.sh: vcan suite ($where) took $(( $(date +%s) - start )) s, exit status $status"
     return "$status"

@@ -368,6 +368,7 @@ def test_pytest_plugin_runs_an_example_user_test_on_vcan(pytester):
     this process (pytester), so the slow guest does not import everything a third time; the unit
     suite runs the whole example folder in a pytest process of its own."""
     result = pytester.runpytest_inprocess(str(ROOT / "examples" / "user_tests"), "-p", "no:cacheprovider",
+                                          "-p", "no:hypothesispytest",
                                           "--hil-bus", "vcan", "-k", "falls_back", "-o", "timeout=0")
     result.assert_outcomes(passed=1)
 
