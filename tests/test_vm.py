@@ -299,7 +299,7 @@ def test_every_vcan_test_is_in_a_file_the_vcan_suite_runs():
     # guest from importing the whole unit suite): a vcan-marked test elsewhere would never run
     tests = Path(__file__).resolve().parent
     run_sh = (tests / "run.sh").read_text()
-    assert run_sh.count("-m vcan -p no:cacheprovider tests/test_vcan*.py") == 2  # native and in the VM
+    assert run_sh.count("-m vcan -p no:cacheprovider -p no:hypothesispytest tests/test_vcan*.py") == 2  # native and in the VM
     marked = {p.name for p in tests.glob("*.py") if "pytest.mark.vcan" in p.read_text()}
     assert marked and all(name.startswith("test_vcan") for name in marked - {Path(__file__).name}), marked
 
