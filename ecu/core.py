@@ -187,6 +187,10 @@ class EcuCore:
         #: (:meth:`~hil_suspension.dbc.Codec.sensor_reader`'s fields; no frame object on the hot path)
         self._latest: list[tuple | None] = [None, None]
         self._height: HeightFrame | None = None
+        #: the sensor set the pending height belongs to, ``(counter, stamp)``: the plant sends SENS_HEIGHT
+        #: before its step's SENS_REAR, so it is the next set to complete (None: not complete yet)
+        self._height_set: tuple | None = None
+        self.heights_dropped = 0  # heights whose set was superseded or refused: not applied at another step
         self.accepted: Counter[str] = Counter()
         self.rejected: Counter[str] = Counter()
         self.mode = EcuMode.INIT
@@ -250,6 +254,8 @@ class EcuCore:
         """Take one frame; returns True when it completed a fresh front+rear sensor set."""
         fast = self._fast_rx.get(msg.arbitration_id)
         if fast is not None and (done := fast(msg)) is not None:  # a sensor frame, as decode gives it
+            if done and self._height is not None and self._height_set is None:
+                self._pair_height()
             return done
         try:
             decoded = self.codec.decode(msg)
@@ -266,15 +272,38 @@ class EcuCore:
                 return False
             self._latest[i] = got = (frame.counter, frame.body_accel, frame.wheel_accel, frame.stamp)
             other = self._latest[1 - i]
-            return other is not None and other[0] == got[0] and other[3] == got[3]
+            done = other is not None and other[0] == got[0] and other[3] == got[3]
+            if done and self._height is not None and self._height_set is None:
+                self._pair_height()
+            return done
         if isinstance(frame, HeightFrame):
             status = self._rx_height.check(frame.counter, decoded.crc_ok)
             if self._accept(status, decoded.in_range, "height"):
-                self._height = frame
+                if self._height is not None and self._height_set is not None:
+                    self.heights_dropped += 1  # its set never came to a cycle
+                self._height, self._height_set = frame, None
             return False
         # a frame of the contract that is not for the ECU (its own, truth frames)
         self.rejected["not_for_ecu"] += 1
         return False
+
+    def _pair_height(self) -> None:
+        """The pending height belongs to the set just completed (its step's: the height comes before its
+        SENS_REAR), so a late set takes it to its own step too (:meth:`_full_cycle`)."""
+        front = self._latest[0]
+        self._height_set = (front[0], front[3])
+
+    def _take_height(self, counter: int, stamp: int | None) -> np.ndarray | None:
+        """The pending height if it belongs to the set ``(counter, stamp)`` being used (then taken), else
+        None: kept while its set has not completed; dropped (counted) when that set was superseded."""
+        h = self._height
+        if not self.use_height or h is None or self._height_set is None:
+            return None
+        self._height = None
+        if self._height_set != (counter, stamp):
+            self.heights_dropped += 1
+            return None
+        return np.array([h.susp_defl_front, h.susp_defl_rear])
 
     def skip(self, periods: int) -> None:
         """Periods the real-time loop slept through: the step count and the prediction go on through them
@@ -448,7 +477,7 @@ class EcuCore:
                 self._echo = counter
                 implausible |= FaultFlag.STUCK_SENSOR  # not used: predict only
                 self._high_nis = 0
-            elif (nis := self._correct(accel, step, lateness)) is None:
+            elif (nis := self._correct(accel, step, lateness, self._take_height(counter, stamp))) is None:
                 taken = None  # older than the filter's history: not used, not fresh
             else:
                 self._echo = counter
@@ -459,9 +488,6 @@ class EcuCore:
                     if self._high_nis >= self.nis_cycles:
                         implausible |= FaultFlag.IMPLAUSIBLE
                 diverged = not math.isfinite(nis)
-                if self.use_height and self._height is not None:
-                    est.update_height(np.array([self._height.susp_defl_front, self._height.susp_defl_rear]))
-                    self._height = None
         if taken is None:
             return self._finish(step, None, None, implausible, diverged)
         return self._finish(step, accel, counter, implausible, diverged)
@@ -495,16 +521,21 @@ class EcuCore:
         self._tx_counter = (self._tx_counter + 1) & 0xF
         return CycleResult(cmd, self.mode, accel is not None, counter)
 
-    def _correct(self, accel: tuple[float, float, float, float], step: int, lateness: int) -> float | None:
-        """The Kalman correction with the set sampled ``lateness`` steps before ``step``: at once when
-        timely, at its own step when late (with the force that acted then: the one of the cycle before
-        it); its NIS, or None when the filter's history no longer reaches its step (after a reset)."""
+    def _correct(self, accel: tuple[float, float, float, float], step: int, lateness: int,
+                 height: np.ndarray | None = None) -> float | None:
+        """The Kalman correction with the set sampled ``lateness`` steps before ``step`` (and the ride
+        ``height`` of its step, if one came with it): at once when timely, at its own step when late (with
+        the force that acted then: the one of the cycle before it); its NIS, or None when the filter's
+        history no longer reaches its step (after a reset)."""
         est, sample = self.estimator, step - lateness
         if lateness == 0:
             nis = est.update(np.array(accel), np.array(self._u_prev))
+            if height is not None:
+                est.update_height(height)
         else:
             refused = est.late_rejected
-            nis = est.update_late(np.array(accel), np.array(self._forces[(sample - 1) % self._ring]), lateness)
+            nis = est.update_late(np.array(accel), np.array(self._forces[(sample - 1) % self._ring]), lateness,
+                                  height)
             if est.late_rejected != refused:
                 self.late["too_late"] += 1
                 return None
@@ -593,7 +624,8 @@ class EcuCore:
             "late_sets": {"stamped": self._stamp_mod is not None, "applied": self.late["applied"],
                           "too_late": self.late["too_late"], "duplicate": self.late["duplicate"],
                           "from_future": self.late["from_future"], "resync": self.late["resync"],
-                          "max_lateness_steps": self.max_lateness, "max_lag_steps": self.max_lag},
+                          "max_lateness_steps": self.max_lateness, "max_lag_steps": self.max_lag,
+                          "heights_dropped": self.heights_dropped},
             "estimator_consistency": self.estimator.consistency(),
             "estimator_covariance": self.estimator.quantity_covariance(predictions=0),
             "estimated_bias_mps2": [float(b) for b in self.estimator.x[N_VEHICLE:N_VEHICLE + N_BIAS]],

@@ -195,6 +195,7 @@ class Estimator(ModelSwitch, Fading, LateMeasurements, SteadyCycle):
         self._calm = 0
         self.updates = 0
         self._predicted = 0  # predictions since the latest update (quantity_covariance)
+        self._gap = 1  # predictions between the latest update and the one before it (ecu.fading)
         # the road model learnt online (module docstring); its windows come from the NIS blocks' folds
         if isinstance(adapt, dict):
             try:
@@ -346,6 +347,7 @@ class Estimator(ModelSwitch, Fading, LateMeasurements, SteadyCycle):
             self._history[-1][1].append(("a", np.array(accel, dtype=float), np.array(u_prev, dtype=float)))
         if count:
             self.updates += 1
+        self._gap = self._predicted  # predictions since the previous update (the event step's span)
         self._predicted = 0
         if self._steady and self._cyc_acc and self._sched is not None:
             self._leave_steady()  # a second accelerometer update in one cycle: not the pattern

@@ -25,6 +25,15 @@ cycle) until the innovations pull it back (a test shows both). Measured first wi
 form ``P <- lambda P`` on all states: the biases' variance grew at every event and the filter
 diverged; on the vehicle and road states only, a bump at 20 m/s went to 3950 % body-velocity error
 (a factor of up to 1e4 on velocities and deflections seen by one accelerometer).
+After lost readings (a drop, a rejected repeat: ``g`` predictions since the previous update) the
+jump may have come in any of the ``g`` steps, and the wheel has answered it since: the added
+covariance is ``delta_i sum_j v_j v_j'`` over ``v_j = F^j e_t``, ``j = 0..g-1`` (the jump seen ``j``
+steps after it), ``delta_i`` again matching the channel's innovation variance; for ``g = 1`` this is
+the form above. With the tyre deflection's jump alone, the wheel's answer over the lost steps was left
+in the estimate: a wheel-velocity offset the road velocity then carried (``zu' - r`` is all the
+accelerometers see), so body and wheel velocities stayed off together for a second (``hil estimate``
+on the bump and the pothole with ``drop30``: 29-152 % body-velocity error, 2.1-11.4 % with the sum;
+tests/test_fading.py checks the wheel's velocity on the nominal model).
 The NIS kept is the first one (the statistic of the filter as it was). The filter then runs its full
 recursion (the steady path leaves at the event and comes back once the gain has settled again, as
 after a start). Deterministic: it depends on the state and the measurement only.
@@ -61,9 +70,17 @@ class Fading:
         P = P_prior.copy()
         S = 1.0 / inv_s
         for i, t in zip(WHEELS, TIRES):
-            h = kf.H[i, t]
-            if q[i - WHEELS[0]] > self.fade and h != 0.0:
-                P[t, t] += (y[i] * y[i] - S[i]) / (h * h)  # a jump of this tyre deflection
+            if not q[i - WHEELS[0]] > self.fade:
+                continue
+            if self._gap <= 1:
+                h = kf.H[i, t]
+                if h != 0.0:
+                    P[t, t] += (y[i] * y[i] - S[i]) / (h * h)  # a jump of this tyre deflection
+                continue
+            M = _jumps_since(kf.F, t, self._gap)  # readings were lost: jumps in each step since the last one
+            hm = float(kf.H[i] @ M @ kf.H[i])
+            if hm > 0.0:
+                P += ((y[i] * y[i] - S[i]) / hm) * M
         kf.x = x_prior.reshape(-1, 1).copy()
         kf.P = P
         kf.update(z)
@@ -72,3 +89,15 @@ class Fading:
         if not self._replaying:  # a late set's replay makes the same step again: counted once
             self.fades += 1
         return True
+
+
+def _jumps_since(F: np.ndarray, t: int, gap: int) -> np.ndarray:
+    """``sum_j v_j v_j'`` over the ``gap`` steps since the latest update, ``v_j = F^j e_t``: a jump of
+    the tyre deflection ``t`` in each of them, as the current state sees it (``j`` steps after it)."""
+    v = np.zeros(F.shape[0])
+    v[t] = 1.0
+    M = np.outer(v, v)
+    for _ in range(gap - 1):
+        v = F @ v
+        M += np.outer(v, v)
+    return M

@@ -49,17 +49,23 @@ class LateMeasurements:
         self._cyc_acc = self._cyc_h = 0
         self._fresh = False
 
-    def update_late(self, accel: np.ndarray, u_prev: np.ndarray, steps_late: int) -> float:
+    def update_late(self, accel: np.ndarray, u_prev: np.ndarray, steps_late: int,
+                    height: np.ndarray | None = None) -> float:
         """Correct with ``accel`` sampled ``steps_late`` cycles before the current one (0: :meth:`update`)
         while ``u_prev`` acted: applied at its own step (an out-of-sequence measurement). The filter
         rolls back to the start of that cycle, applies it there (after that cycle's own accelerometer
         updates, before its height update), replays the later cycles' updates and predictions, and
         is where it would be had the measurement come in time. Returns its NIS against its own step's
         prediction, kept once (replayed updates are not kept again); later than ``max_lag`` (or before
-        a reset or a change of the learnt road model): not applied, NaN, counted in ``late_rejected``."""
+        a reset or a change of the learnt road model): not applied, NaN, counted in ``late_rejected``.
+        ``height``: the ride height sampled at the same step, applied there after it (as
+        :meth:`update_height` right after an :meth:`update` in time would be); not applied when refused."""
         steps = check_int(steps_late, "steps_late", low=0)
         if steps == 0:
-            return self.update(accel, u_prev)
+            nis = self.update(accel, u_prev)
+            if height is not None:
+                self.update_height(height)
+            return nis
         if steps > self.max_lag or steps >= len(self._history):
             self.late_rejected += 1
             return math.nan
@@ -69,7 +75,8 @@ class LateMeasurements:
         nis = math.nan
         for i, (_, events, u) in enumerate(records):
             if i == 0:
-                events = [e for e in events if e[0] == "a"] + [("late",)] + [e for e in events if e[0] == "h"]
+                late = [("late",)] if height is None else [("late",), ("h", height)]
+                events = [e for e in events if e[0] == "a"] + late + [e for e in events if e[0] == "h"]
             for e in events:
                 if e[0] == "a":
                     self._update(e[1], e[2], False)
@@ -88,7 +95,10 @@ def describe_late_sets(late: dict[str, Any]) -> str:
     if not late["stamped"]:
         return ("late sensor sets: not detectable (this contract's sensor frames carry no sample stamp, as the "
                 "plain classical-CAN one): a late set is used as a fresh one")
+    dropped = late.get("heights_dropped", 0)
     return (f"late sensor sets (by their sample stamp): {late['applied']} applied at their own step (up to "
-            f"{late['max_lateness_steps']} steps late), {late['too_late']} too late (over {late['max_lag_steps']} "
-            f"steps, or older than the filter's history: not used, missing to the supervision), "
-            f"{late['duplicate']} already applied (not used again)")
+            f"{late['max_lateness_steps']} steps late, each with the ride height of its step), {late['too_late']} "
+            f"too late (over {late['max_lag_steps']} steps, or older than the filter's history: not used, missing "
+            f"to the supervision), {late['duplicate']} already applied (not used again)"
+            + (f"; {dropped} ride heights dropped (their set was superseded: not applied at another step)"
+               if dropped else ""))

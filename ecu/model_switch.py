@@ -70,13 +70,17 @@ class ModelSwitch:
         self.fallback: dict[str, Any] | None = None
         self._replaying = False
 
-    def update_late(self, accel: np.ndarray, u_prev: np.ndarray, steps_late: int) -> float:
+    def update_late(self, accel: np.ndarray, u_prev: np.ndarray, steps_late: int,
+                    height: np.ndarray | None = None) -> float:
         """:meth:`~ecu.late.LateMeasurements.update_late`; its replay of past cycles is not a cycle of the
-        ECU: no computation step, no count of cycles without the height."""
-        since, self._replaying = self._since_height, True
+        ECU: no computation step, no count of cycles without the height (a late ``height`` applied is
+        ``steps_late`` cycles old)."""
+        since, self._replaying, refused = self._since_height, True, self.late_rejected
         try:
-            return super().update_late(accel, u_prev, steps_late)
+            return super().update_late(accel, u_prev, steps_late, height)
         finally:
+            if height is not None and self.late_rejected == refused:
+                since = min(since, steps_late)
             self._replaying, self._since_height = False, since
 
     def steady_ready(self) -> bool:

@@ -60,3 +60,30 @@ def test_on_a_bump_the_event_step_keeps_the_body_velocity_error_within_the_targe
     row = estimation.run_case(case, estimation.Settings(duration=7.5, settle=5.0))
     print("body velocity error over the bump's window, %:", row["body_err_pct"])
     assert row["error_pass"] and max(row["body_err_pct"]) <= 10.0
+
+
+@pytest.mark.parametrize("lost, jump", [(1, 0.01), (3, 0.03)])
+def test_a_jump_during_lost_readings_is_placed_in_the_steps_it_spans(lost, jump):
+    # the nominal model itself as the truth: the front tyre deflection jumps (m) while `lost` readings
+    # are lost, so the wheel has answered it for `lost` steps when the next reading comes; a jump of the
+    # tyre deflection alone (the no-gap step) leaves that answer, the wheel's velocity, as an error
+    spans, single = _steady(100.0), _steady(100.0)
+    x = spans.x.copy()
+    x[EstState.TIRE_DEFL_F] -= jump
+    for _ in range(lost):
+        x = spans.kf.F @ x
+    for est in (spans, single):
+        for _ in range(lost):
+            est.predict(np.zeros(2))
+    z = spans.kf.H @ x
+    assert spans._predicted == single._predicted == 1 + lost
+    single._predicted = 1  # the no-gap form, for comparison: as if nothing had been lost
+    single.update(z, np.zeros(2))
+    spans.update(z, np.zeros(2))
+    assert spans.fades == single.fades == 1 and spans._gap == 1 + lost and single._gap == 1
+    w = EstState.WHEEL_VEL_F
+    err_spans, err_single = abs(spans.x[w] - x[w]), abs(single.x[w] - x[w])
+    print(f"wheel velocity error after {lost} lost: {1e3 * err_spans:.2f} mm/s, tyre jump alone "
+          f"{1e3 * err_single:.2f} mm/s (truth {1e3 * x[w]:.1f} mm/s)")
+    assert err_single > 0.3 * abs(x[w])
+    assert err_spans < 0.5 * err_single

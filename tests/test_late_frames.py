@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from hil_suspension.cli import main as hil
-from hil_suspension.dbc import Axle, Codec, Contract, FaultFlag, SensorFrame
+from hil_suspension.dbc import Axle, Codec, Contract, FaultFlag, HeightFrame, SensorFrame
 from hil_suspension.dbc.guard import SecOcGuard
 from hil_suspension.ecu.core import EcuCore
 from hil_suspension.ecu.estimator import Estimator
@@ -95,7 +95,7 @@ def test_lateness_unwraps_the_stamp_applies_late_sets_once_and_refuses_too_late_
     assert core.faults & FaultFlag.SENSOR_TIMEOUT
     rep = core.report()["late_sets"]
     assert rep == {"stamped": True, "applied": 1, "too_late": 4, "duplicate": 1, "from_future": 0, "resync": 0, "max_lateness_steps": 2,
-                   "max_lag_steps": core.max_lag}
+                   "max_lag_steps": core.max_lag, "heights_dropped": 0}
 
 
 def test_on_the_plain_contract_a_late_set_is_used_as_fresh() -> None:
@@ -132,3 +132,56 @@ def test_a_delayed_run_applies_the_late_sets_at_their_step(tmp_path: Path, capsy
     # placed at their step, the late sets keep the wheel velocities within 10 % of the truth; used as
     # fresh (the plain contract cannot tell) the same frames give a 3-step-stale estimate
     assert wheel_err < 0.10 and wheel_err < 0.5 * plain_err
+
+
+
+def _step(core: EcuCore, k: int, sample: int | None = None, heights: dict | None = None) -> None:
+    """The frames of the plant's step ``sample`` (default ``k``) in its order, SENS_FRONT, SENS_HEIGHT
+    (on the steps in ``heights``), SENS_REAR, arriving before the ECU's cycle of step ``k``."""
+    j = k if sample is None else sample
+    accel = (0.2 + 1e-3 * j, -0.1, 1.5, -1.0 - 1e-3 * j)
+    core.on_frame(SECURED.encode(SensorFrame(Axle.FRONT, j & 0xF, accel[0], accel[2], j)))
+    if heights and j in heights:
+        core.on_frame(SECURED.encode(HeightFrame(list(heights).index(j), *heights[j])))
+    core.on_frame(SECURED.encode(SensorFrame(Axle.REAR, j & 0xF, accel[1], accel[3], j)))
+
+
+def _passive() -> EcuCore:  # no force: the two filters predict alike whatever they estimated
+    return EcuCore(Codec(SECURED.contract), make_law("passive"), Estimator(dt=1e-3), timeout_cycles=3, recover_cycles=3)
+
+
+def test_a_late_sets_ride_height_is_applied_at_its_own_step_with_it() -> None:
+    # from step 10 on every set (and the height sent within step 10's) comes one step late, after the
+    # ECU's cycle of its step: each goes to its own step, the height with it, so the filter is the one
+    # that got them in time
+    heights = {0: (1e-3, -2e-3), 5: (2e-3, 1e-3), 10: (-1e-3, 3e-3)}
+    timely, late = _passive(), _passive()
+    for k in range(14):
+        if k < 13:
+            _step(timely, k, heights=heights)
+        if k < 10:
+            _step(late, k, heights=heights)
+        elif k > 10:
+            _step(late, k, sample=k - 1, heights=heights)
+        timely.cycle()
+        late.cycle()
+    assert (late.late["applied"], late.max_lateness, late.heights_dropped) == (3, 1, 0)
+    assert late.estimator.late_applied == 3 and late.updates == timely.updates == 13
+    np.testing.assert_allclose(late.estimator.x, timely.estimator.x, rtol=1e-9, atol=1e-15)
+
+
+def test_a_height_whose_set_is_superseded_is_dropped_not_applied_with_the_next() -> None:
+    heights = {5: (1e-3, -2e-3)}
+    core, plain = _passive(), _passive()
+    for k in range(8):
+        for c in (core, plain):
+            if k == 5:  # the ECU slept: step 5's set, its height and step 6's set wait in the queue
+                _step(c, k, heights=heights if c is core else None)
+                _step(c, k, sample=6)
+                c.skip(1)
+            elif k != 6:
+                _step(c, k)
+            if k != 6:
+                c.cycle()
+    assert core.heights_dropped == 1 and plain.heights_dropped == 0
+    np.testing.assert_array_equal(core.estimator.x, plain.estimator.x)  # as if the height had never come
