@@ -2,7 +2,7 @@
 
 The estimator's defaults are the fixed displacement road model of 10 mm, 25 ms, model error 1e-6
 (m/s^2)^2/Hz, no event step ("today" in issue 14). Issue 14's "after" configuration is
-``--road-model velocity --road-adapt-every 1024 --model-psd 1e-7 --fade 100`` with the plant's
+``--road-model velocity --road-adapt-every 1024 --model-psd 1e-7 --fade 25`` with the plant's
 ``--height`` (:data:`~hil_suspension.sim.estimation.AFTER`): the *velocity* road model started at ISO 8608
 class C, 20 m/s (:data:`~ecu.road_models.VELOCITY_START`), its intensity learnt online
 (:mod:`ecu.adaptive`), the ride height used as it comes, the event step of :mod:`ecu.fading`, and the
@@ -43,9 +43,12 @@ MODEL_PSD = 1e-7
 #: error 32-58 %; fixed: 3.5 %)
 ADAPT_GROUPS = ("road",)
 #: the "after" configuration's event step: the wheel channels' y^2/S above which an update is made again
-#: with a tyre-deflection jump (``--fade``, off by default; ecu.fading;
-#: 25 made the body scale run away on the paper road, 300x, body-velocity error 14.4 %; 100: 3.2-7.5 %)
-FADE = 100.0
+#: with a tyre-deflection jump (``--fade``, off by default; ecu.fading): 25, a 5-sigma innovation (p = 5.7e-7
+#: per channel and update for a consistent filter). Measured with the jump at mid-step, ``hil estimate --duration
+#: 30``: the paper road's body-velocity error 0.5-1.7 % at 25 against 3.4-8.6 % at 100, the bump's 0.9-2.5 %
+#: against 0.9-8.4 %, every other case the same. (Before the mid-step form, with the body's scale adapting too,
+#: 25 had made that scale run away on the paper road, 300x, 14.4 %.)
+FADE = 25.0
 #: issue 14's "after" configuration as EcuConfig values (with the plant's ``height``): ``EcuConfig(**AFTER_ECU)``
 AFTER_ECU: dict[str, Any] = {"road_model": "velocity", "road_adapt_every": ADAPT_EVERY, "model_psd": MODEL_PSD,
                              "fade": FADE}

@@ -226,6 +226,7 @@ class Estimator(ModelSwitch, Fading, LateMeasurements, SteadyCycle):
         self._set_gain()  # sets _inv_s_cur
         self.fade = None if fade is None else check_number(fade, "fade", positive=True)
         self.fades = 0  # updates made again with a faded prior (ecu.fading)
+        self._half_of = self._half = None  # the transition F^(1/2) of the event step, for this F (ecu.fading)
         self.gain_recomputations = 0  # steady gains recomputed after the road model changed
         # late measurements: per cycle (the latest max_lag and the current one) what a roll-back needs
         self.max_lag = check_int(max_lag, "max_lag", low=0)

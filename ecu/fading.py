@@ -14,26 +14,34 @@ adaptive fading Kalman filter of Kim, Jee & Lee 2006, "Adaptive fading Kalman fi
 application", Automatica 42(1)): when a wheel channel's ``q_i = y_i^2 / S_ii`` exceeds ``fade``
 (the ECU's 100: a 10-sigma innovation, p = 1.5e-23 for a consistent filter), the update of this cycle is made again
 from the prior ``(x, P)`` with a jump of that wheel's tyre deflection ``t_i`` added to it, whose
-variance makes that channel's predicted innovation variance match the one seen::
+variance makes that channel's predicted innovation variance match the one seen. The road steps at an
+unknown time within the step, or within any of the ``g`` steps since the previous update when readings
+were lost (a drop, a rejected repeat: ``g`` predictions since it), and the wheel has answered it since::
 
-    P <- P + delta_i e_t e_t',    delta_i = (y_i^2 - S_ii) / H_{i,t}^2
+    P <- P + delta_i M,   M = sum_{j=0}^{g-1} v_j v_j',   v_j = F^(j + 1/2) e_t,
+    delta_i = (y_i^2 - S_ii) / (H_i M H_i')
 
-so the gain of this one update takes the event into the tyre deflection (where a road step acts at
-once). The steady gain puts a 30 m/s^2 wheel step into the tyre deflection too, but also reads it as a
-road velocity of 17 m/s, which the next predictions integrate into the tyre deflection (17 mm per
-cycle) until the innovations pull it back (a test shows both). Measured first with the strong tracking
+(the jump at the middle of each step, as the current state sees it; ``F^(1/2)`` the principal root of
+the transition). So the gain of this one update takes the event into the tyre deflection and the
+wheel's answer to it. The steady gain puts a 30 m/s^2 wheel step into the tyre deflection too, but
+also reads it as a road velocity of 17 m/s, which the next predictions integrate into the tyre
+deflection (17 mm per cycle) until the innovations pull it back (a test shows both).
+
+Measured before this form (issue 14's ``hil estimate``, 30 s, the ECU's configuration):
+
+* the jump at the sampling instant (``v = e_t``) and after lost readings too: the wheel's answer
+  over the lost steps stayed in the estimate, a wheel-velocity offset the road velocity then carried
+  (``zu' - r`` is all the accelerometers see), so body and wheel velocities stayed off together for
+  a second: 29-152 % body-velocity error on the bump and the pothole with ``drop30``;
+  ``F^j e_t`` over the lost steps: 0.9-11.4 % (tests/test_fading.py checks the wheel's velocity
+  on the nominal model);
+* the paper road's held steps with the jump at the instant: body channels' NIS 1.10 (the body felt
+  the wheel's answer within the step, which the model did not have), 0.99-1.00 at mid-step.
+
+Measured first with the strong tracking
 form ``P <- lambda P`` on all states: the biases' variance grew at every event and the filter
 diverged; on the vehicle and road states only, a bump at 20 m/s went to 3950 % body-velocity error
 (a factor of up to 1e4 on velocities and deflections seen by one accelerometer).
-After lost readings (a drop, a rejected repeat: ``g`` predictions since the previous update) the
-jump may have come in any of the ``g`` steps, and the wheel has answered it since: the added
-covariance is ``delta_i sum_j v_j v_j'`` over ``v_j = F^j e_t``, ``j = 0..g-1`` (the jump seen ``j``
-steps after it), ``delta_i`` again matching the channel's innovation variance; for ``g = 1`` this is
-the form above. With the tyre deflection's jump alone, the wheel's answer over the lost steps was left
-in the estimate: a wheel-velocity offset the road velocity then carried (``zu' - r`` is all the
-accelerometers see), so body and wheel velocities stayed off together for a second (``hil estimate``
-on the bump and the pothole with ``drop30``: 29-152 % body-velocity error, 2.1-11.4 % with the sum;
-tests/test_fading.py checks the wheel's velocity on the nominal model).
 The NIS kept is the first one (the statistic of the filter as it was). The filter then runs its full
 recursion (the steady path leaves at the event and comes back once the gain has settled again, as
 after a start). Deterministic: it depends on the state and the measurement only.
@@ -69,18 +77,15 @@ class Fading:
             P_prior = kf.P
         P = P_prior.copy()
         S = 1.0 / inv_s
+        F = kf.F
+        if self._half_of is not F:  # F^(1/2): the transition over half a step (the model's, so once per model)
+            self._half_of, self._half = F, _half_step(F)
         for i, t in zip(WHEELS, TIRES):
-            if not q[i - WHEELS[0]] > self.fade:
-                continue
-            if self._gap <= 1:
-                h = kf.H[i, t]
-                if h != 0.0:
-                    P[t, t] += (y[i] * y[i] - S[i]) / (h * h)  # a jump of this tyre deflection
-                continue
-            M = _jumps_since(kf.F, t, self._gap)  # readings were lost: jumps in each step since the last one
-            hm = float(kf.H[i] @ M @ kf.H[i])
-            if hm > 0.0:
-                P += ((y[i] * y[i] - S[i]) / hm) * M
+            if q[i - WHEELS[0]] > self.fade:
+                M = _jumps_since(F, self._half, t, max(1, self._gap))
+                hm = float(kf.H[i] @ M @ kf.H[i])
+                if hm > 0.0:
+                    P += ((y[i] * y[i] - S[i]) / hm) * M  # jumps of this tyre deflection
         kf.x = x_prior.reshape(-1, 1).copy()
         kf.P = P
         kf.update(z)
@@ -91,11 +96,17 @@ class Fading:
         return True
 
 
-def _jumps_since(F: np.ndarray, t: int, gap: int) -> np.ndarray:
-    """``sum_j v_j v_j'`` over the ``gap`` steps since the latest update, ``v_j = F^j e_t``: a jump of
-    the tyre deflection ``t`` in each of them, as the current state sees it (``j`` steps after it)."""
-    v = np.zeros(F.shape[0])
-    v[t] = 1.0
+def _half_step(F: np.ndarray) -> np.ndarray:
+    """``F^(1/2)``, the principal square root (``expm(A dt / 2)`` for ``F = expm(A dt)``)."""
+    from scipy.linalg import sqrtm  # scipy.linalg: loaded with the filter's DARE anyway
+
+    return np.real(sqrtm(F))
+
+
+def _jumps_since(F: np.ndarray, half: np.ndarray, t: int, gap: int) -> np.ndarray:
+    """``sum_j v_j v_j'`` over the ``gap`` steps since the latest update, ``v_j = F^(j + 1/2) e_t``: a
+    jump of the tyre deflection ``t`` within each of them (at its middle), as the current state sees it."""
+    v = half[:, t].copy()
     M = np.outer(v, v)
     for _ in range(gap - 1):
         v = F @ v

@@ -42,7 +42,7 @@ def test_a_wheel_innovation_far_outside_its_spread_moves_the_tyre_deflection_at_
     assert faded.x[t] == pytest.approx(plain.x[t], rel=0.05)
     assert abs(plain.x[r]) > 10.0 and abs(faded.x[r]) < 0.01
     assert abs(faded.x[EstState.TIRE_DEFL_R]) < 1e-3 * abs(faded.x[t])  # the rear wheel's stays
-    assert faded.consistency()["fading"] == {"limit": 100.0, "updates": 1}
+    assert faded.consistency()["fading"] == {"limit": 100.0, "updates": 1}  # the limit given (not the ECU's)
 
 
 def test_an_innovation_inside_the_limit_changes_nothing():

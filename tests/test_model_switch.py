@@ -159,7 +159,7 @@ def test_a_bad_height_timeout_is_one_config_error(bad):
 def test_the_ecu_defaults_are_the_former_configuration_and_the_after_one_is_reachable():
     opts = EcuConfig(**AFTER_ECU).estimator_options()
     assert opts["road_model"] == VELOCITY_START and opts["adapt"].groups == ("road",)
-    assert opts["accel_model_psd"] == 1e-7 and opts["height_timeout"] == 0.1 and opts["fade"] == 100.0
+    assert opts["accel_model_psd"] == 1e-7 and opts["height_timeout"] == 0.1 and opts["fade"] == 25.0
     old = EcuConfig().estimator_options()
     assert (old["road_model"].kind, old["road_model"].std, old["road_model"].tau) == ("displacement", 0.01, 0.025)
     assert old["adapt"] is None and old["accel_model_psd"] == 1e-6 and old["fade"] is None
