@@ -221,6 +221,10 @@ class EcuCore:
         self._applied = [-1] * self._ring
         self._age_base: int | None = None
         self._stamp_refusals = 0  # sets in a row refused for their stamp
+        #: set by a real-time loop before :meth:`cycle`: it is over a quarter period past its deadline, so a set
+        #: "timelier" than the reference is the plant's next step's, not a shorter transport delay
+        #: (moving the reference on it made every later set one step late: rolled back and replayed)
+        self.woke_late = False
         self.late: Counter[str] = Counter()  # late sets: applied, too_late, duplicate
         self.max_lateness = 0  # steps, of the sets applied late
         self._tx_counter = 0
@@ -359,6 +363,8 @@ class EcuCore:
             age -= mod
         base = self._age_base
         if base is None or base - self.max_lag <= age < base:  # a timelier set: the transport's own delay
+            if self.woke_late:  # perhaps sampled after this step: the loop woke late in its period, past
+                return 0  # the plant's next step; used as the current set, the reference kept (or not yet set)
             self._age_base = base = age
         elif age < base:  # from further in the future than any delay explains: refused, base kept
             return -1

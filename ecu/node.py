@@ -309,6 +309,9 @@ class EcuNode(BusNode):
                     continue
                 complete = self.core.on_frame(msg) or complete
                 t_rx, stamp = time.monotonic_ns(), msg.timestamp
+            # over a quarter period past the deadline (a late wake-up, a long drain), the plant's next set
+            # may be in: one "timelier" than the reference is that, not a shorter delay (EcuCore._lateness)
+            self.core.woke_late = time.monotonic_ns() - tick.deadline_ns > loop.period_ns // 4
             self._run_cycle(bus, t_rx, stamp, loop.next_deadline_ns - slack)
             loop.mark_done()
             late = loop.overruns + loop.missed

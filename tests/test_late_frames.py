@@ -185,3 +185,23 @@ def test_a_height_whose_set_is_superseded_is_dropped_not_applied_with_the_next()
                 c.cycle()
     assert core.heights_dropped == 1 and plain.heights_dropped == 0
     np.testing.assert_array_equal(core.estimator.x, plain.estimator.x)  # as if the height had never come
+
+
+def test_a_set_timelier_than_the_reference_moves_it_only_when_the_loop_is_on_time() -> None:
+    # a real-time loop past a quarter of its period (a late wake-up, a long drain) can find the plant's next
+    # step's set: used as the current one, the reference kept; moving the reference there made every later
+    # set "one step late" (rolled back and replayed at the wrong step: 18.5 % wheel-velocity error in 60 s)
+    late, on_time = _passive(), _passive()
+    for core, flag in ((late, True), (on_time, False)):
+        for k in range(5):
+            _step(core, k, sample=k + 100)
+            core.cycle()
+        core.woke_late = flag
+        _step(core, 5, sample=106)  # the plant's next step's set, in this cycle
+        assert core.cycle().updated
+        core.woke_late = False
+        assert not core.cycle().updated  # step 6: its set was taken early
+        _step(core, 7, sample=107)  # the plant's next set, as usual
+        assert core.cycle().updated
+    assert late._age_base == -100 and late.late["applied"] == 0  # timely again
+    assert on_time._age_base == -101 and on_time.late["applied"] == 1  # one step late against the moved one
