@@ -87,6 +87,7 @@ from hil_suspension.dbc.compiled import Fragment, frozen_constructor, splice
 from .estimator import Estimator, SensorNoise
 from .laws import CycleEstimate, Law
 from .nominal import N_BIAS, N_VEHICLE
+from .set_timing import RESYNC_SETS, SetTiming
 from .steady import float_law
 
 #: E2E statuses that reject a frame, and the fault flag each raises
@@ -97,9 +98,6 @@ _E2E_FAULT = {
     E2EStatus.SYNC: FaultFlag.WRONG_SEQUENCE,
 }
 _REASON_FAULT = {"bad_length": FaultFlag.BAD_LENGTH}
-#: sets in a row refused for their stamp (too late, or sampled after this step by more than any delay
-#: explains) after which the ECU takes the next set's timing as the new reference
-RESYNC_SETS = 50
 _isfinite = math.isfinite
 _NO_FAULT, _ACTIVE, _E2E_OK = FaultFlag.NONE, EcuMode.ACTIVE, E2EStatus.OK
 _command = frozen_constructor(CommandFrame)  # CommandFrame(...), faster
@@ -142,7 +140,7 @@ class CycleResult:
 
 
 _result = frozen_constructor(CycleResult)  # CycleResult(...), faster
-class EcuCore:
+class EcuCore(SetTiming):
     """Decode, supervise, estimate, control.  Pure: no bus, no clock, no threads.
 
     The steady fast path: a cycle in which nothing but the usual is due (the ECU active without a
@@ -291,24 +289,6 @@ class EcuCore:
         self.rejected["not_for_ecu"] += 1
         return False
 
-    def _pair_height(self) -> None:
-        """The pending height belongs to the set just completed (its step's: the height comes before its
-        SENS_REAR), so a late set takes it to its own step too (:meth:`_full_cycle`)."""
-        front = self._latest[0]
-        self._height_set = (front[0], front[3])
-
-    def _take_height(self, counter: int, stamp: int | None) -> np.ndarray | None:
-        """The pending height if it belongs to the set ``(counter, stamp)`` being used (then taken), else
-        None: kept while its set has not completed; dropped (counted) when that set was superseded."""
-        h = self._height
-        if not self.use_height or h is None or self._height_set is None:
-            return None
-        self._height = None
-        if self._height_set != (counter, stamp):
-            self.heights_dropped += 1
-            return None
-        return np.array([h.susp_defl_front, h.susp_defl_rear])
-
     def skip(self, periods: int) -> None:
         """Periods the real-time loop slept through: the step count and the prediction go on through them
         with the force held (the actuator's), so the next stamped set is used at its own step, not the
@@ -349,35 +329,6 @@ class EcuCore:
             return None
         self._latest[0] = self._latest[1] = None
         return (front[1], rear[1], front[2], rear[2]), front[0]
-
-    def _lateness(self, step: int, stamp: int | None) -> int:
-        """Steps the set sampled at ``stamp`` is late at ECU step ``step`` (0: timely; 0 without a stamp).
-
-        The stamp is unwrapped against the step (the nearest step with that stamp), so its age is
-        ``step - sample``; the lateness counts from the smallest age seen."""
-        if stamp is None or self._stamp_mod is None:
-            return 0
-        mod = self._stamp_mod
-        age = (step - stamp) % mod
-        if age > mod // 2:  # sampled "after" this step: the two step counts are offset (real time)
-            age -= mod
-        base = self._age_base
-        if base is None or base - self.max_lag <= age < base:  # a timelier set: the transport's own delay
-            if self.woke_late:  # perhaps sampled after this step: the loop woke late in its period, past
-                return 0  # the plant's next step; used as the current set, the reference kept (or not yet set)
-            self._age_base = base = age
-        elif age < base:  # from further in the future than any delay explains: refused, base kept
-            return -1
-        return age - base
-
-    def _refused_stamp(self, reason: str) -> None:
-        """Count a set refused for its stamp; after :data:`RESYNC_SETS` in a row the timing changed (a
-        restarted plant, another offset between the nodes' step counts): the next set sets it again."""
-        self.late[reason] += 1
-        self._stamp_refusals += 1
-        if self._stamp_refusals >= RESYNC_SETS:
-            self._age_base, self._stamp_refusals = None, 0
-            self.late["resync"] += 1
 
     def cycle(self) -> CycleResult:
         """One control period on whatever arrived since the previous one: the steady fast path when
@@ -526,29 +477,6 @@ class EcuCore:
         cmd = CommandFrame(self._tx_counter, self._echo, u0, u1)
         self._tx_counter = (self._tx_counter + 1) & 0xF
         return CycleResult(cmd, self.mode, accel is not None, counter)
-
-    def _correct(self, accel: tuple[float, float, float, float], step: int, lateness: int,
-                 height: np.ndarray | None = None) -> float | None:
-        """The Kalman correction with the set sampled ``lateness`` steps before ``step`` (and the ride
-        ``height`` of its step, if one came with it): at once when timely, at its own step when late (with
-        the force that acted then: the one of the cycle before it); its NIS, or None when the filter's
-        history no longer reaches its step (after a reset)."""
-        est, sample = self.estimator, step - lateness
-        if lateness == 0:
-            nis = est.update(np.array(accel), np.array(self._u_prev))
-            if height is not None:
-                est.update_height(height)
-        else:
-            refused = est.late_rejected
-            nis = est.update_late(np.array(accel), np.array(self._forces[(sample - 1) % self._ring]), lateness,
-                                  height)
-            if est.late_rejected != refused:
-                self.late["too_late"] += 1
-                return None
-            self.late["applied"] += 1
-            self.max_lateness = max(self.max_lateness, lateness)
-        self._applied[sample % self._ring] = sample
-        return nis
 
     def _demand(self, corner: Any) -> tuple[float, float]:
         """The law's force demand ``(front, rear)``, N, clipped to what the wire carries (what the
