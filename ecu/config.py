@@ -1,16 +1,16 @@
 """The ECU node's configuration: one typed, checked dataclass, the only home of its defaults.
 
-The estimator's defaults are the fixed displacement road model of 10 mm, 25 ms, model error 1e-6
-(m/s^2)^2/Hz, no event step ("today" in issue 14). Issue 14's "after" configuration is
-``--road-model velocity --road-adapt-every 1024 --model-psd 1e-7 --fade 25`` with the plant's
-``--height`` (:data:`~hil_suspension.sim.estimation.AFTER`): the *velocity* road model started at ISO 8608
-class C, 20 m/s (:data:`~ecu.road_models.VELOCITY_START`), its intensity learnt online
-(:mod:`ecu.adaptive`), the ride height used as it comes, the event step of :mod:`ecu.fading`, and the
-fall-back to the displacement model when no ride height comes within ``height_timeout``
-(:mod:`ecu.model_switch`). It is better in ``hil estimate`` (41 of 45 cases against 6) but not yet the
-default: over CAN in real time (``hil run --mode realtime --duration 60 --rt-priority 50``) its body
-channels' NIS climbs to a median of 10-14 after about 20 s and the ECU falls back 205-503 times
-(IMPLAUSIBLE), against 10 with these defaults.
+The estimator's defaults are issue 14's "after" configuration (:data:`AFTER_ECU`, with the plant's
+ride height, on by default; :data:`~hil_suspension.sim.estimation.AFTER`): the *velocity* road model
+started at ISO 8608 class C, 20 m/s (:data:`~ecu.road_models.VELOCITY_START`), its intensity learnt
+online (:mod:`ecu.adaptive`, windows of 1024 updates), model error 1e-7 (m/s^2)^2/Hz, the ride height
+used as it comes, the event step of :mod:`ecu.fading` (limit 25) for bumps and held steps, and the
+fall-back to the displacement model of 10 mm, 25 ms when no ride height comes within ``height_timeout``
+(:mod:`ecu.model_switch`). In ``hil estimate`` it passes 44 of 45 cases against the former defaults' 6;
+over CAN in real time (``hil run --mode realtime --duration 60 --rt-priority 50``) it fell back 2 times
+while the plant ran, against 18 with the former defaults in the same hour. The former defaults ("today"
+in issue 14: the displacement model of 10 mm, 25 ms, fixed, model error 1e-6, no event step) are
+``--road-model displacement --road-adapt-every 0 --model-psd 1e-6 --fade 0``.
 
 Its flags (``hil ecu``), the ``[law]`` and ``[ecu]`` keys of a scenario file and the file an
 ECU process is given are all generated from these fields
@@ -43,7 +43,7 @@ MODEL_PSD = 1e-7
 #: error 32-58 %; fixed: 3.5 %)
 ADAPT_GROUPS = ("road",)
 #: the "after" configuration's event step: the wheel channels' y^2/S above which an update is made again
-#: with a tyre-deflection jump (``--fade``, off by default; ecu.fading): 25, a 5-sigma innovation (p = 5.7e-7
+#: with a tyre-deflection jump (``--fade``; ecu.fading): 25, a 5-sigma innovation (p = 5.7e-7
 #: per channel and update for a consistent filter). Measured with the jump at mid-step, ``hil estimate --duration
 #: 30``: the paper road's body-velocity error 0.5-1.7 % at 25 against 3.4-8.6 % at 100, the bump's 0.9-2.5 %
 #: against 0.9-8.4 %, every other case the same. (Before the mid-step form, with the body's scale adapting too,
@@ -81,7 +81,7 @@ class EcuConfig:
                                  help="assumed body accelerometer noise")
     wheel_density: float = option(WHEEL_NOISE_DENSITY, flag="--wheel-noise", unit="g/sqrt(Hz)", metavar="NOISE",
                                   help="assumed wheel accelerometer noise")
-    road_model: str = option("displacement", flag="--road-model", kind="str", choices=KINDS,
+    road_model: str = option("velocity", flag="--road-model", kind="str", choices=KINDS,
                              help="the estimator's road state: velocity (started at ISO C, 20 m/s; needs the "
                                   "ride height, falls back to displacement without it) or displacement "
                                   "(the road height, std and tau below); the fall-back is the displacement model of 10 mm, 25 ms")
@@ -90,18 +90,18 @@ class EcuConfig:
     road_tau: float = option(ROAD_TAU, flag="--road-tau", unit="s",
                              help="assumed road correlation time of the displacement model "
                                   "(0.025 suits the paper road; ~0.5 ISO roads)")
-    road_adapt_every: int = option(0, flag="--road-adapt-every", kind="int", metavar="UPDATES",
+    road_adapt_every: int = option(ADAPT_EVERY, flag="--road-adapt-every", kind="int", metavar="UPDATES",
                                    help="learn the road's intensity from the innovations (covariance matching) "
                                         "over windows of this many updates; 0: keep the road model fixed")
     road_adapt_band: float = option(ADAPT_BAND, flag="--road-adapt-band", metavar="FRACTION",
                                     help="the road model changes only while a channel group's NIS ratio is "
                                          "farther than this from 1")
-    model_psd: float = option(1e-6, flag="--model-psd", unit="(m/s^2)^2/Hz", metavar="PSD",
+    model_psd: float = option(MODEL_PSD, flag="--model-psd", unit="(m/s^2)^2/Hz", metavar="PSD",
                               help="assumed white model error on the body's and wheels' accelerations")
     height_timeout: float = option(HEIGHT_TIMEOUT, flag="--height-timeout", unit="s",
                                    help="with the velocity road model: no ride height for this long and the "
                                         "estimator falls back to the displacement model (0: never)")
-    fade: float = option(0.0, flag="--fade", metavar="Q",
+    fade: float = option(FADE, flag="--fade", metavar="Q",
                          help="a wheel innovation's y^2/S above this redoes the update with a jump of that "
                               "tyre deflection (a road event; 0: off)")
     capacity: int = option(1_200_000, flag="--capacity", kind="int", help="ECU cycles kept in the records, the last ones "

@@ -88,9 +88,9 @@ class PlantConfig:
                                 unit="g/sqrt(Hz)")
     bias_mg: float = option(0.0, flag="--bias-mg", help="accelerometer bias (+ front, - rear)", unit="mg")
     sensor_seed: int = option(1, flag="--sensor-seed", kind="int", help="sensor noise seed")
-    height: bool = option(False, flag="--height", kind="bool",
-                          help="also send the ride-height frame (the ECU's velocity road model needs it; "
-                               "without it that model falls back to the displacement one)")
+    height: bool = option(True, flag="--height", kind="bool",
+                          help="send the ride-height frame (the ECU's velocity road model needs it; --no-height: "
+                               "accelerometers only, the ECU then falls back to its displacement road model)")
     command_timeout: int = option(3, flag="--command-timeout", kind="int",
                                   help="cycles without a valid command before the force goes to zero")
     lockstep_timeout: float = option(5.0, flag="--lockstep-timeout", unit="s",

@@ -233,11 +233,10 @@ def test_an_adapt_that_is_no_config_is_one_config_error(adapt):
         Estimator(dt=DT, adapt=adapt)
 
 
-def test_the_ecu_config_carries_the_adaptation_and_keeps_a_fixed_road_model_by_default():
-    # the ECU's default keeps the road model fixed; issue 14's "after" learns it (road_adapt_every 1024)
-    assert EcuConfig(road_model="velocity", road_adapt_every=1024).estimator_options()["adapt"] == AdaptConfig(
-        1024, 0.05, groups=("road",))
-    fixed = EcuConfig().estimator_options()
+def test_the_ecu_config_learns_the_road_model_by_default_and_keeps_it_fixed_when_asked():
+    # the ECU's default is issue 14's "after": the road model learnt (road_adapt_every 1024); 0 keeps it fixed
+    assert EcuConfig().estimator_options()["adapt"] == AdaptConfig(1024, 0.05, groups=("road",))
+    fixed = EcuConfig(road_model="displacement", road_adapt_every=0).estimator_options()
     assert fixed["adapt"] is None and fixed["road_model"] == RoadModel(EcuConfig().road_std, EcuConfig().road_tau)
     assert Estimator(dt=DT).adapter is None  # the Estimator class's own default is the fixed model
     assert EcuConfig(road_adapt_every=2048, road_adapt_band=0.1).estimator_options()["adapt"] == AdaptConfig(

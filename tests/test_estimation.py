@@ -268,9 +268,9 @@ def test_bump_is_measured_around_the_event():
 
 def test_cases_product_and_determinism_over_processes():
     todo = est_mod.cases(["paper", "iso:C"], [10.0, 20.0], ["passive"], [Effect()])
-    # no variant given: the ECU's defaults ("today")
-    assert [c.key for c in todo] == ["paper@20/passive/none/today", "iso:C@10/passive/none/today",
-                                     "iso:C@20/passive/none/today"]
+    # no variant given: the ECU's defaults ("after")
+    assert [c.key for c in todo] == ["paper@20/passive/none/after", "iso:C@10/passive/none/after",
+                                     "iso:C@20/passive/none/after"]
     two = todo[:2]
     s = Settings(duration=1.0, settle=0.5)
     assert run_cases(two, s, jobs=2) == run_cases(two, s, jobs=1)
@@ -309,10 +309,10 @@ def test_cli_table_json_and_files(capsys, tmp_path):
     lines = out.splitlines()
     assert err == ""
     assert lines[0].split()[:5] == ["road", "m/s", "law", "effects", "variant"]
-    assert lines[1].split()[:5] == ["paper", "20", "passive", "none", "today"]  # the default variant: the ECU's
-    assert lines[2].split()[:5] == ["paper", "20", "passive", "repeat10-applied", "today"]
-    assert any(line.startswith("variant today (no effects): ") and "of 1 cases pass" in line for line in lines)
-    assert any(line.startswith("variant today (effect repeat10-applied): ") and "of 1 cases pass" in line
+    assert lines[1].split()[:5] == ["paper", "20", "passive", "none", "after"]  # the default variant: the ECU's
+    assert lines[2].split()[:5] == ["paper", "20", "passive", "repeat10-applied", "after"]
+    assert any(line.startswith("variant after (no effects): ") and "of 1 cases pass" in line for line in lines)
+    assert any(line.startswith("variant after (effect repeat10-applied): ") and "of 1 cases pass" in line
                and "worst error" in line and "(paper@20 passive)" in line for line in lines)
     rep = json.loads((tmp_path / "estimate.json").read_text())
     assert [r["effects"] for r in rep["rows"]] == ["none", "repeat10-applied"]

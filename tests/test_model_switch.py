@@ -156,10 +156,10 @@ def test_a_bad_height_timeout_is_one_config_error(bad):
         Estimator(dt=DT, height_timeout=bad)
 
 
-def test_the_ecu_defaults_are_the_former_configuration_and_the_after_one_is_reachable():
-    opts = EcuConfig(**AFTER_ECU).estimator_options()
-    assert opts["road_model"] == VELOCITY_START and opts["adapt"].groups == ("road",)
-    assert opts["accel_model_psd"] == 1e-7 and opts["height_timeout"] == 0.1 and opts["fade"] == 25.0
-    old = EcuConfig().estimator_options()
+def test_the_ecu_defaults_are_the_after_configuration_and_the_former_one_is_reachable():
+    for opts in (EcuConfig().estimator_options(), EcuConfig(**AFTER_ECU).estimator_options()):
+        assert opts["road_model"] == VELOCITY_START and opts["adapt"].groups == ("road",)
+        assert opts["accel_model_psd"] == 1e-7 and opts["height_timeout"] == 0.1 and opts["fade"] == 25.0
+    old = EcuConfig(road_model="displacement", road_adapt_every=0, model_psd=1e-6, fade=0.0).estimator_options()
     assert (old["road_model"].kind, old["road_model"].std, old["road_model"].tau) == ("displacement", 0.01, 0.025)
     assert old["adapt"] is None and old["accel_model_psd"] == 1e-6 and old["fade"] is None

@@ -278,7 +278,7 @@ def test_the_nodes_get_the_scenarios_values_as_objects():
     plain = Scenario()
     assert (plain.ecu.body_density, plain.ecu.road_tau) == (EcuConfig().body_density, EcuConfig().road_tau)
     assert (plain.plant.body_noise, plain.plant.sensor_seed, plain.plant.height, plain.plant.params) == (
-        PlantConfig().body_noise, 1, False, {})
+        PlantConfig().body_noise, 1, True, {})  # the ride height is sent by default (the ECU's velocity model)
 
 
 def test_vehicle_params_replace_fields_of_the_variant():

@@ -31,10 +31,11 @@ without a time stamp, as on the plain contract: used as the current reading); re
 frames are the previous one again, once rejected by the E2E counter, once used: two rows;
 repeat10-applied for one of them at 10 %).
 
-Variants: a named one: --variant today (the default: the ECU's defaults, the displacement model of
-10 mm, 25 ms, fixed, no ride height), --variant after (issue 14's "after": the velocity road model
-learnt online from the innovations, with the ride height and the event step, falling back to the
-displacement model without the height; NIS of bumps and potholes shown, not judged); or NAME=JSON with the
+Variants: a named one: --variant after (the default: the ECU's defaults, issue 14's "after": the
+velocity road model learnt online from the innovations, with the ride height and the event step,
+falling back to the displacement model without the height; NIS of bumps and potholes shown, not
+judged), --variant today (the former defaults: the displacement model of 10 mm, 25 ms, fixed, no ride
+height); or NAME=JSON with the
 Estimator's own settings over its constructor's defaults (today's model, fixed, no height), e.g.
   --variant plain={} --variant adaptive='{"adapt": {}}' --variant iso='{"road_tau": 0.5, "road_std": 0.02}'
 (settings: road_std m, road_tau s, accel_model_psd, steady_tol, steady_cycles, height_timeout s, fade; adapt, the learnt
@@ -84,7 +85,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "sky-hook and ground-hook at 2500 N s/m)")
     p.add_argument("--effects", default="none", help="comma list of bus effects (default none), e.g. none,drop30,delay1-5,delay1-5-as-current,repeat")
     p.add_argument("--variant", action="append", dest="variants", metavar="NAME=JSON",
-                   help="estimator variant (repeatable), NAME or NAME=JSON; default today (the ECU's defaults)")
+                   help="estimator variant (repeatable), NAME or NAME=JSON; default after (the ECU's defaults)")
     p.add_argument("--duration", type=float, default=30.0, help="simulated seconds per case (default 30)")
     p.add_argument("--settle", type=float, default=5.0,
                    help="seconds left out before the window on a random road; where a bump or pothole is (default 5)")

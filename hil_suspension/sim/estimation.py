@@ -83,21 +83,21 @@ REFERENCE_SPEED = 20.0
 #: the laws by their short names: (registry name, gains)
 DEFAULT_LAWS = {"passive": ("passive", {}), "skyhook": ("skyhook", {"c_sky": 2500.0}),
                 "groundhook": ("groundhook", {"c_grd": 2500.0})}
-#: issue 14's "after" configuration (not yet the ECU's default: ecu.config's docstring says why): the velocity
+#: issue 14's "after" configuration, the ECU's defaults (:class:`~ecu.config.EcuConfig`): the velocity
 #: road model from ISO C at 20 m/s, learnt online (covariance matching), the ride height, model error 1e-7,
 #: the fall-back to the displacement model without the height, the event step (ecu.fading)
 AFTER: dict[str, Any] = {"road_model": {"std": VELOCITY_START.std, "tau": VELOCITY_START.tau, "kind": "velocity"},
                          "accel_model_psd": MODEL_PSD, "adapt": {"groups": list(ADAPT_GROUPS)},
                          "height_timeout": HEIGHT_TIMEOUT, "fade": FADE,
                          "height": True}
-#: the ECU's defaults ("today" in issue 14): the displacement model of 10 mm, 25 ms, fixed, model error
-#: 1e-6, no ride height
+#: the former defaults ("today" in issue 14): the displacement model of 10 mm, 25 ms, fixed, model error
+#: 1e-6, no ride height (the ECU's ``--road-model displacement --road-adapt-every 0 --model-psd 1e-6 --fade 0``)
 TODAY: dict[str, Any] = {"road_model": {"std": ROAD_STD, "tau": ROAD_TAU, "kind": "displacement"},
                          "accel_model_psd": 1e-6, "adapt": None, "height": False}
 #: the named variants (``hil estimate --variant NAME``)
 PRESETS: dict[str, dict[str, Any]] = {"today": TODAY, "after": AFTER}
 #: what runs when no variant is given: the ECU's defaults
-DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {"today": TODAY}
+DEFAULT_VARIANTS: dict[str, dict[str, Any]] = {"after": AFTER}
 #: the event window of a bump or pothole: from this long before the front wheel reaches it ...
 EVENT_BEFORE = 0.1
 #: ... to this long after the rear wheel has
