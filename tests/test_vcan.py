@@ -319,12 +319,17 @@ def test_cangen_flood_of_foreign_ids_does_not_disturb_the_loop(socketcan_run, tm
 def test_canplayer_replay_of_recorded_sensors_reproduces_the_commands(socketcan_run, tmp_path):
     out, _, _ = socketcan_run
     steps = 200
-    # SENS_FRONT and SENS_REAR lines: CAN FD on the secured contract (" 100##1...", which " 100#" matches)
-    lines = [ln for ln in (out / "candump.log").read_text().splitlines() if " 100#" in ln or " 101#" in ln]
+    # SENS_FRONT, SENS_HEIGHT (every 10th step, before its step's SENS_REAR) and SENS_REAR lines of the
+    # first `steps` steps: CAN FD on the secured contract (" 100##1...", which " 100#" matches)
+    lines, rears = [], 0
+    for ln in (out / "candump.log").read_text().splitlines():
+        if rears < steps and any(f" {fid}#" in ln for fid in ("100", "110", "101")):
+            lines.append(ln)
+            rears += " 101#" in ln
     # the recorded sensor frames, re-timed to one frame every 10 ms: the ECU in an emulated VM
     # takes ~10 ms a cycle, and at the original 1 kHz its socket queue would overflow
     # (canplayer's -t sends everything at once, whatever -g says)
-    retimed = [f"({1000.0 + 0.01 * i:.6f}) {ln.split(' ', 1)[1]}" for i, ln in enumerate(lines[: 2 * steps])]
+    retimed = [f"({1000.0 + 0.01 * i:.6f}) {ln.split(' ', 1)[1]}" for i, ln in enumerate(lines)]
     (tmp_path / "sensors.log").write_text("\n".join(retimed) + "\n")
     codec = Codec()
     # the run's key (its frames are signed with it), without the run's freshness files: a fresh ECU
