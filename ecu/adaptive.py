@@ -46,9 +46,10 @@ What it gives (issue 14's ``hil estimate`` table, 30 s; its "after" configuratio
 :data:`hil_suspension.sim.estimation.AFTER`: the velocity road model started at ISO C, 20 m/s, the ride
 height): a displacement model steered to a wheel NIS of 1 lowers the road intensity and the body
 velocity gets worse (ISO A at 10 m/s: 25 %); the velocity model's one-step innovation overstates the
-band-limited ISO road less, and steered to 1 it passes 37 of 45 cases (every ISO class and speed but
-ISO A at 10 m/s with sky-hook, 11.6 %, 1.1 mm/s; the paper road with sky-hook 10.6 %; the bump and
-the pothole, 15-34 %). Where the road is
+band-limited ISO road less, and steered to 1 it passed 37 of 45 cases alone (every ISO class and speed
+but ISO A at 10 m/s with sky-hook, 11.6 %, 1.1 mm/s; the paper road with sky-hook 10.6 %; the bump and
+the pothole, 15-34 %), and 44 of 45 with the event step of :mod:`ecu.fading` (all but that ISO A case;
+45 of 45 under 30 % drops, 1-5 step delays and rejected repeats). Where the road is
 flat, the NIS falls toward 1 only as the scale falls toward 0 (about 0.6x per window), so a flat road
 after a bump stays at a wheel NIS of 0.4-0.8. The fast attack, tried on a bump at 10 m/s with
 sky-hook: it raised the road scale 90x one block after the impact and the front body velocity error
