@@ -281,7 +281,7 @@ class EcuCore(SetTiming):
         if isinstance(frame, HeightFrame):
             status = self._rx_height.check(frame.counter, decoded.crc_ok)
             if self._accept(status, decoded.in_range, "height"):
-                if self._height is not None and self._height_set is not None:
+                if self.use_height and self._height is not None and self._height_set is not None:
                     self.heights_dropped += 1  # its set never came to a cycle
                 self._height, self._height_set = frame, None
             return False

@@ -8,6 +8,7 @@ import json
 import re
 
 import can
+import numpy as np
 import pytest
 
 from hil_suspension.benchmarks import attack, busload, compute, latency, loop, secoc
@@ -251,3 +252,21 @@ def test_replay_refuses_frames_at_one_instant_that_take_long_to_send(tmp_path, c
     assert err == ("error: the log's 3 frames are all stamped at one instant; at 1 bit/s they take 335.000 s to send "
                    "back to back (at most 1 s is replayed so): emulate a higher bit rate")
     assert check_fits(plan_replay(log), 500_000)["load"] is None  # 0.7 ms back to back: played
+
+
+def test_busload_compare_is_exact_in_total_and_allows_a_frame_across_each_interval_edge():
+    # five intervals of canbusload; our frames in log order: two senders on two CPUs can reach the two
+    # sockets in different orders, so one frame of 100 bits and one of 120 swap sides of an edge
+    t = np.arange(20) * 0.25
+    bits = np.array([100, 120] * 10)
+    rows = [{"frames": 4, "bits": int(bits[4 * k:4 * k + 4].sum()), "payload": 0, "percent": 0} for k in range(5)]
+    assert busload.compare(rows, t, bits, 500_000)["bits_identical"]
+    swapped = [dict(r) for r in rows]
+    swapped[1]["bits"] += 20  # canbusload saw the 120-bit frame of interval 2 in interval 1 ...
+    swapped[2]["bits"] -= 20  # ... and the 100-bit one of interval 1 in interval 2
+    c = busload.compare(swapped, t, bits, 500_000)
+    assert not c["bits_identical"] and c["bits_within_edge_frames"]
+    assert c["total_bits_ours"] == c["total_bits_canbusload"]
+    wrong = [dict(r) for r in rows]
+    wrong[2]["bits"] += 300  # more than a frame at each edge: a real difference
+    assert not busload.compare(wrong, t, bits, 500_000)["bits_within_edge_frames"]

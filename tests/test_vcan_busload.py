@@ -25,6 +25,8 @@ def test_bus_load_agrees_with_canbusload(tmp_path):
         pytest.skip("can-utils not installed")
     rep, lines = bench_busload(channel="vcan0", bitrate=500_000, frames=1500, gap_ms=1.0, out=tmp_path)
     c = rep["comparison"]
-    assert c["bits_identical"], "\n".join(lines)
-    assert c["total_bits_ours"] == c["total_bits_canbusload"]
+    # exact over the whole run; per interval up to a frame on the other side of each edge (two concurrent
+    # senders can reach canbusload's socket and candump's in different orders: 64643 against 64632 bits once)
+    assert c["total_bits_ours"] == c["total_bits_canbusload"], "\n".join(lines)
+    assert c["bits_within_edge_frames"], "\n".join(lines)
     assert abs(c["difference_pp"]) <= TOLERANCE_PP, "\n".join(lines)

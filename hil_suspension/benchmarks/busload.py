@@ -102,6 +102,10 @@ def compare(rows: list[dict[str, int]], t: np.ndarray, bits: np.ndarray, bitrate
             "max_interval_difference_pp": float(max(diffs)), "tolerance_pp": TOLERANCE_PP,
             "pass": abs(ours - cb) <= TOLERANCE_PP,
             "bits_identical": all(p["canbusload_bits"] == p["our_bits"] for p in per),
+            # two cangen senders on two CPUs can reach canbusload's and candump's sockets in different
+            # orders, so a frame can sit on the other side of an interval edge: at most one per edge
+            "bits_within_edge_frames": all(abs(p["canbusload_bits"] - p["our_bits"]) <= 2 * int(bits.max())
+                                           for p in per),
             "total_bits_canbusload": int(sum(r["bits"] for r in rows)), "total_bits_ours": int(bits.sum())}
 
 
@@ -117,7 +121,8 @@ def _lines(rep: dict[str, Any]) -> list[str]:
                  f"ours {c['our_pct']:.2f} %, difference {c['difference_pp']:+.2f} pp "
                  f"(within {TOLERANCE_PP:g} pp: {verdict(c['pass'])}); "
                  f"largest interval difference {c['max_interval_difference_pp']:.2f} pp")
-    lines.append(f"  exact-stuffing bit counts identical in every interval: {'yes' if c['bits_identical'] else 'NO'} "
+    lines.append(f"  exact-stuffing bit counts identical in every interval: {'yes' if c['bits_identical'] else 'NO'}, "
+                 f"within a frame at each interval edge: {'yes' if c['bits_within_edge_frames'] else 'NO'} "
                  f"(all intervals: canbusload {c['total_bits_canbusload']}, ours {c['total_bits_ours']})")
     lines.append(f"  ours over the whole log ({rep['frames']} frames, first to last): exact stuffing "
                  f"{rep['our_exact_pct_whole_log']:.2f} %, worst-case stuffing {rep['our_worst_case_pct']:.2f} %")
