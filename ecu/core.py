@@ -46,7 +46,7 @@ real time it absorbs the offset between the two nodes' step counts). A timely se
 of the latest cycles' forces), which places it at its own step; a later one is not used and is not
 fresh (it counts towards ``SENSOR_TIMEOUT``, like a missing set), and a sample already applied is
 never applied again. A set stamped further in the future than ``max_lag`` (garbage, or another
-node's clock) is refused without moving the reference; after ``RESYNC_SETS`` refused sets in a row
+node's clock) is refused without moving the reference; after :data:`~ecu.set_timing.RESYNC_SETS` refused sets in a row
 (a restarted plant) the next set sets the reference again (counted ``resync``). On the plain
 contract (no stamp) a late set is used as a fresh one: a constant delay is invisible there. Counts in :meth:`EcuCore.report` ``late_sets``.
 
@@ -87,7 +87,7 @@ from hil_suspension.dbc.compiled import Fragment, frozen_constructor, splice
 from .estimator import Estimator, SensorNoise
 from .laws import CycleEstimate, Law
 from .nominal import N_BIAS, N_VEHICLE
-from .set_timing import RESYNC_SETS, SetTiming
+from .set_timing import SetTiming
 from .steady import float_law
 
 #: E2E statuses that reject a frame, and the fault flag each raises
@@ -415,7 +415,6 @@ class EcuCore(SetTiming):
         front = self._latest[0]
         stamp = None if front is None else front[3]  # the set's, when it is complete
         taken = self._take_sensor_set()
-        est = self.estimator
         implausible = FaultFlag.NONE
         diverged = False
         if taken is not None:

@@ -64,7 +64,8 @@ class SetTiming:
         """Steps the set sampled at ``stamp`` is late at ECU step ``step`` (0: timely; 0 without a stamp).
 
         The stamp is unwrapped against the step (the nearest step with that stamp), so its age is
-        ``step - sample``; the lateness counts from the smallest age seen."""
+        ``step - sample``; the lateness counts from the smallest age seen while the loop was on time
+        (:attr:`woke_late` false: a timelier set found late in the period is timely, the reference kept)."""
         if stamp is None or self._stamp_mod is None:
             return 0
         mod = self._stamp_mod

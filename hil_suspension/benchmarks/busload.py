@@ -95,6 +95,7 @@ def compare(rows: list[dict[str, int]], t: np.ndarray, bits: np.ndarray, bitrate
                     "canbusload_printed_pct": rows[k]["percent"],
                     "canbusload_pct": 100.0 * rows[k]["bits"] / bitrate,
                     "window_s": window, "our_pct": 100.0 * ours_bits / (bitrate * window) if window > 0 else None})
+    edge_bits = 2 * int(bits.max())  # a frame on the other side of each of an interval's two edges
     cb = float(np.mean([p["canbusload_pct"] for p in per]))
     ours = float(np.mean([p["our_pct"] for p in per if p["our_pct"] is not None]))
     diffs = [abs(p["our_pct"] - p["canbusload_pct"]) for p in per if p["our_pct"] is not None]
@@ -104,8 +105,7 @@ def compare(rows: list[dict[str, int]], t: np.ndarray, bits: np.ndarray, bitrate
             "bits_identical": all(p["canbusload_bits"] == p["our_bits"] for p in per),
             # two cangen senders on two CPUs can reach canbusload's and candump's sockets in different
             # orders, so a frame can sit on the other side of an interval edge: at most one per edge
-            "bits_within_edge_frames": all(abs(p["canbusload_bits"] - p["our_bits"]) <= 2 * int(bits.max())
-                                           for p in per),
+            "bits_within_edge_frames": all(abs(p["canbusload_bits"] - p["our_bits"]) <= edge_bits for p in per),
             "total_bits_canbusload": int(sum(r["bits"] for r in rows)), "total_bits_ours": int(bits.sum())}
 
 
